@@ -1,0 +1,27 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>bag_dynamics_predictor</name>
+  <version>0.1.0</version>
+  <description>
+    Predicts how a deformable bag and rigid spheres move under a planned action
+    (graph-network APM / PPM / mixed-horizon models exported as TorchScript),
+    from keypoint and sphere point clouds, as topics and a rollout service.
+  </description>
+  <maintainer email="bag-dynamics@example.org">bag_dynamics maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>bag_dynamics_msgs</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

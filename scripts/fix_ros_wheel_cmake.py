@@ -1,0 +1,59 @@
+"""Point the ros-jazzy-* wheels' CMake exports at this interpreter's headers.
+
+The wheels were built in a manylinux image, and their exported targets name
+that image's Python include directory (/opt/python/cp311-cp311/...), which does
+not exist here; CMake refuses any target whose include directory is missing.
+This rewrites those paths inside the virtual environment only. It is
+idempotent: a second run finds nothing to change.
+"""
+
+from __future__ import annotations
+
+import sys
+import sysconfig
+from pathlib import Path
+
+import numpy
+
+BUILD_MACHINE_PREFIX = "/opt/python/cp311-cp311"
+
+
+def replacements() -> dict[str, str]:
+    build_include = f"{BUILD_MACHINE_PREFIX}/include/python3.11"
+    build_numpy = f"{BUILD_MACHINE_PREFIX}/lib/python3.11/site-packages/numpy/_core/include"
+    return {
+        build_numpy: numpy.get_include(),
+        build_include: sysconfig.get_paths()["include"],
+    }
+
+
+def fix_tree(prefix: Path) -> list[Path]:
+    """Rewrite every CMake file under ``prefix/share``; return the changed ones."""
+    changed = []
+    subs = replacements()
+    for path in sorted((prefix / "share").glob("*/cmake/*.cmake")):
+        text = path.read_text()
+        if BUILD_MACHINE_PREFIX not in text:
+            continue
+        for old, new in subs.items():
+            text = text.replace(old, new)
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        tmp.replace(path)
+        changed.append(path)
+    return changed
+
+
+def main() -> int:
+    prefix = Path(sys.prefix)
+    if prefix == Path(sys.base_prefix):
+        print("fix_ros_wheel_cmake: run this with the virtual environment's python", file=sys.stderr)
+        return 2
+    changed = fix_tree(prefix)
+    if changed:
+        print(f"fix_ros_wheel_cmake: rewrote the Python include path in {len(changed)} CMake files")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

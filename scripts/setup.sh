@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# Idempotent setup: a virtual environment in .venv with every pinned
+# dependency, then `colcon build` of ros_ws into ros_ws/install. Each part is
+# skipped when a stamp of its inputs says it is up to date, so a second run
+# with nothing to do takes about a second. Needs no root.
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="$ROOT/.venv"
+PYTHON="${BAG_DYNAMICS_PYTHON:-python3.11}"
+command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
+
+log() { printf '[setup] %s\n' "$*"; }
+
+"$PYTHON" - <<'PY' || { echo "[setup] the ros-jazzy-* wheels need CPython 3.11 (set BAG_DYNAMICS_PYTHON)" >&2; exit 1; }
+import sys
+raise SystemExit(0 if sys.version_info[:2] == (3, 11) else 1)
+PY
+
+hash_files() { cat "$@" | sha256sum | cut -d' ' -f1; }
+
+venv_stamp="$( { "$PYTHON" --version; hash_files "$ROOT/requirements.txt" "$ROOT/constraints.txt" \
+    "$ROOT/training/pyproject.toml" "$ROOT/scripts/fix_ros_wheel_cmake.py"; } | sha256sum | cut -d' ' -f1)"
+if [[ -x "$VENV/bin/python" && "$(cat "$VENV/.setup-stamp" 2>/dev/null)" == "$venv_stamp" ]]; then
+  log "virtual environment up to date"
+else
+  start=$SECONDS
+  log "installing pinned dependencies into $VENV"
+  [[ -x "$VENV/bin/python" ]] || "$PYTHON" -m venv "$VENV"
+  rm -f "$VENV/.setup-stamp"
+  pip_args=(--no-input --disable-pip-version-check --quiet)
+  # The index mirrors here list names they do not hold; pip warns per name.
+  "$VENV/bin/pip" install "${pip_args[@]}" -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" 2>&1 \
+    | grep -v "is ignored: it is neither a file nor a directory" || true
+  [[ ${PIPESTATUS[0]} -eq 0 ]] || { echo "[setup] pip install failed" >&2; exit 1; }
+  "$VENV/bin/pip" install "${pip_args[@]}" --no-deps --no-build-isolation -e "$ROOT/training" 2>&1 \
+    | grep -v "is ignored: it is neither a file nor a directory" || true
+  [[ ${PIPESTATUS[0]} -eq 0 ]] || { echo "[setup] installing training/ failed" >&2; exit 1; }
+  "$VENV/bin/python" "$ROOT/scripts/fix_ros_wheel_cmake.py"
+  echo "$venv_stamp" > "$VENV/.setup-stamp"
+  log "virtual environment ready in $((SECONDS - start)) s"
+fi
+
+ws="$ROOT/ros_ws"
+ws_stamp="$( { echo "$venv_stamp"; cd "$ws/src" && find . -type f ! -name '*.pyc' -print0 | sort -z \
+    | xargs -0 sha256sum; } | sha256sum | cut -d' ' -f1)"
+if [[ -d "$ws/install" && "$(cat "$ws/install/.setup-stamp" 2>/dev/null)" == "$ws_stamp" ]]; then
+  log "ros_ws/install up to date"
+else
+  start=$SECONDS
+  log "colcon build of ros_ws"
+  rm -f "$ws/install/.setup-stamp"
+  (
+    cd "$ws"
+    export VIRTUAL_ENV="$VENV" PATH="$VENV/bin:$PATH"
+    export AMENT_PREFIX_PATH="$VENV" CMAKE_PREFIX_PATH="$VENV"
+    colcon --log-base log build --base-paths src --build-base build --install-base install \
+      --event-handlers console_cohesion- summary+ status-
+  )
+  echo "$ws_stamp" > "$ws/install/.setup-stamp"
+  log "ros_ws built in $((SECONDS - start)) s"
+fi

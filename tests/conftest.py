@@ -1,0 +1,67 @@
+"""Shared fixtures: an isolated DDS domain, rclpy contexts, child processes."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+
+import pytest
+from support import ProcessPool
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    try:
+        import bag_dynamics_msgs.msg  # noqa: F401
+    except ImportError:
+        pytest.exit(
+            "the built workspace is not on the path: run the tests with `bash scripts/test.sh` "
+            "(or `source scripts/env.sh` first)",
+            returncode=2,
+        )
+
+
+@pytest.fixture(scope="session")
+def ros_domain() -> Iterator[int]:
+    """Reserve a ROS_DOMAIN_ID no other test run on this machine uses, and keep
+    discovery on localhost, for this process and every child it starts."""
+    import domain_coordinator
+
+    with domain_coordinator.domain_id() as domain:
+        saved = {
+            k: os.environ.get(k)
+            for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")
+        }
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        os.environ["ROS_STATIC_PEERS"] = ""
+        try:
+            yield domain
+        finally:
+            for key, value in saved.items():
+                if value is None:
+                    os.environ.pop(key, None)
+                else:
+                    os.environ[key] = value
+
+
+@pytest.fixture
+def rclpy_context(ros_domain: int) -> Iterator[object]:
+    """An initialised rclpy context of its own, shut down after the test."""
+    import rclpy
+    from rclpy.context import Context
+
+    context = Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+@pytest.fixture
+def processes() -> Iterator[ProcessPool]:
+    pool = ProcessPool()
+    try:
+        yield pool
+    finally:
+        pool.stop_all()

@@ -1,0 +1,79 @@
+"""Helpers shared by the tests: child processes that are always cleaned up,
+and reading a child's output until a line appears."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class ProcessPool:
+    """Child processes started by a test; each is stopped (SIGINT, then SIGKILL
+    to its whole process group) when the test ends."""
+
+    def __init__(self) -> None:
+        self.processes: list[subprocess.Popen] = []
+
+    def start(self, args: list[str], **kwargs: object) -> subprocess.Popen:
+        process = subprocess.Popen(
+            args,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+            **kwargs,
+        )
+        self.processes.append(process)
+        return process
+
+    def python(self, script: Path, *args: str, **kwargs: object) -> subprocess.Popen:
+        return self.start([sys.executable, str(script), *args], **kwargs)
+
+    def stop_all(self) -> None:
+        for process in self.processes:
+            if process.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(process.pid, signal.SIGINT)
+        for process in self.processes:
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(process.pid, signal.SIGKILL)
+                process.wait(timeout=10)
+            # The group may hold grandchildren that outlived their parent.
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(process.pid, signal.SIGKILL)
+            if process.stdout:
+                process.stdout.close()
+
+
+def wait_for_line(process: subprocess.Popen, text: str, timeout: float = 30.0) -> list[str]:
+    """Read the process's output until a line contains ``text``; return the lines."""
+    lines: list[str] = []
+    deadline = time.monotonic() + timeout
+    selector = selectors.DefaultSelector()
+    selector.register(process.stdout, selectors.EVENT_READ)
+    try:
+        while time.monotonic() < deadline:
+            if not selector.select(timeout=max(0.0, deadline - time.monotonic())):
+                continue
+            line = process.stdout.readline()
+            if not line:
+                raise AssertionError(
+                    f"process exited ({process.wait()}) before printing {text!r}:\n" + "".join(lines)
+                )
+            lines.append(line)
+            if text in line:
+                return lines
+    finally:
+        selector.close()
+    raise AssertionError(f"no line with {text!r} within {timeout} s:\n" + "".join(lines))
