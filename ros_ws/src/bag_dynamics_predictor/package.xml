@@ -18,6 +18,8 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
+  <!-- Also needs the pip package bag-dynamics-training (../../../training):
+       the shared point-cloud and scene conventions, and the model bundles. -->
 
   <test_depend>python3-pytest</test_depend>
 

@@ -1,9 +1,9 @@
-"""Exceptions raised at the ROS boundary of bag_dynamics_predictor."""
+"""Exceptions raised at the ROS boundary of bag_dynamics_predictor.
 
+They are bag_dynamics_training's, so a caller catches one type wherever the
+bad input was detected.
+"""
 
-class BagDynamicsError(Exception):
-    """Base class of every error this package raises on bad input."""
+from bag_dynamics_training.errors import BagDynamicsError, PointCloudError
 
-
-class PointCloudError(BagDynamicsError, ValueError):
-    """A PointCloud2 does not follow the keypoint or sphere cloud convention."""
+__all__ = ["BagDynamicsError", "PointCloudError"]
