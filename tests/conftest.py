@@ -27,10 +27,7 @@ def ros_domain() -> Iterator[int]:
     import domain_coordinator
 
     with domain_coordinator.domain_id() as domain:
-        saved = {
-            k: os.environ.get(k)
-            for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")
-        }
+        saved = {k: os.environ.get(k) for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "ROS_STATIC_PEERS")}
         os.environ["ROS_DOMAIN_ID"] = str(domain)
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         os.environ["ROS_STATIC_PEERS"] = ""

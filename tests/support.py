@@ -12,7 +12,18 @@ import sys
 import time
 from pathlib import Path
 
+from bag_dynamics_training.keypoints import KeypointSpec
+
 ROOT = Path(__file__).resolve().parents[1]
+
+# A small generated-style mesh: 40 vertices, 6 keypoints.
+SMALL_SPEC = KeypointSpec(
+    mesh_vertices=40,
+    keypoint_indices=(3, 7, 11, 20, 25, 33),
+    edges=((3, 7), (7, 11), (11, 20), (20, 25), (25, 33)),
+    groups={"front": (3, 7), "back": (11, 20), "left": (25,), "right": (33,)},
+    handle_keypoint_indices=(3, 11),
+)
 
 
 class ProcessPool:
@@ -68,9 +79,7 @@ def wait_for_line(process: subprocess.Popen, text: str, timeout: float = 30.0) -
                 continue
             line = process.stdout.readline()
             if not line:
-                raise AssertionError(
-                    f"process exited ({process.wait()}) before printing {text!r}:\n" + "".join(lines)
-                )
+                raise AssertionError(f"process exited ({process.wait()}) before printing {text!r}:\n" + "".join(lines))
             lines.append(line)
             if text in line:
                 return lines

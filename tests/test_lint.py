@@ -17,7 +17,5 @@ def test_ruff_check():
 
 
 def test_ruff_format():
-    result = subprocess.run(
-        [str(RUFF), "format", "--check", "--no-cache", str(ROOT)], capture_output=True, text=True
-    )
+    result = subprocess.run([str(RUFF), "format", "--check", "--no-cache", str(ROOT)], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr

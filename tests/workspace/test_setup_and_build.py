@@ -16,9 +16,7 @@ VENV = Path(sys.prefix)
 
 
 def test_second_setup_run_has_nothing_to_do():
-    result = subprocess.run(
-        ["bash", str(ROOT / "scripts" / "setup.sh")], capture_output=True, text=True, check=True
-    )
+    result = subprocess.run(["bash", str(ROOT / "scripts" / "setup.sh")], capture_output=True, text=True, check=True)
     assert result.stdout.splitlines() == [
         "[setup] virtual environment up to date",
         "[setup] ros_ws/install up to date",
@@ -67,9 +65,7 @@ def test_workspace_builds_from_clean_sources(tmp_path):
     site = "lib/python3.11/site-packages"
     assert (install / "bag_dynamics_msgs" / site / "bag_dynamics_msgs" / "msg" / "_action.py").is_file()
     assert (install / "bag_dynamics_predictor" / site / "bag_dynamics_predictor" / "point_cloud.py").is_file()
-    assert (
-        install / "bag_dynamics_msgs" / "share" / "bag_dynamics_msgs" / "srv" / "PredictRollout.srv"
-    ).is_file()
+    assert (install / "bag_dynamics_msgs" / "share" / "bag_dynamics_msgs" / "srv" / "PredictRollout.srv").is_file()
 
     # The fresh install alone (not the repository's) provides the types.
     check = (

@@ -123,9 +123,7 @@ def pack_keypoints(positions: np.ndarray, grasped: np.ndarray) -> PackedCloud:
     positions = _checked_positions(positions, "keypoint")
     grasped = np.asarray(grasped)
     if grasped.shape != (positions.shape[0],):
-        raise PointCloudError(
-            f"keypoint grasped flags have shape {grasped.shape}, expected ({positions.shape[0]},)"
-        )
+        raise PointCloudError(f"keypoint grasped flags have shape {grasped.shape}, expected ({positions.shape[0]},)")
     if grasped.dtype != np.bool_ and not np.isin(grasped, (0, 1)).all():
         raise PointCloudError("keypoint grasped flags must be 0 or 1")
     return _pack(KEYPOINT_LAYOUT, positions, {"grasped": grasped.astype(np.uint8)})
@@ -153,9 +151,7 @@ def unpack_keypoints(cloud: Any) -> Keypoints:
     bad = ~np.isin(grasped, (0, 1))
     if bad.any():
         index = int(np.flatnonzero(bad)[0])
-        raise PointCloudError(
-            f"keypoint cloud: field 'grasped' must be 0 or 1, point {index} has {grasped[index]}"
-        )
+        raise PointCloudError(f"keypoint cloud: field 'grasped' must be 0 or 1, point {index} has {grasped[index]}")
     return Keypoints(positions=_positions(points, "keypoint"), grasped=grasped.astype(bool))
 
 
@@ -185,9 +181,7 @@ def _check_radii(radii: np.ndarray) -> None:
     bad = ~(np.isfinite(radii) & (radii > 0))
     if bad.any():
         index = int(np.flatnonzero(bad)[0])
-        raise PointCloudError(
-            f"sphere cloud: field 'radius' must be finite and > 0, point {index} has {radii[index]}"
-        )
+        raise PointCloudError(f"sphere cloud: field 'radius' must be finite and > 0, point {index} has {radii[index]}")
 
 
 def _pack(layout: CloudLayout, positions: np.ndarray, extra: dict[str, np.ndarray]) -> PackedCloud:
@@ -209,9 +203,7 @@ def _read(layout: CloudLayout, cloud: Any) -> np.ndarray:
     if count and point_step <= 0:
         raise PointCloudError(f"{kind}: point_step is {point_step} for {count} points")
     if row_step != width * point_step:
-        raise PointCloudError(
-            f"{kind}: row_step is {row_step}, expected width * point_step = {width} * {point_step}"
-        )
+        raise PointCloudError(f"{kind}: row_step is {row_step}, expected width * point_step = {width} * {point_step}")
     if data.nbytes != row_step * height:
         raise PointCloudError(
             f"{kind}: data holds {data.nbytes} bytes, expected row_step * height = {row_step} * {height}"
@@ -229,9 +221,7 @@ def _read(layout: CloudLayout, cloud: Any) -> np.ndarray:
         if field is None:
             expected = ", ".join(f.name for f in layout.fields)
             got = ", ".join(by_name) or "none"
-            raise PointCloudError(
-                f"{kind}: field '{wanted.name}' is missing (expected {expected}; got {got})"
-            )
+            raise PointCloudError(f"{kind}: field '{wanted.name}' is missing (expected {expected}; got {got})")
         if int(field.datatype) != wanted.datatype:
             got = _DATATYPES.get(int(field.datatype), (f"unknown datatype {field.datatype}",))[0]
             raise PointCloudError(
@@ -242,8 +232,7 @@ def _read(layout: CloudLayout, cloud: Any) -> np.ndarray:
         scalar = _DATATYPES[wanted.datatype][1]
         if field.offset < 0 or field.offset + scalar.itemsize > point_step:
             raise PointCloudError(
-                f"{kind}: field '{wanted.name}' at offset {field.offset} "
-                f"does not fit in point_step {point_step}"
+                f"{kind}: field '{wanted.name}' at offset {field.offset} does not fit in point_step {point_step}"
             )
         names.append(wanted.name)
         formats.append(scalar.newbyteorder(order))
@@ -260,7 +249,5 @@ def _positions(points: np.ndarray, kind: str) -> np.ndarray:
     finite = np.isfinite(positions).all(axis=1)
     if not finite.all():
         index = int(np.flatnonzero(~finite)[0])
-        raise PointCloudError(
-            f"{kind} cloud: point {index} has a NaN or infinite coordinate {positions[index]}"
-        )
+        raise PointCloudError(f"{kind} cloud: point {index} has a NaN or infinite coordinate {positions[index]}")
     return positions

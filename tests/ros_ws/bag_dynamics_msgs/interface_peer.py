@@ -27,9 +27,7 @@ class InterfacePeer(Node):
             )
         self._service = self.create_service(PredictRollout, "predict_rollout", self._predict)
 
-    def _predict(
-        self, request: PredictRollout.Request, response: PredictRollout.Response
-    ) -> PredictRollout.Response:
+    def _predict(self, request: PredictRollout.Request, response: PredictRollout.Response) -> PredictRollout.Response:
         keypoints = cloud_to_keypoints(request.keypoints)
         spheres = cloud_to_spheres(request.spheres)
         start = request.action.positions[0]
@@ -40,9 +38,7 @@ class InterfacePeer(Node):
             point = request.action.positions[step]
             shift = (point.x - start.x, point.y - start.y, point.z - start.z)
             response.rollout.keypoints.append(_poses(keypoints.positions, shift, request.keypoints.header))
-            response.rollout.spheres.append(
-                _poses(spheres.positions, (0.0, 0.0, 0.0), request.keypoints.header)
-            )
+            response.rollout.spheres.append(_poses(spheres.positions, (0.0, 0.0, 0.0), request.keypoints.header))
         response.success = True
         response.message = f"{request.steps} steps"
         return response

@@ -113,9 +113,7 @@ def _spin_until(node, executor, done, timeout: float = 30.0) -> None:
 
 
 @pytest.mark.dds
-@pytest.mark.parametrize(
-    ("name", "make"), [("action", _action), ("rollout", _rollout), ("episode", _episode)]
-)
+@pytest.mark.parametrize(("name", "make"), [("action", _action), ("rollout", _rollout), ("episode", _episode)])
 def test_message_crosses_processes(rclpy_context, peer, name, make):
     import rclpy
     from rclpy.executors import SingleThreadedExecutor

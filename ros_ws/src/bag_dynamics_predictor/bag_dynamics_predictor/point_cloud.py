@@ -44,8 +44,7 @@ def to_message(packed: PackedCloud, header: Header) -> PointCloud2:
         height=1,
         width=packed.width,
         fields=[
-            PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count)
-            for f in packed.layout.fields
+            PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count) for f in packed.layout.fields
         ],
         is_bigendian=False,
         point_step=packed.layout.point_step,

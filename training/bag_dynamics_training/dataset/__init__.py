@@ -1,0 +1,1 @@
+"""Training data from dataset bags: decoded-episode cache and horizon samples."""
