@@ -23,5 +23,5 @@ def test_training_imports_without_ros():
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "AMENT_PREFIX_PATH", "LD_LIBRARY_PATH")}
     result = subprocess.run([sys.executable, "-c", CHECK], env=env, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    modules = list(pkgutil.walk_packages(bag_dynamics_training.__path__))
+    modules = list(pkgutil.walk_packages(bag_dynamics_training.__path__, "bag_dynamics_training."))
     assert int(result.stdout) == len(modules) > 10
