@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader
 
 
 def run(what: str, args: argparse.Namespace) -> None:
-    {"reader": reader}[what](args)
+    {"reader": reader, "model": model}[what](args)
 
 
 def reader(args: argparse.Namespace) -> None:
@@ -63,3 +63,107 @@ def reader(args: argparse.Namespace) -> None:
             f"decode (first read): {frames / decode_s:,.0f} frames/s; cached read: {frames / cached_s:,.0f} frames/s "
             f"({decode_s / cached_s:,.0f}x faster)"
         )
+
+
+def _median_ms(fn: object, repeats: int, warmup: int = 2) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return sorted(times)[len(times) // 2] * 1000
+
+
+def model(args: argparse.Namespace) -> None:
+    """Model speed with 1 and 2 threads: forward of 1 and 32 scenes, a training
+    step of 32, a 60-step mixed-horizon rollout, batched planner throughput,
+    and achieved GFLOP/s against this machine's measured fp32 GEMM peak."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    from bag_dynamics_training.keypoints import published_spec
+    from bag_dynamics_training.model.bundle import export_bundle, load_bundle
+    from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+    from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+    from bag_dynamics_training.scene import SceneBatch
+    from bag_dynamics_training.tasks import task
+
+    spec = published_spec()
+    connectivity = torch.from_numpy(spec.connectivity())
+    torch.manual_seed(0)
+    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(ModelConfig()) for m in ("apm", "ppm")
+               for h in (1, 5)}  # fmt: skip
+    configs = {key: TrainConfig(module=key[0], horizon=key[1]) for key in modules}
+
+    def scene(b: int, m: int = 5) -> SceneBatch:
+        g = torch.Generator().manual_seed(b)
+        return SceneBatch(
+            keypoints=0.1 * torch.randn(b, spec.num_keypoints, 3, generator=g),
+            grasped=torch.zeros(b, spec.num_keypoints, dtype=torch.bool),
+            connectivity=connectivity,
+            spheres=0.1 * torch.randn(b, m, 3, generator=g),
+            sphere_radii=torch.full((b, m), 0.04),
+            sphere_mask=torch.ones(b, m, dtype=torch.bool),
+            action_start=torch.zeros(b, 3),
+            action_end=torch.full((b, 3), 0.01),
+            action_radius=torch.full((b,), 0.03),
+        )
+
+    with tempfile.TemporaryDirectory() as tmp:
+        bundle = load_bundle(export_bundle(Path(tmp) / "bundle", task(1), spec, modules, configs))
+    predictor = bundle.predictor
+    ppm = modules[("ppm", 1)]
+    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+        ppm(*scene(1).inputs())
+    pass_flops = counter.get_total_flops()
+    print(f"one pass (36 nodes, 1,296 edges): {pass_flops / 1e9:.3f} GFLOP (matmuls)")
+    for threads in (1, 2):
+        _model_figures(threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops)
+
+
+def _model_figures(
+    threads: int, repeats: int, predictor: object, ppm: object, config: object, scene: object, pass_flops: int
+) -> None:
+    import torch
+
+    from bag_dynamics_training.model.train import loss_and_metric
+    from bag_dynamics_training.scene import SceneTargets
+
+    torch.set_num_threads(threads)
+    a = torch.randn(1024, 1024)
+    gemm_ms = _median_ms(lambda: a @ a, repeats)
+    peak = 2 * 1024**3 / (gemm_ms / 1000) / 1e9
+    print(f"\n{threads} thread(s): fp32 GEMM 1024^3 {peak:.1f} GFLOP/s")
+    with torch.inference_mode():
+        for b in (1, 32):
+            s = scene(b)
+            ms = _median_ms(lambda s=s: predictor.step(1, 1, *s.inputs()), repeats)
+            print(f"  forward (PPM) of {b:>2} scene(s): {ms:8.2f} ms, {b * pass_flops / ms / 1e6:6.1f} GFLOP/s "
+                  f"({100 * b * pass_flops / ms / 1e6 / peak:.0f}% of GEMM peak)")  # fmt: skip
+        one = scene(1)
+        trajectory = torch.cumsum(torch.full((1, 61, 3), 0.005), dim=1)
+        ms = _median_ms(lambda: predictor.rollout(3, 60, *one.inputs()[:6], trajectory, one.action_radius),
+                        max(3, repeats // 4))  # fmt: skip
+        print(f"  60-step mixed-horizon rollout, 1 scene (120 passes): {ms:8.1f} ms")
+        for b in (16, 64):
+            many = scene(b)
+            paths = torch.cumsum(0.01 * torch.randn(b, 61, 3, generator=torch.Generator().manual_seed(1)), dim=1)
+            ms = _median_ms(lambda many=many, paths=paths: predictor.rollout(
+                3, 60, *many.inputs()[:6], paths, many.action_radius), 3, warmup=1)  # fmt: skip
+            print(f"  planner: {b} candidate action sequences x 60 steps: {ms:8.1f} ms, "
+                  f"{b * 60 / ms * 1000:,.0f} scene-steps/s")  # fmt: skip
+    batch = scene(32)
+    targets = SceneTargets(batch.keypoints + 0.001, batch.spheres)
+    optimizer = torch.optim.Adam(ppm.parameters(), lr=1e-4)
+
+    def train_step() -> None:
+        loss, _, _ = loss_and_metric(ppm, config, batch, targets, batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+
+    ppm.train()
+    print(f"  training step (PPM, 32 scenes): {_median_ms(train_step, max(3, repeats // 4)):8.1f} ms")
+    ppm.eval()

@@ -2,7 +2,10 @@
 
     bagdyn convert FILE_OR_FOLDER... --out BAGS [--mesh]
     bagdyn inspect BAG_OR_FOLDER...
-    bagdyn benchmark reader [--episodes N]
+    bagdyn train --train BAG... --valid BAG... --module apm|ppm --horizon H --run RUN_DIR
+    bagdyn export --runs RUNS_DIR --out BUNDLE     (RUNS_DIR/{apm,ppm}_h{1,5})
+    bagdyn evaluate --bundle BUNDLE --split NAME=BAG[,BAG] ... --out REPORT
+    bagdyn benchmark reader|model
 
 Errors in the data are reported as one line naming the file and the problem,
 with exit status 2.
@@ -37,6 +40,44 @@ def _inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace) -> int:
+    import json
+
+    from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
+    from bag_dynamics_training.model.train import train
+
+    overrides = json.loads(args.config.read_text()) if args.config else {}
+    model = from_dict(ModelConfig, overrides.pop("model", {}))
+    for name in ("module", "horizon", "seed", "device", "max_epochs", "max_batches_per_epoch", "threads", "patience"):
+        value = getattr(args, name)
+        if value is not None:
+            overrides[name] = value
+    config = from_dict(TrainConfig, {**overrides, "model": model})
+    summary = train(config, args.train, args.valid, args.run, progress=not args.quiet)
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("bags", "content_keys")}))
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.model.export import export_runs
+
+    print(export_runs(args.runs, args.out))
+    return 0
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.model.report import evaluate_bundle_on_bags
+
+    splits = {}
+    for item in args.split:
+        name, _, bags = item.partition("=")
+        if not bags:
+            raise SystemExit(f"bagdyn evaluate: --split takes NAME=BAG[,BAG...], got {item!r}")
+        splits[name] = [Path(b) for b in bags.split(",")]
+    print(evaluate_bundle_on_bags(args.bundle, splits, args.out, steps=args.steps))
+    return 0
+
+
 def _benchmark(args: argparse.Namespace) -> int:
     from bag_dynamics_training import benchmarks
 
@@ -53,23 +94,54 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--out", type=Path, required=True, help="folder for the bags")
     convert.add_argument("--mesh", action="store_true", help="also record the full mesh (about 40x larger)")
     convert.add_argument("--quiet", action="store_true", help="no progress bars")
-    convert.set_defaults(run=_convert)
+    convert.set_defaults(handler=_convert)
 
     inspect = commands.add_parser("inspect", help="print what bags hold")
     inspect.add_argument("bags", nargs="+", type=Path, help="bag folders or folders of them")
-    inspect.set_defaults(run=_inspect)
+    inspect.set_defaults(handler=_inspect)
+
+    train = commands.add_parser("train", help="train one module (APM or PPM) at one horizon")
+    train.add_argument("--train", nargs="+", type=Path, required=True, help="training bags")
+    train.add_argument("--valid", nargs="+", type=Path, required=True, help="validation bags")
+    train.add_argument("--run", type=Path, required=True, help="run folder (resumed when it exists)")
+    train.add_argument("--module", choices=["apm", "ppm"])
+    train.add_argument("--horizon", type=int)
+    train.add_argument("--config", type=Path, help="JSON with TrainConfig fields (and 'model': ModelConfig fields)")
+    train.add_argument("--seed", type=int)
+    train.add_argument("--device", choices=["cpu", "cuda"])
+    train.add_argument("--max-epochs", type=int)
+    train.add_argument("--max-batches-per-epoch", type=int)
+    train.add_argument("--patience", type=int)
+    train.add_argument("--threads", type=int)
+    train.add_argument("--quiet", action="store_true")
+    train.set_defaults(handler=_train)
+
+    export = commands.add_parser("export", help="export four trained runs as a TorchScript bundle")
+    export.add_argument("--runs", type=Path, required=True, help="folder holding apm_h1, ppm_h1, apm_h5, ppm_h5")
+    export.add_argument("--out", type=Path, required=True)
+    export.set_defaults(handler=_export)
+
+    evaluate = commands.add_parser("evaluate", help="single-step and long-horizon errors of a bundle")
+    evaluate.add_argument("--bundle", type=Path, required=True)
+    evaluate.add_argument(
+        "--split", action="append", required=True, help="NAME=BAG[,BAG...], e.g. test=bags/s1_..._test"
+    )
+    evaluate.add_argument("--out", type=Path, required=True)
+    evaluate.add_argument("--steps", type=int, default=60)
+    evaluate.set_defaults(handler=_evaluate)
 
     benchmark = commands.add_parser("benchmark", help="print speed figures")
-    benchmark.add_argument("what", choices=["reader"])
-    benchmark.add_argument("--episodes", type=int, default=50)
-    benchmark.set_defaults(run=_benchmark)
+    benchmark.add_argument("what", choices=["reader", "model"])
+    benchmark.add_argument("--episodes", type=int, default=50, help="reader: episodes to convert and read")
+    benchmark.add_argument("--repeats", type=int, default=20, help="model: timed repetitions")
+    benchmark.set_defaults(handler=_benchmark)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        return args.run(args)
+        return args.handler(args)
     except BagDynamicsError as error:
         print(f"bagdyn {args.command}: {error}", file=sys.stderr)
         return 2

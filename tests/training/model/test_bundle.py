@@ -1,0 +1,166 @@
+"""Bundles: export, load in a fresh process with outputs equal to the eager
+model's, a committed golden output, and refusal of any mismatch."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from bag_dynamics_training.model.bundle import MANIFEST, BundleError, export_bundle, load_bundle, read_manifest
+from bag_dynamics_training.model.config import TrainConfig
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.model.predictor import MIXED_HORIZON, Predictor
+from bag_dynamics_training.tasks import task
+from support import SMALL_SPEC
+
+from .conftest import SMALL, make_scene
+
+GOLDEN = Path(__file__).with_name("golden") / "small_bundle_rollouts.npz"
+
+
+def _modules(seed: int = 0):
+    torch.manual_seed(seed)
+    return {(m, h): (ActivityModel if m == "apm" else PositionModel)(SMALL).eval() for m in ("apm", "ppm")
+            for h in (1, 5)}  # fmt: skip
+
+
+def _export(path: Path, seed: int = 0) -> tuple[Path, dict]:
+    modules = _modules(seed)
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=SMALL) for k in modules}
+    return export_bundle(path, task(3), SMALL_SPEC, modules, configs, {"note": "untrained"}), modules
+
+
+def _inputs():
+    scene = make_scene(2, 2, keypoints=SMALL_SPEC.num_keypoints, seed=3, valid=[2, 1])
+    scene_inputs = [t.numpy() for t in scene.inputs()[:6]]
+    scene_inputs[2] = SMALL_SPEC.connectivity()
+    trajectory = np.cumsum(np.full((2, 13, 3), 0.004, np.float32), axis=1)
+    return scene_inputs, trajectory, scene.action_radius.numpy()
+
+
+def _eager_rollouts(modules) -> dict[str, np.ndarray]:
+    connectivity = torch.from_numpy(SMALL_SPEC.connectivity())
+    predictor = Predictor(modules["apm", 1], modules["ppm", 1], modules["apm", 5], modules["ppm", 5], connectivity)
+    scene_inputs, trajectory, radius = _inputs()
+    out = {}
+    with torch.no_grad():
+        for mode in (1, 2, 3):
+            kp, sp = predictor(*map(torch.from_numpy, scene_inputs), torch.from_numpy(trajectory),
+                               torch.from_numpy(radius), 12, mode)  # fmt: skip
+            out[f"keypoints_{mode}"], out[f"spheres_{mode}"] = kp.numpy(), sp.numpy()
+    return out
+
+
+FRESH_PROCESS = """
+import sys, numpy as np, torch
+from bag_dynamics_training.model.bundle import load_bundle
+data = np.load(sys.argv[2])
+bundle = load_bundle(sys.argv[1])
+inputs = [torch.from_numpy(data[f"in{i}"]) for i in range(6)]
+out = {}
+with torch.inference_mode():
+    for mode in (1, 2, 3):
+        kp, sp = bundle.predictor.rollout(mode, 12, *inputs, torch.from_numpy(data["trajectory"]),
+                                          torch.from_numpy(data["radius"]))
+        out[f"keypoints_{mode}"], out[f"spheres_{mode}"] = kp.numpy(), sp.numpy()
+np.savez(sys.argv[3], **out)
+"""
+
+
+def test_exported_bundle_in_a_fresh_process_matches_the_eager_model(tmp_path):
+    bundle, modules = _export(tmp_path / "bundle")
+    scene_inputs, trajectory, radius = _inputs()
+    np.savez(tmp_path / "in.npz", **{f"in{i}": x for i, x in enumerate(scene_inputs)}, trajectory=trajectory,
+             radius=radius)  # fmt: skip
+    subprocess.run([sys.executable, "-c", FRESH_PROCESS, str(bundle), str(tmp_path / "in.npz"),
+                    str(tmp_path / "out.npz")], check=True)  # fmt: skip
+    exported = np.load(tmp_path / "out.npz")
+    eager = _eager_rollouts(modules)
+    for key, value in eager.items():
+        mask = np.ones_like(value, bool)
+        if key.startswith("spheres"):
+            mask[1, :, 1] = False  # the second scene's second sphere slot is padding
+        np.testing.assert_allclose(exported[key][mask], value[mask], atol=2e-5, err_msg=key)
+
+
+def test_bundle_matches_the_committed_golden_outputs(tmp_path):
+    _, modules = _export(tmp_path / "bundle")
+    outputs = _eager_rollouts(modules)
+    if os.environ.get("BAG_DYNAMICS_UPDATE_GOLDEN"):
+        GOLDEN.parent.mkdir(exist_ok=True)
+        np.savez(GOLDEN, **outputs)
+    golden = np.load(GOLDEN)
+    bundle = load_bundle(tmp_path / "bundle")
+    scene_inputs, trajectory, radius = _inputs()
+    with torch.inference_mode():
+        kp, _ = bundle.predictor.rollout(MIXED_HORIZON, 12, *map(torch.from_numpy, scene_inputs),
+                                         torch.from_numpy(trajectory), torch.from_numpy(radius))  # fmt: skip
+    # Same seed, same architecture and features -> same numbers (up to CPU kernels).
+    np.testing.assert_allclose(kp.numpy(), golden["keypoints_3"], atol=1e-4)
+    np.testing.assert_allclose(outputs["keypoints_1"], golden["keypoints_1"], atol=1e-4)
+
+
+def test_manifest_describes_the_bundle(tmp_path):
+    bundle, _ = _export(tmp_path / "bundle")
+    manifest = read_manifest(bundle)
+    assert manifest["task"]["index"] == 3 and manifest["task"]["action"] == "circle"
+    assert manifest["horizons"] == [1, 5] and manifest["modes"]["mixed-horizon"] == 3
+    assert manifest["modules"]["apm_h5"]["config"]["horizon"] == 5
+    assert manifest["keypoint_spec"]["keypoint_indices"] == list(SMALL_SPEC.keypoint_indices)
+    assert manifest["versions"]["torch"] == torch.__version__
+    assert set(manifest["files"]) == {"apm_h1.pt", "ppm_h1.pt", "apm_h5.pt", "ppm_h5.pt", "predictor.pt"}
+    loaded = load_bundle(bundle)
+    assert loaded.task_index == 3 and loaded.spec == SMALL_SPEC
+    assert torch.equal(loaded.connectivity, torch.from_numpy(SMALL_SPEC.connectivity()))
+
+
+def _tamper(bundle: Path, change: str) -> None:
+    manifest_path = bundle / MANIFEST
+    manifest = json.loads(manifest_path.read_text())
+    if change == "file":
+        with (bundle / "ppm_h5.pt").open("ab") as f:
+            f.write(b"\0")
+    elif change == "missing":
+        (bundle / "apm_h1.pt").unlink()
+    elif change == "format":
+        manifest["format"] = 99
+    elif change == "field":
+        del manifest["keypoint_spec"]
+    elif change == "files":
+        del manifest["files"]["predictor.pt"]
+    elif change == "json":
+        manifest_path.write_text("{")
+        return
+    manifest_path.write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ("file", r"ppm_h5.pt: sha256 is .*, the manifest says"),
+        ("missing", r"apm_h1.pt: missing \(listed in the manifest\)"),
+        ("format", "field 'format' is 99, expected 1"),
+        ("field", "field 'keypoint_spec' is missing"),
+        ("files", "field 'files' must list exactly"),
+        ("json", "manifest.json: not readable JSON"),
+    ],
+)
+def test_mismatched_bundles_are_refused(tmp_path, change, message):
+    bundle, _ = _export(tmp_path / "bundle")
+    _tamper(bundle, change)
+    with pytest.raises(BundleError, match=message):
+        load_bundle(bundle)
+
+
+def test_missing_bundle_and_incomplete_export(tmp_path):
+    with pytest.raises(BundleError, match="no such bundle folder"):
+        load_bundle(tmp_path / "nope")
+    modules = _modules()
+    del modules[("apm", 5)]
+    with pytest.raises(BundleError, match=r"modules \[\('apm', 5\)\] are missing"):
+        export_bundle(tmp_path / "b", task(1), SMALL_SPEC, modules, {})
+    assert not any(tmp_path.iterdir())

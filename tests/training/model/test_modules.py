@@ -1,0 +1,120 @@
+"""Feature construction against hand-computed cases, and batching equivalence."""
+
+import pytest
+import torch
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.scene import SceneBatch, SceneError
+
+from .conftest import SMALL, make_scene
+
+
+def test_graph_features_by_hand():
+    scene = SceneBatch(
+        keypoints=torch.tensor([[[1.0, 0.0, 0.0], [1.0, 2.0, 0.0]]]),
+        grasped=torch.tensor([[True, False]]),
+        connectivity=torch.tensor([[False, True], [True, False]]),
+        spheres=torch.tensor([[[0.0, 0.0, 3.0], [9.0, 9.0, 9.0]]]),
+        sphere_radii=torch.tensor([[0.05, 1.0]]),
+        sphere_mask=torch.tensor([[True, False]]),
+        action_start=torch.tensor([[1.0, 1.0, 1.0]]),
+        action_end=torch.tensor([[1.5, 1.0, 0.0]]),
+        action_radius=torch.tensor([0.04]),
+    )
+    nodes, edges, globals_, mask = PositionModel(SMALL).graph(*scene.inputs())
+    # Nodes: keypoints then spheres, positions relative to action_start; radius; flag 1 free / 0 grasped.
+    expected_nodes = torch.tensor([
+        [0.0, -1.0, -1.0, 1e-5, 0.0],
+        [0.0, 1.0, -1.0, 1e-5, 1.0],
+        [-1.0, -1.0, 2.0, 0.05, 1.0],
+        [8.0, 8.0, 8.0, 1.0, 1.0],
+    ])  # fmt: skip
+    torch.testing.assert_close(nodes[0], expected_nodes)
+    assert edges.shape == (1, 4, 4, 4)
+    # Edge [receiver, sender]: receiver minus sender, and the connection flag.
+    torch.testing.assert_close(edges[0, 1, 0], torch.tensor([0.0, 2.0, 0.0, 1.0]))
+    torch.testing.assert_close(edges[0, 0, 1], torch.tensor([0.0, -2.0, 0.0, 1.0]))
+    torch.testing.assert_close(edges[0, 2, 0], torch.tensor([-1.0, 0.0, 3.0, 0.0]))  # sphere <- keypoint
+    for i in range(4):  # self edges: no difference, not a connection
+        torch.testing.assert_close(edges[0, i, i], torch.zeros(4))
+    torch.testing.assert_close(globals_[0], torch.tensor([0.5, 0.0, -1.0, 0.04]))
+    assert mask.tolist() == [[True, True, True, False]]
+
+
+def test_frame_shift_does_not_change_predictions():
+    scene = make_scene(2, 2)
+    model = PositionModel(SMALL).eval()
+    shift = torch.tensor([0.3, -0.2, 0.5])
+    moved = SceneBatch(
+        scene.keypoints + shift, scene.grasped, scene.connectivity, scene.spheres + shift, scene.sphere_radii,
+        scene.sphere_mask, scene.action_start + shift, scene.action_end + shift, scene.action_radius,
+    )  # fmt: skip
+    with torch.no_grad():
+        kp, sp = model(*scene.inputs())
+        kp2, sp2 = model(*moved.inputs())
+    torch.testing.assert_close(kp2, kp + shift, atol=1e-5, rtol=0)
+    torch.testing.assert_close(sp2, sp + shift, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("model_type", [PositionModel, ActivityModel])
+def test_batch_with_padding_equals_scenes_one_at_a_time(model_type):
+    torch.manual_seed(0)
+    model = model_type(SMALL).eval()
+    batch = make_scene(3, 3, valid=[1, 3, 0], seed=4)
+    with torch.no_grad():
+        kp, sp = model(*batch.inputs())
+        for b, n in enumerate([1, 3, 0]):
+            single = SceneBatch(
+                batch.keypoints[b : b + 1], batch.grasped[b : b + 1], batch.connectivity,
+                batch.spheres[b : b + 1, :n], batch.sphere_radii[b : b + 1, :n], batch.sphere_mask[b : b + 1, :n],
+                batch.action_start[b : b + 1], batch.action_end[b : b + 1], batch.action_radius[b : b + 1],
+            )  # fmt: skip
+            kp1, sp1 = model(*single.inputs())
+            torch.testing.assert_close(kp[b : b + 1], kp1, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(sp[b : b + 1, :n], sp1, atol=1e-5, rtol=1e-5)
+
+
+def test_padding_values_never_reach_valid_nodes():
+    torch.manual_seed(1)
+    model = PositionModel(SMALL).eval()
+    batch = make_scene(2, 3, valid=[2, 1])
+    garbage = batch.spheres.clone()
+    garbage[0, 2] = 1e3
+    garbage[1, 1:] = -50.0
+    other = SceneBatch(
+        batch.keypoints, batch.grasped, batch.connectivity, garbage, batch.sphere_radii, batch.sphere_mask,
+        batch.action_start, batch.action_end, batch.action_radius,
+    )  # fmt: skip
+    with torch.no_grad():
+        kp, sp = model(*batch.inputs())
+        kp2, sp2 = model(*other.inputs())
+    torch.testing.assert_close(kp, kp2)
+    torch.testing.assert_close(sp[batch.sphere_mask], sp2[batch.sphere_mask])
+
+
+def test_default_architecture_is_the_references():
+    from bag_dynamics_training.model.config import ModelConfig
+
+    model = PositionModel(ModelConfig())
+    net = model.net
+    assert [m.out_features for m in net.node_encoder.net if isinstance(m, torch.nn.Linear)] == [64, 64]
+    assert [m.out_features for m in net.global_encoder.net if isinstance(m, torch.nn.Linear)] == [128]
+    assert net.core.edge_model.edge.out_features == 128 and net.core.edge_model.out_features == 64
+    assert [m.out_features for m in net.core.node_model.net if isinstance(m, torch.nn.Linear)] == [128, 64]
+    assert net.steps == 5 and net.head.out_features == 3
+    for mlp in (net.node_encoder, net.edge_encoder, net.global_encoder, net.core.node_model, net.core.global_model,
+                net.node_decoder):  # fmt: skip
+        assert isinstance(mlp.net[-1], torch.nn.LayerNorm)
+    assert isinstance(net.core.edge_model.rest[-1], torch.nn.LayerNorm)
+    assert ActivityModel(ModelConfig()).net.head.out_features == 2
+
+
+def test_scene_shapes_are_checked():
+    scene = make_scene(2, 1)
+    with pytest.raises(SceneError, match=r"grasped has shape \(2, 3\), expected \(2, 4\)"):
+        SceneBatch(*[scene.grasped[:, :3] if i == 1 else t for i, t in enumerate(scene.inputs())])
+    with pytest.raises(SceneError, match="sphere_mask has dtype torch.float32, expected torch.bool"):
+        SceneBatch(*[t.float() if i == 5 else t for i, t in enumerate(scene.inputs())])
+    asym = scene.connectivity.clone()
+    asym[0, 2] = True
+    with pytest.raises(SceneError, match="connectivity is not symmetric"):
+        SceneBatch(*[asym if i == 2 else t for i, t in enumerate(scene.inputs())])

@@ -1,0 +1,121 @@
+"""Training: the modules can overfit a small batch; runs are deterministic,
+checkpointed and resume to exactly what an uninterrupted run computes."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from bag_dynamics_training.bags.convert import convert_task_file
+from bag_dynamics_training.errors import ConfigError
+from bag_dynamics_training.hdf5_layout import write_task_file
+from bag_dynamics_training.model import train as train_module
+from bag_dynamics_training.model.config import TrainConfig
+from bag_dynamics_training.model.train import loss_and_metric, make_model, train
+from bag_dynamics_training.scene import SceneTargets
+from bag_dynamics_training.synthetic import random_trajectory
+from bag_dynamics_training.tasks import task
+from support import SMALL_SPEC
+
+from .conftest import SMALL, make_scene
+
+
+@pytest.mark.parametrize("module", ["ppm", "apm"])
+def test_overfits_a_small_batch(module):
+    torch.manual_seed(0)
+    config = TrainConfig(module=module, model=SMALL)
+    model = make_model(config)
+    batch = make_scene(4, 2)
+    g = torch.Generator().manual_seed(1)
+    # Half the nodes move 5 mm, half stay: something for both modules to learn.
+    shift = 0.005 * (torch.rand(4, 6, 3, generator=g) > 0.5).float()
+    targets = SceneTargets(batch.keypoints + shift[:, :4], batch.spheres + shift[:, 4:])
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(150):
+        loss, _, _ = loss_and_metric(model, config, batch, targets, batch)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < losses[0] / 10, (losses[0], losses[-1])
+
+
+@pytest.fixture
+def bags(tmp_path):
+    rng = np.random.default_rng(8)
+    folder = tmp_path / "gen"
+    for split, n in (("train", 3), ("valid", 1)):
+        trajectories = [random_trajectory(rng, task(1), SMALL_SPEC, index=i, frames=9) for i in range(n)]
+        write_task_file(folder / task(1).file_name(split), trajectories)
+    (folder / "keypoint_spec.json").write_text(SMALL_SPEC.to_json())
+    out = tmp_path / "bags"
+    return [convert_task_file(folder / task(1).file_name(s), out, progress=False) for s in ("train", "valid")]
+
+
+def _config(**kw):
+    return TrainConfig(module="ppm", batch_size=8, max_epochs=3, model=SMALL, learning_rate=1e-3, **kw)
+
+
+def _weights(run):
+    return torch.load(run / train_module.CHECKPOINT_FILE, weights_only=True)["model"]
+
+
+def test_run_files_and_determinism(bags, tmp_path):
+    train_bag, valid_bag = bags
+    summary = train(_config(), [train_bag], [valid_bag], tmp_path / "a", progress=False)
+    train(_config(), [train_bag], [valid_bag], tmp_path / "b", progress=False)
+    a, b = _weights(tmp_path / "a"), _weights(tmp_path / "b")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    lines = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert [x["epoch"] for x in lines] == [0, 1, 2]
+    assert {"train_loss", "valid_loss", "valid_keypoint_error_m", "best_valid_loss"} <= set(lines[0])
+    saved = json.loads((tmp_path / "a" / "config.json").read_text())
+    assert saved["module"] == "ppm" and saved["model"]["processing_steps"] == 2
+    assert summary["task"] == "s1_soft_ballin_f_f_ballmove" and summary["train_samples"] == 3 * 8
+    assert (tmp_path / "a" / "best.pt").is_file()
+    other_seed = train(_config(seed=1), [train_bag], [valid_bag], tmp_path / "c", progress=False)
+    assert other_seed["best_valid_loss"] != summary["best_valid_loss"]
+
+
+def test_interrupted_run_resumes_to_the_same_weights(bags, tmp_path, monkeypatch):
+    train_bag, valid_bag = bags
+    train(_config(), [train_bag], [valid_bag], tmp_path / "straight", progress=False)
+
+    real = train_module.evaluate_loss
+    calls = []
+
+    def interrupt_in_second_epoch(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "evaluate_loss", interrupt_in_second_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train(_config(), [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
+    monkeypatch.setattr(train_module, "evaluate_loss", real)
+    assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["epoch"] == 1
+    train(_config(), [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
+    a, b = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_with_another_learning_config_is_refused(bags, tmp_path):
+    train_bag, valid_bag = bags
+    train(_config(), [train_bag], [valid_bag], tmp_path / "run", progress=False)
+    with pytest.raises(ConfigError, match=r"started with other \['learning_rate'\]"):
+        train(TrainConfig(module="ppm", batch_size=8, max_epochs=3, model=SMALL, learning_rate=1e-2),
+              [train_bag], [valid_bag], tmp_path / "run", progress=False)  # fmt: skip
+    # A larger budget is a resume, not a new run.
+    summary = train(dataclasses.replace(_config(), max_epochs=4), [train_bag], [valid_bag], tmp_path / "run",
+                    progress=False)  # fmt: skip
+    assert summary["epochs"] == 4
+
+
+def test_cuda_without_a_gpu_is_refused(bags, tmp_path):
+    if torch.cuda.is_available():
+        pytest.skip("this machine has a GPU")
+    with pytest.raises(ConfigError, match="no CUDA device"):
+        train(_config(device="cuda"), [bags[0]], [bags[1]], tmp_path / "run", progress=False)

@@ -1,0 +1,1 @@
+"""Graph-network dynamics: APM, PPM, two-stage and mixed-horizon prediction."""

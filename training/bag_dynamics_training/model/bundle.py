@@ -1,0 +1,217 @@
+"""Model bundles: one task's exported models, with a manifest that checks them.
+
+A bundle is a folder::
+
+    manifest.json     task and its parameters, keypoint spec, horizons, configs,
+                      training data and metrics, versions, sha256 of each file
+    apm_h1.pt  ppm_h1.pt  apm_h5.pt  ppm_h5.pt   TorchScript modules
+    predictor.pt      TorchScript Predictor (step, rollout, forward)
+
+:func:`export_bundle` writes it into a staging folder and renames it when
+complete; :func:`load_bundle` refuses a bundle whose manifest is malformed or
+whose files are missing or do not match their hashes, with a
+:class:`BundleError` that names the file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import platform
+import shutil
+import uuid
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+import bag_dynamics_training
+from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.keypoints import KeypointSpec
+from bag_dynamics_training.model.config import TrainConfig, to_dict
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.model.predictor import Predictor
+from bag_dynamics_training.tasks import Task
+
+BUNDLE_FORMAT = 1
+MANIFEST = "manifest.json"
+MODULE_FILES = {("apm", 1): "apm_h1.pt", ("ppm", 1): "ppm_h1.pt", ("apm", 5): "apm_h5.pt", ("ppm", 5): "ppm_h5.pt"}
+PREDICTOR_FILE = "predictor.pt"
+PREDICTOR_METHODS = ["step", "rollout"]
+
+
+class BundleError(BagDynamicsError):
+    """A model bundle is missing, malformed or does not match its manifest."""
+
+
+@contextlib.contextmanager
+def _torchscript() -> Iterator[None]:
+    """torch 2.13 deprecates torch.jit (script, save, load, freeze) in favour
+    of torch.export / torch.compile, but TorchScript is what a Python or C++
+    ROS node loads with one call, without the model's source: the bundles
+    stay TorchScript, and only that deprecation warning is silenced, here."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*torch\.jit\..*deprecated", category=DeprecationWarning)
+        yield
+
+
+def script(module: torch.nn.Module) -> torch.jit.ScriptModule:
+    with _torchscript():
+        return torch.jit.script(module)
+
+
+def sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def task_record(task: Task) -> dict[str, Any]:
+    return {
+        "index": task.index,
+        "stem": task.stem(),
+        "stiffness": task.stiffness,
+        "sphere_inside": task.sphere_inside,
+        "left_handle": task.left.name.lower(),
+        "right_handle": task.right.name.lower(),
+        "action": task.action.name.lower(),
+        "controlled": task.controlled.name.lower(),
+    }
+
+
+def export_bundle(
+    out: Path | str,
+    task: Task,
+    spec: KeypointSpec,
+    modules: dict[tuple[str, int], ActivityModel | PositionModel],
+    configs: dict[tuple[str, int], TrainConfig],
+    training: dict[str, Any] | None = None,
+) -> Path:
+    """Script the four modules and the predictor into a bundle at ``out``."""
+    out = Path(out)
+    missing = sorted(set(MODULE_FILES) - set(modules))
+    if missing:
+        raise BundleError(f"{out}: modules {missing} are missing; a bundle needs APM and PPM at h=1 and h=5")
+    if out.exists():
+        raise BundleError(f"{out}: already exists")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
+    staging.mkdir()
+    try:
+        eval_modules = {key: module.eval() for key, module in modules.items()}
+        for key, name in MODULE_FILES.items():
+            with _torchscript():
+                torch.jit.save(script(eval_modules[key]), str(staging / name))
+        predictor = Predictor(
+            eval_modules[("apm", 1)], eval_modules[("ppm", 1)], eval_modules[("apm", 5)], eval_modules[("ppm", 5)],
+            torch.from_numpy(spec.connectivity()),
+        ).eval()  # fmt: skip
+        with _torchscript():
+            torch.jit.save(script(predictor), str(staging / PREDICTOR_FILE))
+        files = [*MODULE_FILES.values(), PREDICTOR_FILE]
+        manifest = {
+            "format": BUNDLE_FORMAT,
+            "task": task_record(task),
+            "keypoint_spec": json.loads(spec.to_json()),
+            "horizons": [1, 5],
+            "modes": {"one-stage": 1, "two-stage": 2, "mixed-horizon": 3},
+            "modules": {
+                f"{m}_h{h}": {"file": name, "module": m, "horizon": h, "config": to_dict(configs[(m, h)])}
+                for (m, h), name in MODULE_FILES.items()
+            },
+            "predictor": {"file": PREDICTOR_FILE, "methods": ["forward", *PREDICTOR_METHODS]},
+            "training": training or {},
+            "versions": {
+                "bag_dynamics_training": bag_dynamics_training.__version__,
+                "torch": torch.__version__,
+                "python": platform.python_version(),
+            },
+            "files": {name: sha256(staging / name) for name in files},
+        }
+        (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
+        os.replace(staging, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out
+
+
+@dataclass
+class Bundle:
+    path: Path
+    manifest: dict[str, Any]
+    spec: KeypointSpec
+    predictor: torch.jit.ScriptModule
+
+    @property
+    def task_index(self) -> int:
+        return int(self.manifest["task"]["index"])
+
+    @property
+    def connectivity(self) -> torch.Tensor:
+        return torch.from_numpy(self.spec.connectivity())
+
+    def module(self, module: str, horizon: int, device: str = "cpu") -> torch.jit.ScriptModule:
+        with _torchscript():
+            return torch.jit.load(str(self.path / MODULE_FILES[(module, horizon)]), map_location=device)
+
+
+def read_manifest(path: Path | str) -> dict[str, Any]:
+    """The checked manifest of a bundle folder (every file's hash verified)."""
+    path = Path(path)
+    manifest_path = path / MANIFEST
+    if not path.is_dir():
+        raise BundleError(f"{path}: no such bundle folder")
+    try:
+        manifest = json.loads(manifest_path.read_text())
+    except FileNotFoundError as error:
+        raise BundleError(f"{manifest_path}: missing") from error
+    except (OSError, json.JSONDecodeError) as error:
+        raise BundleError(f"{manifest_path}: not readable JSON ({error})") from error
+    if not isinstance(manifest, dict):
+        raise BundleError(f"{manifest_path}: not a JSON object")
+    if manifest.get("format") != BUNDLE_FORMAT:
+        raise BundleError(f"{manifest_path}: field 'format' is {manifest.get('format')!r}, expected {BUNDLE_FORMAT}")
+    for key in ("task", "keypoint_spec", "horizons", "modules", "files", "versions"):
+        if key not in manifest:
+            raise BundleError(f"{manifest_path}: field '{key}' is missing")
+    files = manifest["files"]
+    expected = {*MODULE_FILES.values(), PREDICTOR_FILE}
+    if not isinstance(files, dict) or set(files) != expected:
+        raise BundleError(f"{manifest_path}: field 'files' must list exactly {sorted(expected)}")
+    for name, digest in files.items():
+        file = path / name
+        if not file.is_file():
+            raise BundleError(f"{file}: missing (listed in the manifest)")
+        actual = sha256(file)
+        if actual != digest:
+            raise BundleError(f"{file}: sha256 is {actual[:12]}..., the manifest says {str(digest)[:12]}...")
+    return manifest
+
+
+def load_bundle(path: Path | str, device: str = "cpu", *, optimize: bool = True) -> Bundle:
+    """Load and check a bundle. On the CPU the predictor is frozen and
+    optimized for inference (same outputs, less overhead per call)."""
+    path = Path(path)
+    manifest = read_manifest(path)
+    try:
+        spec = KeypointSpec.from_dict(manifest["keypoint_spec"], f"{path / MANIFEST}: keypoint_spec")
+    except BagDynamicsError as error:
+        raise BundleError(str(error)) from error
+    with _torchscript():
+        try:
+            predictor = torch.jit.load(str(path / PREDICTOR_FILE), map_location=device)
+        except RuntimeError as error:
+            raise BundleError(f"{path / PREDICTOR_FILE}: not a loadable TorchScript module ({error})") from error
+        predictor.eval()
+        if optimize and device == "cpu":
+            predictor = torch.jit.optimize_for_inference(
+                torch.jit.freeze(predictor, preserved_attrs=PREDICTOR_METHODS), other_methods=PREDICTOR_METHODS
+            )
+    return Bundle(path=path, manifest=manifest, spec=spec, predictor=predictor)

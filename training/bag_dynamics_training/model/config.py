@@ -1,0 +1,116 @@
+"""Configuration dataclasses, checked on construction and saved beside every
+checkpoint and model bundle (``to_dict`` / ``from_dict`` round-trip as JSON).
+
+The defaults are the paper's reference implementation (see
+shared/reference/original-dataset.md)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+from bag_dynamics_training.errors import ConfigError
+
+T = TypeVar("T")
+
+MODULES = ("apm", "ppm")
+DEVICES = ("cpu", "cuda")
+
+
+def _sizes(name: str, sizes: tuple[int, ...]) -> tuple[int, ...]:
+    sizes = tuple(int(s) for s in sizes)
+    if not sizes or any(s <= 0 for s in sizes):
+        raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {list(sizes)}")
+    return sizes
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Encode-process-decode graph network; every MLP ends with a LayerNorm."""
+
+    encoder_node: tuple[int, ...] = (64, 64)
+    encoder_edge: tuple[int, ...] = (64, 64)
+    encoder_global: tuple[int, ...] = (128,)
+    core_node: tuple[int, ...] = (128, 64)
+    core_edge: tuple[int, ...] = (128, 64)
+    core_global: tuple[int, ...] = (128,)
+    processing_steps: int = 5
+    layer_norm: bool = True
+    keypoint_radius: float = 1e-5  # node radius feature of a keypoint
+    predict_displacement: bool = False  # PPM head: position (reference) or displacement
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            if f.name.startswith(("encoder_", "core_")):
+                object.__setattr__(self, f.name, _sizes(f.name, getattr(self, f.name)))
+        if self.processing_steps < 1:
+            raise ConfigError(f"processing_steps must be >= 1, got {self.processing_steps}")
+        if not self.keypoint_radius > 0:
+            raise ConfigError(f"keypoint_radius must be > 0, got {self.keypoint_radius}")
+
+    @property
+    def decoder_node(self) -> tuple[int, ...]:
+        return self.encoder_node
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One module (APM or PPM) at one horizon for one task."""
+
+    module: str = "ppm"
+    horizon: int = 1
+    learning_rate: float = 1e-4
+    batch_size: int = 32
+    noise_std: float = 0.002  # Gaussian noise on input positions, metres
+    moved_threshold: float = 0.001  # APM label: moved when the displacement exceeds this (m)
+    patience: int = 10  # early stopping: epochs without validation improvement
+    max_epochs: int = 1000
+    max_batches_per_epoch: int = 0  # 0: the whole training set every epoch
+    seed: int = 0
+    device: str = "cpu"
+    threads: int = 0  # torch intra-op threads; 0 leaves torch's default
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+    def __post_init__(self) -> None:
+        if self.module not in MODULES:
+            raise ConfigError(f"module must be one of {MODULES}, got {self.module!r}")
+        if self.device not in DEVICES:
+            raise ConfigError(f"device must be one of {DEVICES}, got {self.device!r}")
+        checks = {
+            "horizon": self.horizon >= 1,
+            "learning_rate": self.learning_rate > 0,
+            "batch_size": self.batch_size >= 1,
+            "noise_std": self.noise_std >= 0,
+            "moved_threshold": self.moved_threshold > 0,
+            "patience": self.patience >= 1,
+            "max_epochs": self.max_epochs >= 1,
+            "max_batches_per_epoch": self.max_batches_per_epoch >= 0,
+            "threads": self.threads >= 0,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ConfigError(f"{name} is out of range: {getattr(self, name)!r}")
+        if isinstance(self.model, dict):
+            object.__setattr__(self, "model", from_dict(ModelConfig, self.model))
+
+
+def to_dict(config: object) -> dict[str, Any]:
+    return dataclasses.asdict(config)
+
+
+def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+    """Build ``cls`` from a dict, refusing unknown keys (a typo is an error)."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"unknown {cls.__name__} keys: {unknown}")
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name in data:
+            value = data[f.name]
+            values[f.name] = tuple(value) if isinstance(value, list) else value
+    try:
+        return cls(**values)
+    except TypeError as error:
+        raise ConfigError(f"bad {cls.__name__}: {error}") from error

@@ -1,0 +1,157 @@
+"""Encode-process-decode graph network over a fully connected graph, dense.
+
+Every scene of a batch is a graph of N = K + M nodes (keypoints, then sphere
+slots) with all N * N directed edges, self edges included. Tensors are dense:
+nodes (B, N, F), edges (B, N_receiver, N_sender, F), globals (B, F), and a node
+mask (B, N) marks padded sphere slots. Padded nodes and their edges are left
+out of every sum, so a scene's result does not depend on how much padding its
+batch carries.
+
+The blocks follow graph_nets: the core is a full graph-network block (edge
+update from edge, receiver, sender and global; node update from the sum of
+received edges, node and global; global update from the sums of all edges and
+all nodes and the global). The first layer of the edge MLP is split into
+per-node projections of the receiver and the sender, which is the same linear
+map as applying it to the per-edge concatenation but never builds that
+concatenation.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from bag_dynamics_training.model.config import ModelConfig
+
+
+class MLP(nn.Module):
+    """Linear + ReLU per layer (the last activated too), then LayerNorm."""
+
+    def __init__(self, inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        for size in sizes:
+            layers += [nn.Linear(inputs, size), nn.ReLU(inplace=True)]
+            inputs = size
+        if layer_norm:
+            layers.append(nn.LayerNorm(inputs))
+        self.net = nn.Sequential(*layers)
+        self.out_features = inputs
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.net(x)
+
+
+class EdgeMLP(nn.Module):
+    """The edge model phi_e([e, v_receiver, v_sender, u]) with its first layer
+    split: W [e, r, s, u] = W_e e + W_r r + W_s s + W_u u.
+
+    In the core, e is [e0, e_prev] (encoder output, previous step's output):
+    ``static`` is W_e0 e0 + b, the same at every processing step, so it is
+    computed once per forward pass, not once per step."""
+
+    def __init__(
+        self, edge: int, node: int, glob: int, sizes: tuple[int, ...], layer_norm: bool, static_edge: int = 0
+    ) -> None:
+        super().__init__()
+        first = sizes[0]
+        self.static_edge = static_edge
+        self.edge = nn.Linear(edge, first)
+        self.receiver = nn.Linear(node, first, bias=False)
+        self.sender = nn.Linear(node, first, bias=False)
+        self.glob = nn.Linear(glob, first, bias=False)
+        rest: list[nn.Module] = [nn.ReLU(inplace=True)]
+        inputs = first
+        for size in sizes[1:]:
+            rest += [nn.Linear(inputs, size), nn.ReLU(inplace=True)]
+            inputs = size
+        if layer_norm:
+            rest.append(nn.LayerNorm(inputs))
+        self.rest = nn.Sequential(*rest)
+        self.out_features = inputs
+
+    def static(self, encoded_edges: Tensor) -> Tensor:
+        """W_e0 e0 + b for the first ``static_edge`` edge inputs."""
+        return nn.functional.linear(encoded_edges, self.edge.weight[:, : self.static_edge], self.edge.bias)
+
+    def forward(self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor) -> Tensor:
+        # The edge tensors are the large ones and every pass over them is
+        # memory bound: fuse the static term into the GEMM, fold the global
+        # term into the per-receiver one, and add the rest in place.
+        b, n = nodes.shape[0], nodes.shape[1]
+        width = static.shape[-1]
+        dynamic = self.edge.weight[:, self.static_edge :]
+        h = torch.addmm(static.reshape(-1, width), edges.reshape(-1, edges.shape[-1]), dynamic.t())
+        h = h.view(b, n, n, width)
+        per_receiver = self.receiver(nodes) + self.glob(globals_).unsqueeze(1)
+        h.add_(per_receiver.unsqueeze(2)).add_(self.sender(nodes).unsqueeze(1))
+        return self.rest(h)
+
+
+class GraphNetBlock(nn.Module):
+    """A full graph-network block with sum aggregation over unmasked elements.
+
+    Sums weight each element by its mask (einsum, so no masked copy of the
+    edge tensor is made); padded elements may hold any finite value, since
+    they only ever reach other padded elements and masked sums."""
+
+    def __init__(self, edge: int, node: int, glob: int, config: ModelConfig, static_edge: int) -> None:
+        super().__init__()
+        self.edge_model = EdgeMLP(edge, node, glob, config.core_edge, config.layer_norm, static_edge)
+        e = self.edge_model.out_features
+        self.node_model = MLP(e + node + glob, config.core_node, config.layer_norm)
+        v = self.node_model.out_features
+        self.global_model = MLP(e + v + glob, config.core_global, config.layer_norm)
+
+    def forward(
+        self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, node_mask: Tensor
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        """``edges`` is the previous step's edge latent; ``static`` the edge
+        model's precomputed encoder term; ``node_mask`` float (B, N)."""
+        edges = self.edge_model(static, edges, nodes, globals_)
+        received = torch.einsum("brsh,bs->brh", edges, node_mask)  # sum over valid senders
+        n = nodes.shape[1]
+        nodes = self.node_model(torch.cat([received, nodes, globals_.unsqueeze(1).expand(-1, n, -1)], dim=-1))
+        edge_sum = torch.einsum("brh,br->bh", received, node_mask)
+        node_sum = torch.einsum("bnh,bn->bh", nodes, node_mask)
+        globals_ = self.global_model(torch.cat([edge_sum, node_sum, globals_], dim=-1))
+        return nodes, edges, globals_
+
+
+class EncodeProcessDecode(nn.Module):
+    """Encoder (independent MLPs), ``processing_steps`` core blocks whose input
+    is the encoder output concatenated with the previous core output, a
+    decoder and a linear node head, applied after every step."""
+
+    def __init__(self, node_in: int, edge_in: int, global_in: int, node_out: int, config: ModelConfig) -> None:
+        super().__init__()
+        self.steps = config.processing_steps
+        self.node_encoder = MLP(node_in, config.encoder_node, config.layer_norm)
+        self.edge_encoder = MLP(edge_in, config.encoder_edge, config.layer_norm)
+        self.global_encoder = MLP(global_in, config.encoder_global, config.layer_norm)
+        v, e, g = (m.out_features for m in (self.node_encoder, self.edge_encoder, self.global_encoder))
+        self.core = GraphNetBlock(2 * e, 2 * v, 2 * g, config, static_edge=e)
+        core_v = self.core.node_model.out_features
+        core_e = self.core.edge_model.out_features
+        core_g = self.core.global_model.out_features
+        if (core_v, core_e, core_g) != (v, e, g):
+            raise ValueError(
+                f"core output sizes (node {core_v}, edge {core_e}, global {core_g}) must equal the encoder's "
+                f"({v}, {e}, {g}) so that each step's output can be fed back"
+            )
+        self.node_decoder = MLP(core_v, config.decoder_node, config.layer_norm)
+        self.head = nn.Linear(self.node_decoder.out_features, node_out)
+
+    def forward(self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor) -> list[Tensor]:
+        """Node outputs (B, N, node_out) after each processing step."""
+        mask = node_mask.to(nodes.dtype)
+        v0 = self.node_encoder(nodes)
+        e0 = self.edge_encoder(edges)
+        g0 = self.global_encoder(globals_)
+        static = self.core.edge_model.static(e0)
+        v, e, g = v0, e0, g0
+        outputs: list[Tensor] = []
+        for _ in range(self.steps):
+            v, e, g = self.core(static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask)
+            outputs.append(self.head(self.node_decoder(v)))
+        return outputs

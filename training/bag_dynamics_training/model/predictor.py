@@ -1,0 +1,200 @@
+"""The predictor: one- and two-stage steps and T-step rollouts in three modes.
+
+It holds the APM and PPM of horizons 1 and 5 and is exported as one
+TorchScript module, the only thing the ROS node calls. Modes (the values of
+``bag_dynamics_msgs/Rollout`` MODE_*):
+
+* ONE_STAGE (1): PPM h=1 chained step by step;
+* TWO_STAGE (2): APM + PPM h=1 chained: PPM positions are applied only to the
+  nodes APM classifies as moving, the others keep their positions;
+* MIXED_HORIZON (3): two-stage h=5 chained to the anchors (frames 5, 10, ...),
+  two-stage h=1 from the last anchor for the frames between.
+
+A rollout takes the controlled object's planned positions ``trajectory``
+(B, >= T + 1, 3): its position now and after each of the T steps. Grasped
+flags stay as given (handles keep their state within a task).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+
+ONE_STAGE = 1
+TWO_STAGE = 2
+MIXED_HORIZON = 3
+MODES = {"one-stage": ONE_STAGE, "two-stage": TWO_STAGE, "mixed-horizon": MIXED_HORIZON}
+LONG_HORIZON = 5
+
+
+class Predictor(nn.Module):
+    def __init__(
+        self,
+        apm1: ActivityModel,
+        ppm1: PositionModel,
+        apm5: ActivityModel,
+        ppm5: PositionModel,
+        connectivity: Tensor,
+        moving_threshold: float = 0.5,
+        chunk: int = 4,
+    ) -> None:
+        super().__init__()
+        self.apm1, self.ppm1, self.apm5, self.ppm5 = apm1, ppm1, apm5, ppm5
+        # The keypoint spec's connectivity, for callers that do not pass their own.
+        self.register_buffer("connectivity", connectivity.to(torch.bool))
+        self.moving_threshold = float(moving_threshold)
+        # Scenes are run in chunks of this many: a chunk's edge tensors stay in
+        # cache, which made a batch of 32 about 1.7x cheaper per scene here.
+        self.chunk = int(chunk)
+        # TorchScript reads module attributes, not module-level globals.
+        self.one_stage = ONE_STAGE
+        self.two_stage = TWO_STAGE
+        self.mixed_horizon = MIXED_HORIZON
+        self.long_horizon = LONG_HORIZON
+
+    @torch.jit.export
+    def step(
+        self,
+        mode: int,
+        horizon: int,
+        keypoints: Tensor,
+        grasped: Tensor,
+        connectivity: Tensor,
+        spheres: Tensor,
+        sphere_radii: Tensor,
+        sphere_mask: Tensor,
+        action_start: Tensor,
+        action_end: Tensor,
+        action_radius: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """One prediction ``horizon`` (1 or 5) steps ahead, one- or two-stage."""
+        scene = (keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end)
+        kp, sp = self._positions(horizon, scene, action_radius)
+        if mode == self.one_stage:
+            return kp, sp
+        if mode != self.two_stage:
+            raise ValueError(f"a step is one-stage (1) or two-stage (2), got mode {mode}")
+        kp_moving, sp_moving = self._moving(horizon, scene, action_radius)
+        kp = torch.where((kp_moving > self.moving_threshold).unsqueeze(-1), kp, keypoints)
+        sp = torch.where((sp_moving > self.moving_threshold).unsqueeze(-1), sp, spheres)
+        return kp, sp
+
+    def _positions(
+        self, horizon: int, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        kps: list[Tensor] = []
+        sps: list[Tensor] = []
+        for part, part_radius in self._chunks(scene, radius):
+            # TorchScript calls submodules by attribute only, hence one branch per horizon.
+            if horizon == 1:
+                kp, sp = self.ppm1(*part, part_radius)
+            elif horizon == self.long_horizon:
+                kp, sp = self.ppm5(*part, part_radius)
+            else:
+                raise ValueError(f"horizon must be 1 or 5, got {horizon}")
+            kps.append(kp)
+            sps.append(sp)
+        return torch.cat(kps), torch.cat(sps)
+
+    def _moving(
+        self, horizon: int, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        kps: list[Tensor] = []
+        sps: list[Tensor] = []
+        for part, part_radius in self._chunks(scene, radius):
+            if horizon == 1:
+                kp, sp = self.apm1(*part, part_radius)
+            elif horizon == self.long_horizon:
+                kp, sp = self.apm5(*part, part_radius)
+            else:
+                raise ValueError(f"horizon must be 1 or 5, got {horizon}")
+            kps.append(kp)
+            sps.append(sp)
+        return torch.cat(kps), torch.cat(sps)
+
+    def _chunks(
+        self, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
+    ) -> list[tuple[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], Tensor]]:
+        keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, start, end = scene
+        b = keypoints.shape[0]
+        parts: list[tuple[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], Tensor]] = []
+        for i in range(0, b, self.chunk):
+            j = min(i + self.chunk, b)
+            part = (keypoints[i:j], grasped[i:j], connectivity, spheres[i:j], sphere_radii[i:j], sphere_mask[i:j],
+                    start[i:j], end[i:j])  # fmt: skip
+            parts.append((part, radius[i:j]))
+        return parts
+
+    @torch.jit.export
+    def rollout(
+        self,
+        mode: int,
+        steps: int,
+        keypoints: Tensor,
+        grasped: Tensor,
+        connectivity: Tensor,
+        spheres: Tensor,
+        sphere_radii: Tensor,
+        sphere_mask: Tensor,
+        trajectory: Tensor,
+        action_radius: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """(keypoints (B, T, K, 3), spheres (B, T, M, 3)) after steps 1..T."""
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
+        if trajectory.dim() != 3 or trajectory.shape[0] != keypoints.shape[0] or trajectory.shape[2] != 3:
+            raise ValueError("trajectory must have shape (B, T + 1, 3)")
+        if trajectory.shape[1] < steps + 1:
+            raise ValueError(f"a {steps}-step rollout needs {steps + 1} trajectory points, got {trajectory.shape[1]}")
+        kp_out: list[Tensor] = []
+        sp_out: list[Tensor] = []
+        if mode == self.one_stage or mode == self.two_stage:
+            kp, sp = keypoints, spheres
+            for t in range(steps):
+                kp, sp = self.step(
+                    mode, 1, kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
+                    trajectory[:, t], trajectory[:, t + 1], action_radius,
+                )  # fmt: skip
+                kp_out.append(kp)
+                sp_out.append(sp)
+        elif mode == self.mixed_horizon:
+            anchor_kp, anchor_sp = keypoints, spheres
+            for a in range(0, steps, self.long_horizon):
+                kp, sp = anchor_kp, anchor_sp
+                for t in range(a, min(a + self.long_horizon - 1, steps)):
+                    kp, sp = self.step(
+                        self.two_stage, 1, kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
+                        trajectory[:, t], trajectory[:, t + 1], action_radius,
+                    )  # fmt: skip
+                    kp_out.append(kp)
+                    sp_out.append(sp)
+                if a + self.long_horizon <= steps:
+                    anchor_kp, anchor_sp = self.step(
+                        self.two_stage, self.long_horizon, anchor_kp, grasped, connectivity, anchor_sp, sphere_radii,
+                        sphere_mask, trajectory[:, a], trajectory[:, a + self.long_horizon], action_radius,
+                    )  # fmt: skip
+                    kp_out.append(anchor_kp)
+                    sp_out.append(anchor_sp)
+        else:
+            raise ValueError(f"mode must be 1 (one-stage), 2 (two-stage) or 3 (mixed-horizon), got {mode}")
+        return torch.stack(kp_out, dim=1), torch.stack(sp_out, dim=1)
+
+    def forward(
+        self,
+        keypoints: Tensor,
+        grasped: Tensor,
+        connectivity: Tensor,
+        spheres: Tensor,
+        sphere_radii: Tensor,
+        sphere_mask: Tensor,
+        trajectory: Tensor,
+        action_radius: Tensor,
+        steps: int,
+        mode: int = 3,
+    ) -> tuple[Tensor, Tensor]:
+        """A rollout (see :meth:`rollout`); mixed-horizon unless told."""
+        return self.rollout(
+            mode, steps, keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, trajectory, action_radius
+        )

@@ -1,0 +1,308 @@
+"""Training one module (APM or PPM) at one horizon from dataset bags.
+
+The reference's recipe: Adam, batch 32, Gaussian noise on the input
+positions, the loss averaged over the outputs of all processing steps, early
+stopping after ``patience`` epochs without a better validation loss.
+
+A run folder holds ``config.json`` (the :class:`TrainConfig`),
+``checkpoint.pt`` (model, optimizer, epoch; written atomically after every
+epoch and loaded with ``weights_only=True``), ``best.pt`` (the best weights
+so far) and ``metrics.jsonl`` (one line per epoch). Running again on the same
+folder resumes where it stopped. Shuffling and noise are seeded per (seed,
+epoch), so a resumed run computes exactly what an uninterrupted one would.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from bag_dynamics_training.dataset.cache import load_episodes
+from bag_dynamics_training.dataset.samples import HorizonSamples
+from bag_dynamics_training.errors import ConfigError, DatasetError
+from bag_dynamics_training.keypoints import KeypointSpec
+from bag_dynamics_training.model.config import TrainConfig, from_dict, to_dict
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel, SceneGraphModel
+from bag_dynamics_training.scene import SceneBatch, SceneTargets
+
+CONFIG_FILE = "config.json"
+CHECKPOINT_FILE = "checkpoint.pt"
+BEST_FILE = "best.pt"
+METRICS_FILE = "metrics.jsonl"
+SPEC_FILE = "keypoint_spec.json"
+SUMMARY_FILE = "summary.json"
+
+
+def make_model(config: TrainConfig) -> SceneGraphModel:
+    return ActivityModel(config.model) if config.module == "apm" else PositionModel(config.model)
+
+
+def node_mask(batch: SceneBatch) -> Tensor:
+    return torch.cat([torch.ones_like(batch.grasped), batch.sphere_mask], dim=1)
+
+
+def moved_labels(batch: SceneBatch, targets: SceneTargets, threshold: float) -> Tensor:
+    """APM labels (B, N): 1 where a node moves more than ``threshold`` metres."""
+    current = torch.cat([batch.keypoints, batch.spheres], dim=1)
+    future = torch.cat([targets.keypoints, targets.spheres], dim=1)
+    return ((future - current).norm(dim=-1) > threshold).long()
+
+
+def with_noise(batch: SceneBatch, std: float, generator: torch.Generator) -> SceneBatch:
+    """The batch with Gaussian noise added to keypoint and sphere positions."""
+    if std == 0:
+        return batch
+
+    def noisy(x: Tensor) -> Tensor:
+        return x + std * torch.randn(x.shape, generator=generator).to(x.device)
+
+    return SceneBatch(
+        noisy(batch.keypoints), batch.grasped, batch.connectivity, noisy(batch.spheres),
+        batch.sphere_radii, batch.sphere_mask, batch.action_start, batch.action_end, batch.action_radius,
+    )  # fmt: skip
+
+
+def loss_and_metric(
+    model: SceneGraphModel, config: TrainConfig, batch: SceneBatch, targets: SceneTargets, inputs: SceneBatch
+) -> tuple[Tensor, Tensor, Tensor]:
+    """(loss, metric sum, metric count) for one batch; ``inputs`` is the batch
+    the model sees (noisy while training), ``batch`` the clean one.
+
+    PPM: mean squared position error over valid nodes, averaged over steps;
+    the metric is the summed Euclidean error of keypoints at the last step.
+    APM: cross entropy over valid nodes, averaged over steps; the metric is
+    the number of correctly classified valid nodes at the last step.
+    """
+    outputs = model.step_outputs(*inputs.inputs())
+    mask = node_mask(batch).float()
+    valid = mask.sum()
+    k = batch.num_keypoints
+    if config.module == "ppm":
+        current = torch.cat([inputs.keypoints, inputs.spheres], dim=1)
+        target = torch.cat([targets.keypoints, targets.spheres], dim=1)
+        losses = []
+        for output in outputs:
+            predicted = model.to_positions(output, current, inputs.action_start)
+            losses.append((((predicted - target) ** 2).sum(-1) * mask).sum() / (3 * valid))
+        predicted = model.to_positions(outputs[-1], current, inputs.action_start)
+        metric = (predicted[:, :k] - target[:, :k]).norm(dim=-1).sum()
+        return torch.stack(losses).mean(), metric.detach(), torch.tensor(float(batch.batch_size * k))
+    labels = moved_labels(batch, targets, config.moved_threshold)
+    losses = []
+    for output in outputs:
+        ce = torch.nn.functional.cross_entropy(output.reshape(-1, 2), labels.reshape(-1), reduction="none")
+        losses.append((ce.view_as(mask) * mask).sum() / valid)
+    correct = ((outputs[-1].argmax(-1) == labels).float() * mask).sum()
+    return torch.stack(losses).mean(), correct.detach(), valid.detach()
+
+
+@dataclass(frozen=True)
+class TrainData:
+    task: str  # the task file stem the bags come from
+    spec: KeypointSpec
+    train: HorizonSamples
+    valid: HorizonSamples
+    bags: dict[str, list[str]]  # split -> bag folders
+    content_keys: dict[str, str]  # bag folder -> the cache's content key
+
+
+def load_data(config: TrainConfig, train_bags: Sequence[Path], valid_bags: Sequence[Path]) -> TrainData:
+    from bag_dynamics_training.bags.schema import META_TASK
+    from bag_dynamics_training.dataset.cache import content_key
+
+    specs, splits, keys, tasks = [], {}, {}, set()
+    for split, bags in (("train", train_bags), ("valid", valid_bags)):
+        if not bags:
+            raise DatasetError(f"no {split} bags given")
+        episodes = []
+        for bag in bags:
+            contents = load_episodes(bag)
+            specs.append((bag, contents.spec))
+            tasks.add(contents.custom.get(META_TASK, "?"))
+            episodes += contents.episodes
+            keys[str(bag)] = content_key(Path(bag))
+        splits[split] = episodes
+    spec = specs[0][1]
+    for bag, other in specs[1:]:
+        if other != spec:
+            raise DatasetError(f"{bag}: its keypoint spec differs from {specs[0][0]}'s; train on one task's bags")
+    if len(tasks) != 1:
+        raise DatasetError(f"the bags hold several tasks {sorted(tasks)}; models are task-specific")
+    return TrainData(
+        task=tasks.pop(),
+        spec=spec,
+        train=HorizonSamples(splits["train"], spec, config.horizon),
+        valid=HorizonSamples(splits["valid"], spec, config.horizon),
+        bags={"train": [str(b) for b in train_bags], "valid": [str(b) for b in valid_bags]},
+        content_keys=keys,
+    )
+
+
+def _atomic_save(obj: object, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+# Fields a resumed run may change: the budget and where it runs, not what it learns.
+RESUMABLE_CHANGES = {"max_epochs", "patience", "device", "threads"}
+
+
+def _check_config(run_dir: Path, config: TrainConfig) -> None:
+    path = run_dir / CONFIG_FILE
+    if path.is_file():
+        saved = to_dict(from_dict(TrainConfig, json.loads(path.read_text())))
+        changed = sorted(k for k, v in to_dict(config).items() if saved[k] != v and k not in RESUMABLE_CHANGES)
+        if changed:
+            raise ConfigError(f"{path}: the run was started with other {changed}; use a new run folder")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(to_dict(config), indent=1))
+    os.replace(tmp, path)
+
+
+def evaluate_loss(model: SceneGraphModel, config: TrainConfig, samples: HorizonSamples) -> tuple[float, float]:
+    """(mean loss, metric) over a whole split, without noise."""
+    device = torch.device(config.device)
+    loader = DataLoader(samples, batch_size=max(config.batch_size, 64), shuffle=False, collate_fn=samples.collate)
+    model.eval()
+    total = metric = count = 0.0
+    batches = 0
+    with torch.no_grad():
+        for batch, targets in loader:
+            batch, targets = batch.to(device), targets.to(device)
+            loss, m, n = loss_and_metric(model, config, batch, targets, batch)
+            total += float(loss) * batch.batch_size
+            batches += batch.batch_size
+            metric += float(m)
+            count += float(n)
+    return total / max(batches, 1), metric / max(count, 1.0)
+
+
+def train(
+    config: TrainConfig,
+    train_bags: Sequence[Path],
+    valid_bags: Sequence[Path],
+    run_dir: Path | str,
+    *,
+    progress: bool = True,
+) -> dict:
+    """Train (or resume) a run; returns the summary also written to metrics."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if config.device == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("device 'cuda' was asked for but torch sees no CUDA device")
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    _check_config(run_dir, config)
+    data = load_data(config, train_bags, valid_bags)
+    if len(data.train) == 0 or len(data.valid) == 0:
+        raise DatasetError(f"no samples for horizon {config.horizon}: episodes are too short")
+    (run_dir / SPEC_FILE).write_text(data.spec.to_json())
+    device = torch.device(config.device)
+
+    torch.manual_seed(config.seed)
+    model = make_model(config).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
+    start_epoch, best, bad_epochs = 0, math.inf, 0
+    checkpoint_path = run_dir / CHECKPOINT_FILE
+    if checkpoint_path.is_file():
+        checkpoint = torch.load(checkpoint_path, map_location=device, weights_only=True)
+        model.load_state_dict(checkpoint["model"])
+        optimizer.load_state_dict(checkpoint["optimizer"])
+        start_epoch, best, bad_epochs = checkpoint["epoch"], checkpoint["best"], checkpoint["bad_epochs"]
+        if progress:
+            tqdm.write(f"resuming {run_dir} at epoch {start_epoch} (best validation loss {best:.6g})")
+
+    metric_name = "keypoint_error_m" if config.module == "ppm" else "accuracy"
+    epoch = start_epoch
+    for epoch in range(start_epoch, config.max_epochs):
+        if bad_epochs >= config.patience:
+            break
+        shuffle = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
+        noise = torch.Generator().manual_seed(config.seed * 1_000_033 + epoch)
+        loader = DataLoader(
+            data.train, batch_size=config.batch_size, shuffle=True, generator=shuffle, collate_fn=data.train.collate
+        )
+        total = len(loader) if not config.max_batches_per_epoch else min(len(loader), config.max_batches_per_epoch)
+        model.train()
+        started = time.perf_counter()
+        running = 0.0
+        bar = tqdm(loader, total=total, desc=f"{config.module} h={config.horizon} epoch {epoch}", disable=not progress,
+                   leave=False)  # fmt: skip
+        for i, (batch, targets) in enumerate(bar):
+            if i >= total:
+                break
+            batch, targets = batch.to(device), targets.to(device)
+            loss, _, _ = loss_and_metric(model, config, batch, targets, with_noise(batch, config.noise_std, noise))
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            running += float(loss.detach())
+            bar.set_postfix(loss=f"{running / (i + 1):.3g}")
+        bar.close()
+        train_loss = running / max(total, 1)
+        valid_loss, valid_metric = evaluate_loss(model, config, data.valid)
+        improved = valid_loss < best
+        if improved:
+            best, bad_epochs = valid_loss, 0
+            _atomic_save(model.state_dict(), run_dir / BEST_FILE)
+        else:
+            bad_epochs += 1
+        record = {
+            "epoch": epoch,
+            "train_loss": train_loss,
+            "valid_loss": valid_loss,
+            f"valid_{metric_name}": valid_metric,
+            "best_valid_loss": best,
+            "seconds": time.perf_counter() - started,
+            "batches": total,
+        }
+        with (run_dir / METRICS_FILE).open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        _atomic_save(
+            {"model": model.state_dict(), "optimizer": optimizer.state_dict(), "epoch": epoch + 1, "best": best,
+             "bad_epochs": bad_epochs},
+            checkpoint_path,
+        )  # fmt: skip
+        if progress:
+            tqdm.write(
+                f"{config.module} h={config.horizon} epoch {epoch}: train {train_loss:.4g}, valid {valid_loss:.4g}, "
+                f"{metric_name} {valid_metric:.4g}{' (best)' if improved else ''}"
+            )
+    summary = {
+        "task": data.task,
+        "module": config.module,
+        "horizon": config.horizon,
+        "epochs": epoch + 1 if config.max_epochs > start_epoch else start_epoch,
+        "best_valid_loss": best,
+        "stopped_early": bad_epochs >= config.patience,
+        "train_samples": len(data.train),
+        "valid_samples": len(data.valid),
+        "bags": data.bags,
+        "content_keys": data.content_keys,
+    }
+    (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def load_best(run_dir: Path | str) -> tuple[SceneGraphModel, TrainConfig]:
+    """The best weights of a run and its config."""
+    run_dir = Path(run_dir)
+    config_path, best_path = run_dir / CONFIG_FILE, run_dir / BEST_FILE
+    for path in (config_path, best_path):
+        if not path.is_file():
+            raise DatasetError(f"{path}: missing; has the run trained an epoch?")
+    config = from_dict(TrainConfig, json.loads(config_path.read_text()))
+    model = make_model(config)
+    model.load_state_dict(torch.load(best_path, map_location="cpu", weights_only=True))
+    return model.eval(), config
