@@ -12,7 +12,7 @@ from torch.utils.data import DataLoader
 
 
 def run(what: str, args: argparse.Namespace) -> None:
-    {"reader": reader, "model": model}[what](args)
+    {"reader": reader, "model": model, "simulator": simulator}[what](args)
 
 
 def reader(args: argparse.Namespace) -> None:
@@ -167,3 +167,40 @@ def _model_figures(
     ppm.train()
     print(f"  training step (PPM, 32 scenes): {_median_ms(train_step, max(3, repeats // 4)):8.1f} ms")
     ppm.eval()
+
+
+def _simulate_one(spacing: float, job: int) -> tuple[float, float, int]:
+    """(wall seconds, simulated seconds, vertices) of one pushing trajectory."""
+    from bag_dynamics_training.sim.bag_mesh import BagShape
+    from bag_dynamics_training.sim.episode import SimSettings, Simulator
+    from bag_dynamics_training.tasks import task
+
+    simulator = Simulator(SimSettings(shape=BagShape(spacing=spacing)))
+    simulator.settled("soft")
+    start = time.perf_counter()
+    simulator.trajectory(task(1), "train", job, 12345)
+    s = simulator.settings
+    return time.perf_counter() - start, s.preroll_s + (s.frames - 1) * 0.1, simulator.mesh.num_vertices
+
+
+def simulator(args: argparse.Namespace) -> None:
+    """Real-time factor per core and trajectories per hour, 1 and 2 processes."""
+    import multiprocessing
+
+    for spacing in args.spacing:
+        wall, simulated, vertices = zip(*[_simulate_one(spacing, j) for j in range(args.trajectories)], strict=True)
+        rtf = sum(simulated) / sum(wall)
+        print(
+            f"spacing {spacing} m ({vertices[0]} vertices), 1 process: {rtf:.2f}x real time, "
+            f"{3600 / (sum(wall) / len(wall)):.0f} trajectories/hour"
+        )
+        context = multiprocessing.get_context("spawn")
+        start = time.perf_counter()
+        with context.Pool(2) as pool:
+            results = pool.starmap(_simulate_one, [(spacing, j) for j in range(2 * args.trajectories)])
+        elapsed = time.perf_counter() - start
+        per_process = sum(r[1] for r in results) / sum(r[0] for r in results)
+        print(
+            f"  2 processes: {per_process:.2f}x real time per process, {len(results) * 3600 / elapsed:.0f} "
+            f"trajectories/hour in all ({len(results) / elapsed / (args.trajectories / sum(wall)):.2f}x one process)"
+        )

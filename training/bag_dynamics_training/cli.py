@@ -1,5 +1,7 @@
 """``bagdyn``: the command line of the offline work.
 
+    bagdyn simulate --tasks 1 2 ... --splits train valid test --counts 800 100 100 --out DATA [--workers N]
+    bagdyn render TASK_FILE.h5 --trajectory I --frames 0 20 40 60 --out PICTURE.png
     bagdyn convert FILE_OR_FOLDER... --out BAGS [--mesh]
     bagdyn inspect BAG_OR_FOLDER...
     bagdyn train --train BAG... --valid BAG... --module apm|ppm --horizon H --run RUN_DIR
@@ -14,10 +16,34 @@ with exit status 2.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 
 from bag_dynamics_training.errors import BagDynamicsError
+
+
+def _simulate(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.sim.bag_mesh import BagShape
+    from bag_dynamics_training.sim.episode import SimSettings
+    from bag_dynamics_training.sim.generate import generate
+
+    if len(args.counts) != len(args.splits):
+        raise SystemExit("bagdyn simulate: give one --counts value per --splits value")
+    settings = SimSettings(shape=BagShape(spacing=args.spacing))
+    report = generate(args.tasks, args.splits, dict(zip(args.splits, args.counts, strict=True)), args.out,
+                      seed=args.seed, settings=settings, workers=args.workers, progress=not args.quiet)  # fmt: skip
+    for path in report.files:
+        print(path)
+    print(report.summary())
+    return 0
+
+
+def _render(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.sim.render import render_trajectory
+
+    print(render_trajectory(args.file, args.trajectory, args.frames, args.out))
+    return 0
 
 
 def _convert(args: argparse.Namespace) -> int:
@@ -89,6 +115,26 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bagdyn", description=__doc__.split("\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
 
+    simulate = commands.add_parser("simulate", help="generate task files with the MuJoCo bag world")
+    simulate.add_argument("--tasks", nargs="+", type=int, required=True, help="task indices 1..20 (Table I)")
+    simulate.add_argument("--splits", nargs="+", default=["train", "valid", "test"])
+    simulate.add_argument("--counts", nargs="+", type=int, default=[800, 100, 100], help="trajectories per split")
+    simulate.add_argument("--seed", type=int, default=0)
+    simulate.add_argument("--out", type=Path, required=True)
+    simulate.add_argument(
+        "--spacing", type=float, default=0.02, help="mesh resolution in metres (0.0145: ~1277 vertices)"
+    )
+    simulate.add_argument("--workers", type=int, default=max(1, (os.cpu_count() or 1)))
+    simulate.add_argument("--quiet", action="store_true")
+    simulate.set_defaults(handler=_simulate)
+
+    render = commands.add_parser("render", help="draw frames of a trajectory to a PNG")
+    render.add_argument("file", type=Path, help="a task file (HDF5)")
+    render.add_argument("--trajectory", type=int, default=0)
+    render.add_argument("--frames", nargs="+", type=int, default=[0, 20, 40, 60])
+    render.add_argument("--out", type=Path, required=True)
+    render.set_defaults(handler=_render)
+
     convert = commands.add_parser("convert", help="task files (HDF5) -> rosbag2 MCAP bags")
     convert.add_argument("sources", nargs="+", type=Path, help="task files or folders of them")
     convert.add_argument("--out", type=Path, required=True, help="folder for the bags")
@@ -131,9 +177,11 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.set_defaults(handler=_evaluate)
 
     benchmark = commands.add_parser("benchmark", help="print speed figures")
-    benchmark.add_argument("what", choices=["reader", "model"])
+    benchmark.add_argument("what", choices=["reader", "model", "simulator"])
     benchmark.add_argument("--episodes", type=int, default=50, help="reader: episodes to convert and read")
     benchmark.add_argument("--repeats", type=int, default=20, help="model: timed repetitions")
+    benchmark.add_argument("--spacing", type=float, nargs="+", default=[0.02], help="simulator: mesh resolutions")
+    benchmark.add_argument("--trajectories", type=int, default=2, help="simulator: trajectories per process")
     benchmark.set_defaults(handler=_benchmark)
     return parser
 

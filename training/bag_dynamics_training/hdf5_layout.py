@@ -276,12 +276,14 @@ def write_task_file(
     frame: str = REP103,
     mark_frame: bool = True,
     generated: bool = True,
+    attrs: dict[str, str | int | float] | None = None,
 ) -> Path:
     """Write trajectories (given in REP 103) in the published layout.
 
     Positions are stored in ``frame``; ``mark_frame`` writes the ``frame``
     attribute (the published files have none); ``generated`` adds the seed and
-    trajectory index keys. The file appears under its name only once complete.
+    trajectory index keys; ``attrs`` are stored as file attributes. The file
+    appears under its name only once complete.
     """
     path = Path(path)
     if not trajectories:
@@ -337,6 +339,8 @@ def write_task_file(
         with h5py.File(tmp, "w") as out:
             if mark_frame:
                 out.attrs["frame"] = frame
+            for key, value in (attrs or {}).items():
+                out.attrs[key] = value
             for key, value in data.items():
                 out.create_dataset(key, data=value)
         os.replace(tmp, path)

@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The offline pipeline for one task, end to end: simulate it with the MuJoCo
+# bag world, convert the task files to MCAP bags, train APM and PPM at h=1 and
+# h=5, export a TorchScript bundle and evaluate it (report.md, CSV, PNG).
+# Every step resumes or skips what is done, so running it again continues.
+#
+#   TASK=1 OUT=runs/task1 COUNTS="64 8 8" EPOCHS=6 BATCHES=60 bash scripts/make_bundle.sh
+#
+# The defaults are a budget this 2-core machine affords in well under an hour;
+# the paper's scale is COUNTS="800 100 100" with no epoch or batch cap
+# (EPOCHS=1000 BATCHES=0, early stopping decides) and DEVICE=cuda on a GPU.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+bash "$ROOT/scripts/setup.sh"
+# shellcheck disable=SC1091
+source "$ROOT/scripts/env.sh"
+cd "$ROOT"
+
+TASK="${TASK:-1}"
+OUT="${OUT:-runs/task$TASK}"
+read -r -a COUNTS <<< "${COUNTS:-64 8 8}"
+EPOCHS="${EPOCHS:-6}"
+BATCHES="${BATCHES:-60}"
+DEVICE="${DEVICE:-cpu}"
+SEED="${SEED:-0}"
+WORKERS="${WORKERS:-$(nproc)}"
+# PPM predicts displacements here (the reference predicts positions): at a
+# small budget that is what beats the zero-motion baseline. Recorded in the
+# bundle's manifest.
+CONFIG="${CONFIG:-$ROOT/training/configs/small_budget.json}"
+
+bagdyn simulate --tasks "$TASK" --splits train valid test --counts "${COUNTS[@]}" --seed "$SEED" \
+  --out "$OUT/data" --workers "$WORKERS"
+bagdyn convert "$OUT/data" --out "$OUT/bags"
+stem="$(basename "$(ls "$OUT"/data/s"${TASK}"_*_train.h5)" _train.h5)"
+bags="$OUT/bags/$stem"
+
+train() {  # module horizon
+  bagdyn train --train "${bags}_train" --valid "${bags}_valid" --module "$1" --horizon "$2" \
+    --run "$OUT/runs/$1_h$2" --config "$CONFIG" --max-epochs "$EPOCHS" --max-batches-per-epoch "$BATCHES" \
+    --device "$DEVICE" --seed "$SEED" --threads 1 --quiet
+}
+for horizon in 1 5; do  # two runs at a time, one thread each: both cores busy
+  train apm "$horizon" & apm=$!
+  train ppm "$horizon" & ppm=$!
+  wait "$apm"
+  wait "$ppm"
+done
+[[ -d "$OUT/bundle" ]] || bagdyn export --runs "$OUT/runs" --out "$OUT/bundle"
+bagdyn evaluate --bundle "$OUT/bundle" --split "train=${bags}_train" --split "valid=${bags}_valid" \
+  --split "test=${bags}_test" --out "$OUT/report"
+cat "$OUT/report/report.md"

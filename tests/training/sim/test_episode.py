@@ -1,0 +1,79 @@
+"""Trajectories: deterministic per (task, split, index, seed); failures are
+detected from the simulation and re-sampled."""
+
+import numpy as np
+import pytest
+from bag_dynamics_training.sim import episode as episode_module
+from bag_dynamics_training.sim.episode import PhysicsError, Simulator
+from bag_dynamics_training.sim.world import BagWorld, SceneSpec
+from bag_dynamics_training.tasks import Action, task
+
+from .conftest import FAST
+
+
+def test_same_job_same_trajectory_and_others_differ(simulator):
+    a, _ = simulator.trajectory(task(3), "train", 4, 7)
+    b, _ = Simulator(FAST).trajectory(task(3), "train", 4, 7)
+    np.testing.assert_array_equal(a.cloth, b.cloth)
+    np.testing.assert_array_equal(a.rigid, b.rigid)
+    assert a.name == "s3_soft_ballin_circle_f_ballnomove_noeffector_train_00004" and (a.seed, a.index) == (7, 4)
+    c, _ = simulator.trajectory(task(3), "train", 5, 7)
+    d, _ = simulator.trajectory(task(3), "valid", 4, 7)
+    assert not np.array_equal(a.cloth, c.cloth) and not np.array_equal(a.cloth, d.cloth)
+
+
+@pytest.mark.parametrize("index", [1, 3, 7, 9])
+def test_every_action_moves_the_bag(simulator, index):
+    t = task(index)
+    trajectory, _ = simulator.trajectory(t, "test", 0, 0)
+    spec = simulator.mesh.spec
+    keypoints = trajectory.cloth[:, list(spec.keypoint_indices)]
+    assert trajectory.cloth.shape == (FAST.frames, simulator.mesh.num_vertices, 3)
+    assert np.linalg.norm(keypoints[-1] - keypoints[0], axis=1).max() > 0.005
+    assert trajectory.rigid.shape[1] >= 1  # the sphere inside
+    if t.action == Action.PUSHING:
+        assert (
+            trajectory.effector[0, 3] > 0
+            and np.linalg.norm(trajectory.effector[-1, :3] - trajectory.effector[0, :3]) > 0.01
+        )
+        assert (trajectory.grasp_left_count == 8).all() and (trajectory.grasp_right_count == 8).all()
+    else:
+        assert (trajectory.effector == 0).all()
+        hand = trajectory.cloth[:, trajectory.grasp_left[0, 5]]
+        assert np.linalg.norm(hand[-1] - hand[0]) > 0.005  # the left handle is moved
+    if t.action == Action.LIFTING:
+        assert (trajectory.grasp_right_count == 0).all()
+        assert hand[-1, 2] > hand[0, 2] + 0.02
+
+
+def test_failures_are_detected(simulator):
+    world = BagWorld(SceneSpec(simulator.mesh, episode_module.MATERIALS["soft"]))
+    qpos, qvel = world.bag_state()
+    qvel[:] = 50.0
+    world.set_bag_state(qpos, qvel)
+    with pytest.raises(PhysicsError, match="exploded"):
+        simulator._check(world)
+    world = BagWorld(SceneSpec(simulator.mesh, episode_module.MATERIALS["soft"]))
+    qpos, qvel = world.bag_state()
+    qpos[2::3] = -0.1  # slide joints are x, y, z per vertex: push every vertex under the table
+    world.set_bag_state(qpos, np.zeros_like(qvel))
+    with pytest.raises(PhysicsError, match="through the table"):
+        simulator._check(world)
+
+
+def test_failed_attempts_are_resampled(simulator, monkeypatch):
+    real = Simulator._run
+    attempts = []
+
+    def flaky(self, t, rng):
+        attempts.append(rng.bit_generator.state["state"]["state"])
+        if len(attempts) < 3:
+            raise PhysicsError("injected")
+        return real(self, t, rng)
+
+    monkeypatch.setattr(Simulator, "_run", flaky)
+    _, failures = simulator.trajectory(task(2), "train", 0, 0)
+    assert failures == 2 and len(set(attempts)) == 3  # each attempt draws from its own stream
+    monkeypatch.setattr(Simulator, "_run", lambda self, t, rng: (_ for _ in ()).throw(PhysicsError("always")))
+    with pytest.raises(PhysicsError, match="5 attempts all failed"):
+        simulator.trajectory(task(2), "train", 1, 0)

@@ -1,0 +1,82 @@
+"""The generation tool: published layout, files beside the data, parallel
+workers, resume after a kill (equal to an uninterrupted run)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+from bag_dynamics_training.bags.convert import convert_task_file
+from bag_dynamics_training.bags.read import read_bag
+from bag_dynamics_training.hdf5_layout import GENERATED_ONLY, LAYOUT, TaskFile
+from bag_dynamics_training.keypoints import KeypointSpec
+from bag_dynamics_training.sim.generate import SHARDS, generate
+from bag_dynamics_training.tasks import task
+from bag_dynamics_training.topology import bag_faces
+
+from .conftest import FAST
+
+
+def test_generated_files_have_the_published_layout(tmp_path):
+    report = generate([2, 12], ["train", "valid"], {"train": 2, "valid": 1}, tmp_path, settings=FAST, workers=2,
+                      progress=False)  # fmt: skip
+    assert [p.name for p in report.files] == [task(i).file_name(s) for i in (2, 12) for s in ("train", "valid")]
+    assert report.trajectories == 6 and not (tmp_path / SHARDS).exists()
+    spec = KeypointSpec.load(tmp_path / "keypoint_spec.json")
+    path = tmp_path / task(12).file_name("train")
+    with h5py.File(path) as f:
+        assert set(f) == set(LAYOUT) | set(GENERATED_ONLY)
+        assert f.attrs["frame"] == "rep103" and f.attrs["resampled_failures"] >= 0
+        v = spec.mesh_vertices
+        assert f["posCloth"].shape == (2, FAST.frames, v, 3) and f["posCloth"].dtype == np.float32
+        assert f["veloCloth"].shape == (2, FAST.frames, v, 3)
+        assert f["posRigid"].shape == (2, FAST.frames, 10, 4) and f["posEffector"].shape == (2, FAST.frames, 1, 4)
+        assert f["graspind_l"].shape == (2, FAST.frames, 20) and (f["graspnum_l"][()] == 8).all()
+        assert (f["clothmaterial_bend"][()] == 0.01).all()  # stiff, in Obi's terms
+        assert (f["numRigid"][()] >= 1).all() and (f["initPosEffector"][:, 0, 3] > 0).all()
+        assert list(f["trajectory_index"][()]) == [0, 1]
+    assert bag_faces(tmp_path / "topo_train.pkl", spec.mesh_vertices).shape[1] == 3
+    with TaskFile(path) as tf:
+        assert tf.generated and tf.frame == "rep103"
+    # The data path takes generated files as they are.
+    episodes = read_bag(convert_task_file(path, tmp_path / "bags", progress=False)).episodes
+    assert len(episodes) == 2 and episodes[0].keypoints.shape == (FAST.frames, 31, 3)
+
+
+RUN = """
+import sys
+from bag_dynamics_training.sim.generate import generate
+sys.path.insert(0, {here!r})
+from conftest import FAST
+generate([1], ["train"], {{"train": 4}}, {out!r}, seed=3, settings=FAST, workers=1, progress=False)
+"""
+
+
+def test_a_killed_run_resumes_to_the_same_data(tmp_path):
+    here = os.path.dirname(__file__)
+    killed, straight = tmp_path / "killed", tmp_path / "straight"
+    process = subprocess.Popen([sys.executable, "-c", RUN.format(here=here, out=str(killed))], start_new_session=True)
+    shards = killed / SHARDS / task(1).file_name("train").removesuffix(".h5")
+    try:
+        deadline = time.monotonic() + 120
+        while not list(shards.glob("0*.npz")) and time.monotonic() < deadline:
+            assert process.poll() is None, "generation ended before it could be killed"
+            time.sleep(0.05)
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=10)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    final = killed / task(1).file_name("train")
+    assert not final.exists()
+    done = sorted(p.name for p in shards.glob("0*.npz"))
+    assert 1 <= len(done) < 4
+    report = generate([1], ["train"], {"train": 4}, killed, seed=3, settings=FAST, workers=1, progress=False)
+    assert report.trajectories == 4 - len(done)  # only the missing ones are simulated again
+    generate([1], ["train"], {"train": 4}, straight, seed=3, settings=FAST, workers=1, progress=False)
+    with h5py.File(final) as a, h5py.File(straight / final.name) as b:
+        np.testing.assert_array_equal(a["posCloth"][()], b["posCloth"][()])
+        np.testing.assert_array_equal(a["posRigid"][()], b["posRigid"][()])

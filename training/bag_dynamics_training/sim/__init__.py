@@ -1,0 +1,1 @@
+"""The MuJoCo bag world: the tote-bag mesh, the scene, the actions, recording."""

@@ -1,0 +1,294 @@
+"""One simulated trajectory of a task: sample its parameters, run, record.
+
+The actions, randomised as the paper describes:
+
+* pushing: a kinematic sphere effector of random radius is created near the
+  bag or near another sphere (``sampleflag``) and moves at a random speed in a
+  planar direction towards the bag or another sphere (``towardsflag``);
+* circle: the left hand moves along a circle of random radius and direction
+  in the x-z, x-y or z-y plane (``circletype``);
+* opening: the left hand moves horizontally away from the fixed right hand,
+  turned by a small random deflection angle;
+* lifting: the bag is dropped on the table first (both handles released),
+  then the left handle is grasped and lifted, the right one left loose.
+
+Every (task, split, trajectory index, seed) has its own random stream, and
+attempt k after k physics failures another, so results do not depend on
+which worker ran what, or in which order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.hdf5_layout import MAX_GRASP, Trajectory
+from bag_dynamics_training.sim.bag_mesh import BagMesh, BagShape, build_bag
+from bag_dynamics_training.sim.world import MATERIALS, TABLE_CLEARANCE, BagWorld, PhysicsConfig, SceneSpec, SphereSpec
+from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, SPLITS, TIME_STEP, Action, Handle, Task
+
+# Obi's bending parameter in the published files, recorded for compatibility.
+OBI_BEND = {"soft": 0.1, "stiff": 0.01}
+
+
+class PhysicsError(BagDynamicsError):
+    """The simulation went unstable, exploded or let the bag through the table."""
+
+
+@dataclass(frozen=True)
+class SimSettings:
+    shape: BagShape = field(default_factory=BagShape)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    frames: int = FRAMES_PER_TRAJECTORY
+    settle_s: float = 1.0  # standing bag, both handles held: once per stiffness
+    preroll_s: float = 0.3  # spheres come to rest before recording
+    drop_s: float = 1.2  # lifting tasks: the released bag falls onto the table
+    max_attempts: int = 5
+    max_speed: float = 8.0  # m/s: faster vertices mean the simulation exploded
+    floor: float = -0.02  # m: a vertex or sphere below this went through the table
+
+    @property
+    def substeps(self) -> int:
+        return round(TIME_STEP / self.physics.timestep)
+
+
+class Simulator:
+    """Runs trajectories of one mesh; settled bag states are computed once."""
+
+    def __init__(self, settings: SimSettings | None = None) -> None:
+        self.settings = settings or SimSettings()
+        self.mesh: BagMesh = build_bag(self.settings.shape)
+        self._settled: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+
+    def settled(self, stiffness: str) -> tuple[np.ndarray, np.ndarray]:
+        """The standing bag, both handles held, after ``settle_s``: whether it
+        stands or sags depends sharply on bending stiffness, so this is done
+        once per stiffness and reused by every trajectory."""
+        if stiffness not in self._settled:
+            world = BagWorld(SceneSpec(self.mesh, MATERIALS[stiffness], physics=self.settings.physics))
+            world.step(round(self.settings.settle_s / world.model.opt.timestep))
+            if world.unstable():
+                raise PhysicsError(f"the {stiffness} bag is unstable while settling")
+            self._settled[stiffness] = world.bag_state()
+        return self._settled[stiffness]
+
+    def trajectory(self, task: Task, split: str, index: int, seed: int) -> tuple[Trajectory, int]:
+        """A recorded trajectory and the number of failed attempts before it."""
+        for attempt in range(self.settings.max_attempts):
+            rng = np.random.default_rng([seed, task.index, SPLITS.index(split), index, attempt])
+            try:
+                trajectory = self._run(task, rng)
+            except PhysicsError:
+                continue
+            trajectory.name = f"{task.stem()}_{split}_{index:05d}"
+            trajectory.seed, trajectory.index = seed, index
+            return trajectory, attempt
+        raise PhysicsError(
+            f"task {task.index} {split} trajectory {index}: {self.settings.max_attempts} attempts all failed"
+        )
+
+    # ------------------------------------------------------------------------------------------
+    def _spheres(self, task: Task, rng: np.random.Generator) -> list[SphereSpec]:
+        shape = self.settings.shape
+        spheres = []
+        if task.sphere_inside:
+            r = float(rng.uniform(0.03, 0.045))
+            spheres.append(SphereSpec((0.0, 0.0, TABLE_CLEARANCE + r + 0.01), r))
+        outside = int(rng.integers(1, 3)) if task.action == Action.PUSHING else int(rng.integers(0, 2))
+        for _ in range(outside):
+            for _ in range(100):
+                r = float(rng.uniform(0.025, 0.05))
+                distance, angle = rng.uniform(0.2, 0.32), rng.uniform(0, 2 * math.pi)
+                x, y = distance * math.cos(angle), distance * math.sin(angle)
+                clear_of_bag = abs(x) > shape.depth / 2 + r + 0.03 or abs(y) > shape.width / 2 + r + 0.03
+                clear_of_spheres = all(math.dist((x, y), s.position[:2]) > r + s.radius + 0.01 for s in spheres)
+                if clear_of_bag and clear_of_spheres:
+                    spheres.append(SphereSpec((x, y, r + 0.001), r))
+                    break
+        return spheres
+
+    def _run(self, task: Task, rng: np.random.Generator) -> Trajectory:
+        s = self.settings
+        spheres = self._spheres(task, rng)
+        outside = [sp for sp in spheres[int(task.sphere_inside) :]]
+        record = _Record(s.frames, len(spheres))
+        effector_radius = float(rng.uniform(0.02, 0.04)) if task.action == Action.PUSHING else None
+        world = BagWorld(SceneSpec(self.mesh, MATERIALS[task.stiffness], spheres, effector_radius, s.physics))
+        world.set_bag_state(*self.settled(task.stiffness))
+        if effector_radius is not None:
+            world.set_effector(np.array([0.0, 0.0, -1.0]))  # out of the way until the push starts
+
+        if task.action == Action.LIFTING:
+            world.release("left")
+            world.release("right")
+            self._advance(world, s.drop_s)
+            world.grasp("left")
+        elif task.right == Handle.RELEASED:
+            world.release("right")
+        self._advance(world, s.preroll_s)
+
+        motion = self._plan(task, world, rng, outside, effector_radius, record)
+        duration = (s.frames - 1) * TIME_STEP
+        dt = world.model.opt.timestep
+        start = world.time
+        for frame in range(s.frames):
+            if frame:
+                for _ in range(s.substeps):
+                    motion(min(world.time - start + dt, duration))
+                    world.step()
+            self._check(world)
+            record.frame(frame, world)
+        return record.trajectory(task)
+
+    def _advance(self, world: BagWorld, seconds: float) -> None:
+        world.step(round(seconds / world.model.opt.timestep))
+        self._check(world)
+
+    def _check(self, world: BagWorld) -> None:
+        s = self.settings
+        if world.unstable():
+            raise PhysicsError("MuJoCo reported bad accelerations")
+        vertices = world.vertices
+        if not np.isfinite(vertices).all() or np.abs(world.vertex_velocities).max() > s.max_speed:
+            raise PhysicsError("the bag exploded")
+        if vertices[:, 2].min() < s.floor:
+            raise PhysicsError("the bag went through the table")
+        spheres = world.spheres()
+        if len(spheres) and (spheres[:, 2].min() < s.floor or np.abs(spheres[:, :3]).max() > 3.0):
+            raise PhysicsError("a sphere left the scene")
+
+    def _plan(
+        self,
+        task: Task,
+        world: BagWorld,
+        rng: np.random.Generator,
+        outside: list[SphereSpec],
+        effector_radius: float | None,
+        record: _Record,
+    ) -> Callable[[float], None]:
+        """Choose the action's parameters; return a function that places the
+        controlled object at time t (seconds since the first frame)."""
+        duration = (self.settings.frames - 1) * TIME_STEP
+        if task.action == Action.PUSHING:
+            assert effector_radius is not None
+            current = [sp.position for sp in outside]
+            near_bag = not current or bool(rng.integers(2))
+            towards_bag = not current or bool(rng.integers(2))
+            bag_centre = np.array([0.0, 0.0])
+            anchor = bag_centre if near_bag else np.array(current[int(rng.integers(len(current)))][:2])
+            target = bag_centre if towards_bag else np.array(current[int(rng.integers(len(current)))][:2])
+            for _ in range(100):
+                angle = rng.uniform(0, 2 * math.pi)
+                distance = rng.uniform(0.12, 0.2) + (0.1 if near_bag else 0.0)
+                start = anchor + distance * np.array([math.cos(angle), math.sin(angle)])
+                if np.linalg.norm(target - start) > 0.05 and all(
+                    np.linalg.norm(start - np.array(p[:2])) > effector_radius + 0.06 for p in current
+                ):
+                    break
+            heading = math.atan2(*(target - start)[::-1]) + rng.uniform(-0.15, 0.15)
+            speed = float(rng.uniform(0.04, 0.1))
+            direction = np.array([math.cos(heading), math.sin(heading), 0.0])
+            origin = np.array([start[0], start[1], effector_radius + 0.002])
+            record.pushing(origin, effector_radius, speed, near_bag, towards_bag)
+            world.set_effector(origin)
+            return lambda t: world.set_effector(origin + direction * speed * t)
+
+        hand0 = world.hand("left")
+        if task.action == Action.CIRCLE:
+            plane = int(rng.integers(3))  # 0 x-z, 1 x-y, 2 z-y
+            axes = {0: (0, 2), 1: (0, 1), 2: (2, 1)}[plane]
+            radius = float(rng.uniform(0.03, 0.07))
+            sign = 1.0 if rng.integers(2) else -1.0
+            phase = rng.uniform(0, 2 * math.pi)
+            omega = sign * 2 * math.pi * rng.uniform(0.5, 1.0) / duration
+            centre = hand0.copy()
+            centre[axes[0]] -= radius * math.cos(phase)
+            centre[axes[1]] -= radius * math.sin(phase)
+            record.circle_type = plane
+
+            def circle(t: float) -> None:
+                p = centre.copy()
+                p[axes[0]] += radius * math.cos(phase + omega * t)
+                p[axes[1]] += radius * math.sin(phase + omega * t)
+                world.set_hand("left", p)
+
+            return circle
+        if task.action == Action.OPENING:
+            # Hands hold their vertices at an offset: the handles' positions are the vertices'.
+            vertices = world.vertices
+            base = vertices[world.grasp_vertices("left")[5]] - vertices[world.grasp_vertices("right")[5]]
+            base[2] = 0.0
+            base /= max(np.linalg.norm(base), 1e-9)
+            deflection = rng.uniform(-0.3, 0.3)
+            c, s_ = math.cos(deflection), math.sin(deflection)
+            direction = np.array([c * base[0] - s_ * base[1], s_ * base[0] + c * base[1], 0.0])
+            distance = float(rng.uniform(0.04, 0.1))
+            return lambda t: world.set_hand("left", hand0 + direction * distance * t / duration)
+        height = float(rng.uniform(0.15, 0.3))
+        return lambda t: world.set_hand("left", hand0 + np.array([0.0, 0.0, height * t / duration]))
+
+
+class _Record:
+    """Frames of one trajectory in the published layout's terms."""
+
+    def __init__(self, frames: int, spheres: int) -> None:
+        self.cloth: list[np.ndarray] = []
+        self.cloth_velocity: list[np.ndarray] = []
+        self.rigid: list[np.ndarray] = []
+        self.rigid_velocity: list[np.ndarray] = []
+        self.effector = np.zeros((frames, 4), np.float32)
+        self.grasp_left = np.zeros((frames, MAX_GRASP), np.int64)
+        self.grasp_right = np.zeros((frames, MAX_GRASP), np.int64)
+        self.grasp_left_count = np.zeros(frames, np.int64)
+        self.grasp_right_count = np.zeros(frames, np.int64)
+        self.circle_type = 0
+        self.effector_start = np.zeros(4, np.float32)
+        self.effector_speed = 0.0
+        self.sample_flag = self.towards_flag = 0
+        self._spheres = spheres
+
+    def pushing(self, origin: np.ndarray, radius: float, speed: float, near_bag: bool, towards_bag: bool) -> None:
+        self.effector_start = np.array([*origin, radius], np.float32)
+        self.effector_speed = speed
+        self.sample_flag, self.towards_flag = int(near_bag), int(towards_bag)
+
+    def frame(self, k: int, world: BagWorld) -> None:
+        self.cloth.append(world.vertices.astype(np.float32))
+        self.cloth_velocity.append(world.vertex_velocities.astype(np.float32))
+        spheres = world.spheres()
+        self.rigid.append(spheres.astype(np.float32).reshape(self._spheres, 4))
+        self.rigid_velocity.append(world.sphere_velocities().astype(np.float32).reshape(self._spheres, 3))
+        if world.spec.effector_radius is not None:
+            self.effector[k] = [*world.effector(), world.spec.effector_radius]
+        for side, indices, counts in (("left", self.grasp_left, self.grasp_left_count),
+                                      ("right", self.grasp_right, self.grasp_right_count)):  # fmt: skip
+            if world.grasped[side]:
+                held = world.grasp_vertices(side)
+                indices[k, : len(held)] = held
+                counts[k] = len(held)
+
+    def trajectory(self, task: Task) -> Trajectory:
+        return Trajectory(
+            name="",
+            cloth=np.stack(self.cloth),
+            cloth_velocity=np.stack(self.cloth_velocity),
+            rigid=np.stack(self.rigid),
+            rigid_velocity=np.stack(self.rigid_velocity),
+            effector=self.effector,
+            grasp_left=self.grasp_left,
+            grasp_left_count=self.grasp_left_count,
+            grasp_right=self.grasp_right,
+            grasp_right_count=self.grasp_right_count,
+            bend=OBI_BEND[task.stiffness],
+            dist=1.0,
+            ball_inside=int(task.sphere_inside),
+            circle_type=self.circle_type,
+            effector_speed=self.effector_speed,
+            effector_start=self.effector_start,
+            sample_flag=self.sample_flag,
+            towards_flag=self.towards_flag,
+        )

@@ -1,0 +1,196 @@
+"""Generate task files: trajectories in parallel processes, resumable.
+
+Each finished trajectory is written at once, atomically, as a shard
+(``<out>/.shards/<file stem>/<index>.npz``); a task file is assembled from its
+shards in the published layout when all exist, and the shards are removed. A
+killed run therefore loses at most the trajectories in flight, and running
+the same command again continues. Beside the task files go
+``keypoint_spec.json`` and ``topo_<split>.pkl`` (the mesh's faces, in the
+published topology format). Physics failures are re-sampled and counted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import multiprocessing
+import os
+import shutil
+import uuid
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from bag_dynamics_training.bags.convert import KEYPOINT_SPEC_FILE
+from bag_dynamics_training.errors import ConfigError, DatasetError
+from bag_dynamics_training.hdf5_layout import Trajectory, write_task_file
+from bag_dynamics_training.sim.episode import SimSettings, Simulator
+from bag_dynamics_training.tasks import SPLITS, Task, check_split, task
+from bag_dynamics_training.topology import save_topology
+
+SHARDS = ".shards"
+SETTINGS_FILE = "settings.json"
+DEFAULT_COUNTS = {"train": 800, "valid": 100, "test": 100}
+
+
+@dataclass(frozen=True)
+class Job:
+    task_index: int
+    split: str
+    index: int
+    seed: int
+
+
+@dataclass
+class Report:
+    files: list[Path]
+    trajectories: int
+    failures: Counter  # task file stem -> re-sampled attempts
+
+    def summary(self) -> str:
+        failed = sum(self.failures.values())
+        rate = failed / max(self.trajectories + failed, 1)
+        return (f"{len(self.files)} task files, {self.trajectories} trajectories simulated now, "
+                f"{failed} physics failures re-sampled ({100 * rate:.1f}% of attempts)")  # fmt: skip
+
+
+_SIMULATOR: Simulator | None = None
+
+
+def _init_worker(settings: SimSettings) -> None:
+    global _SIMULATOR
+    _SIMULATOR = Simulator(settings)
+
+
+def _run_job(job: Job, shard_dir: str) -> tuple[Job, int]:
+    assert _SIMULATOR is not None
+    trajectory, failures = _SIMULATOR.trajectory(task(job.task_index), job.split, job.index, job.seed)
+    path = Path(shard_dir) / f"{job.index:05d}.npz"
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
+    with tmp.open("wb") as f:
+        np.savez(f, **{k: np.asarray(v) for k, v in dataclasses.asdict(trajectory).items()}, failures=failures)
+    os.replace(tmp, path)
+    return job, failures
+
+
+def _run_star(args: tuple[Job, str]) -> tuple[Job, int]:
+    return _run_job(*args)
+
+
+def _load_shard(path: Path) -> tuple[Trajectory, int]:
+    with np.load(path, allow_pickle=False) as data:
+        values = {}
+        for f in dataclasses.fields(Trajectory):
+            value = data[f.name]
+            values[f.name] = value.item() if value.ndim == 0 else value
+        return Trajectory(**values), int(data["failures"])
+
+
+def settings_record(settings: SimSettings) -> dict:
+    return json.loads(json.dumps(dataclasses.asdict(settings)))
+
+
+def generate(
+    tasks: Sequence[int],
+    splits: Sequence[str],
+    counts: dict[str, int],
+    out: Path | str,
+    *,
+    seed: int = 0,
+    settings: SimSettings | None = None,
+    workers: int = 1,
+    progress: bool = True,
+) -> Report:
+    out = Path(out)
+    settings = settings or SimSettings()
+    for split in splits:
+        check_split(split)
+        if counts.get(split, 0) < 1:
+            raise ConfigError(f"count for split {split!r} must be >= 1, got {counts.get(split)}")
+    chosen: list[Task] = [task(i) for i in tasks]
+    out.mkdir(parents=True, exist_ok=True)
+    shards = out / SHARDS
+    shards.mkdir(exist_ok=True)
+    record = {"seed": seed, "settings": settings_record(settings)}
+    settings_path = shards / SETTINGS_FILE
+    if settings_path.is_file() and json.loads(settings_path.read_text()) != record:
+        raise ConfigError(f"{settings_path}: unfinished shards were made with other settings or seed; "
+                          "use another output folder or remove the shards")  # fmt: skip
+    settings_path.write_text(json.dumps(record, indent=1))
+
+    mesh = Simulator(settings).mesh  # only the mesh; each worker settles its own bags
+    spec_path = out / KEYPOINT_SPEC_FILE
+    if spec_path.is_file() and spec_path.read_text() != mesh.spec.to_json():
+        raise ConfigError(f"{spec_path}: the folder holds data of another mesh; use another output folder")
+    spec_path.write_text(mesh.spec.to_json())
+    for split in splits:
+        save_topology(out / f"topo_{split}.pkl", mesh.faces)
+
+    jobs: list[tuple[Job, str]] = []
+    targets: list[tuple[Task, str, Path, Path]] = []
+    for t in chosen:
+        for split in splits:
+            final = out / t.file_name(split)
+            shard_dir = shards / final.stem
+            targets.append((t, split, final, shard_dir))
+            if final.exists():
+                continue
+            shard_dir.mkdir(exist_ok=True)
+            for index in range(counts[split]):
+                if not (shard_dir / f"{index:05d}.npz").exists():
+                    jobs.append((Job(t.index, split, index, seed), str(shard_dir)))
+
+    failures: Counter = Counter()
+    bar = tqdm(total=len(jobs), desc="trajectories", unit="traj", disable=not progress)
+    if jobs:
+        if workers <= 1:
+            _init_worker(settings)
+            results = map(_run_star, jobs)
+            _consume(results, failures, bar)
+        else:
+            context = multiprocessing.get_context("spawn")
+            with context.Pool(workers, initializer=_init_worker, initargs=(settings,)) as pool:
+                _consume(pool.imap_unordered(_run_star, jobs), failures, bar)
+    bar.close()
+
+    files = []
+    for _, split, final, shard_dir in targets:
+        if not final.exists():
+            loaded = [_load_shard(shard_dir / f"{i:05d}.npz") for i in range(counts[split])]
+            attrs = {
+                "generator": "bag_dynamics_training.sim",
+                "spacing": settings.shape.spacing,
+                "vertices": mesh.num_vertices,
+                "resampled_failures": sum(f for _, f in loaded),
+                "seed": seed,
+            }
+            write_task_file(final, [tr for tr, _ in loaded], attrs=attrs)
+            shutil.rmtree(shard_dir)
+        files.append(final)
+    if not any(p for p in shards.iterdir() if p.name != SETTINGS_FILE):
+        shutil.rmtree(shards)
+    return Report(files=files, trajectories=len(jobs), failures=failures)
+
+
+def _consume(results: object, failures: Counter, bar: tqdm) -> None:
+    for job, failed in results:
+        failures[f"s{job.task_index}_{job.split}"] += failed
+        bar.update()
+        bar.set_postfix(resampled=sum(failures.values()))
+
+
+def read_failures(path: Path) -> int:
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return int(f.attrs.get("resampled_failures", 0))
+    except OSError as error:
+        raise DatasetError(f"{path}: not readable: {error}") from error
+
+
+__all__ = ["DEFAULT_COUNTS", "SPLITS", "Job", "Report", "generate", "read_failures"]
