@@ -24,9 +24,9 @@ BATCHES="${BATCHES:-60}"
 DEVICE="${DEVICE:-cpu}"
 SEED="${SEED:-0}"
 WORKERS="${WORKERS:-$(nproc)}"
-# PPM predicts displacements here (the reference predicts positions): at a
-# small budget that is what beats the zero-motion baseline. Recorded in the
-# bundle's manifest.
+# At this small budget PPM predicts displacements (the reference: positions)
+# and Adam runs at 1e-3 (the reference: 1e-4); both are recorded in the
+# bundle's manifest. CONFIG=/dev/null gives the reference's defaults.
 CONFIG="${CONFIG:-$ROOT/training/configs/small_budget.json}"
 
 bagdyn simulate --tasks "$TASK" --splits train valid test --counts "${COUNTS[@]}" --seed "$SEED" \

@@ -42,7 +42,10 @@ else
 fi
 
 ws="$ROOT/ros_ws"
-ws_stamp="$( { echo "$venv_stamp"; cd "$ws/src" && find . -type f ! -name '*.pyc' -print0 | sort -z \
+# The bundles under models/ are installed by the predictor package: they count too.
+stamped=(ros_ws/src)
+[[ -d "$ROOT/models" ]] && stamped+=(models)
+ws_stamp="$( { echo "$venv_stamp"; cd "$ROOT" && find "${stamped[@]}" -type f ! -name '*.pyc' -print0 | sort -z \
     | xargs -0 sha256sum; } | sha256sum | cut -d' ' -f1)"
 if [[ -d "$ws/install" && "$(cat "$ws/install/.setup-stamp" 2>/dev/null)" == "$ws_stamp" ]]; then
   log "ros_ws/install up to date"

@@ -72,7 +72,8 @@ def _train(args: argparse.Namespace) -> int:
     from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
     from bag_dynamics_training.model.train import train
 
-    overrides = json.loads(args.config.read_text()) if args.config else {}
+    text = args.config.read_text() if args.config else ""
+    overrides = json.loads(text) if text.strip() else {}
     model = from_dict(ModelConfig, overrides.pop("model", {}))
     for name in ("module", "horizon", "seed", "device", "max_epochs", "max_batches_per_epoch", "threads", "patience"):
         value = getattr(args, name)

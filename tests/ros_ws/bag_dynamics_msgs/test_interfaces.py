@@ -27,22 +27,10 @@ def test_every_generated_type_imports():
     assert srv.PredictRollout.Request.MODE_NODE_DEFAULT == 0
     assert srv.PredictRollout.Request.MODE_MIXED_HORIZON == msg.Rollout.MODE_MIXED_HORIZON
     assert msg.Episode.SOURCE_PUBLISHED == 1
-    fields = msg.Episode.get_fields_and_field_types()
-    for name in (
-        "task_index",
-        "stiffness",
-        "content",
-        "left_handle",
-        "right_handle",
-        "action",
-        "split",
-        "trajectory_index",
-        "source",
-        "seed",
-        "num_frames",
-        "time_step",
-    ):
-        assert name in fields
+    # Every field the dataset reader takes from an Episode exists in the message.
+    from bag_dynamics_training.bags.read import EPISODE_FIELDS
+
+    assert set(EPISODE_FIELDS) <= set(msg.Episode.get_fields_and_field_types())
     assert srv.PredictRollout.Response.get_fields_and_field_types() == {
         "success": "boolean",
         "message": "string",

@@ -68,7 +68,7 @@ class BagContents:
     episodes: list[EpisodeArrays] = field(default_factory=list)
 
 
-_EPISODE_FIELDS = (
+EPISODE_FIELDS = (
     "task_index",
     "stiffness",
     "content",
@@ -147,7 +147,7 @@ def read_bag(path: Path | str) -> BagContents:
         topic: {_stamp(m): m for m in messages} for topic, messages in by_topic.items() if topic != schema.EPISODE_TOPIC
     }
     for episode in sorted(by_topic[schema.EPISODE_TOPIC], key=_stamp):
-        meta = {name: getattr(episode, name) for name in _EPISODE_FIELDS}
+        meta = {name: getattr(episode, name) for name in EPISODE_FIELDS}
         start, count = _stamp(episode), int(episode.num_frames)
         stamps = [start + round(k * float(episode.time_step) * 1e9) for k in range(count)]
         per_topic = {}

@@ -24,19 +24,24 @@ from torch import Tensor, nn
 from bag_dynamics_training.model.config import ModelConfig
 
 
+def relu_layers(inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> tuple[list[nn.Module], int]:
+    """Linear + ReLU per size (the last activated too), then LayerNorm; and the output width."""
+    layers: list[nn.Module] = []
+    for size in sizes:
+        layers += [nn.Linear(inputs, size), nn.ReLU(inplace=True)]
+        inputs = size
+    if layer_norm:
+        layers.append(nn.LayerNorm(inputs))
+    return layers, inputs
+
+
 class MLP(nn.Module):
     """Linear + ReLU per layer (the last activated too), then LayerNorm."""
 
     def __init__(self, inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> None:
         super().__init__()
-        layers: list[nn.Module] = []
-        for size in sizes:
-            layers += [nn.Linear(inputs, size), nn.ReLU(inplace=True)]
-            inputs = size
-        if layer_norm:
-            layers.append(nn.LayerNorm(inputs))
+        layers, self.out_features = relu_layers(inputs, sizes, layer_norm)
         self.net = nn.Sequential(*layers)
-        self.out_features = inputs
 
     def forward(self, x: Tensor) -> Tensor:
         return self.net(x)
@@ -60,15 +65,9 @@ class EdgeMLP(nn.Module):
         self.receiver = nn.Linear(node, first, bias=False)
         self.sender = nn.Linear(node, first, bias=False)
         self.glob = nn.Linear(glob, first, bias=False)
-        rest: list[nn.Module] = [nn.ReLU(inplace=True)]
-        inputs = first
-        for size in sizes[1:]:
-            rest += [nn.Linear(inputs, size), nn.ReLU(inplace=True)]
-            inputs = size
-        if layer_norm:
-            rest.append(nn.LayerNorm(inputs))
-        self.rest = nn.Sequential(*rest)
-        self.out_features = inputs
+        # The first layer's ReLU, then the remaining layers (state-dict keys rest.0, rest.1, ...).
+        layers, self.out_features = relu_layers(first, sizes[1:], layer_norm)
+        self.rest = nn.Sequential(nn.ReLU(inplace=True), *layers)
 
     def static(self, encoded_edges: Tensor) -> Tensor:
         """W_e0 e0 + b for the first ``static_edge`` edge inputs."""

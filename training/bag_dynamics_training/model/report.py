@@ -52,7 +52,8 @@ def markdown(results: dict, manifest: dict) -> str:
             mean = r["keypoints_mean"]
             picks = [mean[i] * 1000 if i < len(mean) else float("nan") for i in (0, 4, 19)] + [mean[-1] * 1000]
             lines.append(f"| {action} | {model} | " + " | ".join(f"{v:.2f}" for v in picks) + " |")
-    lines += ["", "## Training", "", "```json", json.dumps(
-        {name: {k: v for k, v in s.items() if k not in ("bags", "content_keys")}
-         for name, s in manifest.get("training", {}).items()}, indent=1), "```", ""]  # fmt: skip
+    training = {name: {k: v for k, v in s.items() if k not in ("bags", "content_keys")}
+                for name, s in manifest.get("training", {}).items()}  # fmt: skip
+    if training:
+        lines += ["", "## Training", "", "```json", json.dumps(training, indent=1), "```", ""]
     return "\n".join(lines)

@@ -1,0 +1,253 @@
+"""``replay``: evaluate a running predictor_node on a dataset bag, over DDS.
+
+    ros2 run bag_dynamics_predictor replay BAG --out REPORT [--rate fast|recorded]
+
+Every prediction the offline evaluation makes (single steps over all frames,
+60-step rollouts in each mode) is asked of the node through its
+``predict_rollout`` service, one scene at a time, so the errors measure the
+node itself; the report (results.json, CSV, PNG) is the offline evaluation's,
+and so are its numbers, to float tolerance. the rosbag2 folder ``replay/`` (MCAP) holds the ground
+truth and the node's mixed-horizon predictions side by side, for Foxglove.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import torch
+from bag_dynamics_msgs.msg import Action
+from bag_dynamics_msgs.srv import PredictRollout
+from bag_dynamics_training.bags import schema
+from bag_dynamics_training.dataset.cache import load_episodes
+from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.model.evaluate import evaluate
+from bag_dynamics_training.model.report import markdown
+from geometry_msgs.msg import Point
+from rclpy.node import Node
+from rclpy.serialization import serialize_message
+from std_msgs.msg import Header
+from torch import Tensor
+
+from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
+
+SERVICE = "/bag_dynamics/predict_rollout"
+
+
+class ReplayError(BagDynamicsError):
+    """The node refused a request or did not answer."""
+
+
+class ServicePredictor:
+    """The scripted predictor's ``step`` / ``rollout``, answered by the node:
+    each scene of a batch becomes one service request."""
+
+    def __init__(self, node: Node, controlled: int, timeout: float = 60.0, rate: str = "fast") -> None:
+        self.node = node
+        self.controlled = controlled
+        self.timeout = timeout
+        self.rate = rate
+        self.client = node.create_client(PredictRollout, SERVICE)
+        if not self.client.wait_for_service(timeout_sec=timeout):
+            raise ReplayError(f"{SERVICE} is not offered: is predictor_node running on this ROS_DOMAIN_ID?")
+        self.round_trips: list[float] = []
+        self.recorded: list[tuple[np.ndarray, np.ndarray]] = []  # mixed-horizon rollouts, for the bag
+
+    def step(self, mode: int, horizon: int, keypoints: Tensor, grasped: Tensor, connectivity: Tensor,
+             spheres: Tensor, sphere_radii: Tensor, sphere_mask: Tensor, action_start: Tensor, action_end: Tensor,
+             action_radius: Tensor) -> tuple[Tensor, Tensor]:  # fmt: skip
+        if horizon != 1:
+            raise ReplayError("the node's service predicts rollouts of 1-step predictions; horizon must be 1")
+        trajectory = torch.stack([action_start, action_end], dim=1)
+        kp, sp = self.rollout(mode, 1, keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask,
+                              trajectory, action_radius)  # fmt: skip
+        return kp[:, 0], sp[:, 0]
+
+    def rollout(self, mode: int, steps: int, keypoints: Tensor, grasped: Tensor, connectivity: Tensor,
+                spheres: Tensor, sphere_radii: Tensor, sphere_mask: Tensor, trajectory: Tensor,
+                action_radius: Tensor) -> tuple[Tensor, Tensor]:  # fmt: skip
+        b = keypoints.shape[0]
+        out_kp = np.zeros((b, steps, keypoints.shape[1], 3), np.float32)
+        out_sp = np.repeat(spheres.numpy()[:, None], steps, axis=1)  # padding slots stay as given
+        for i in range(b):
+            valid = sphere_mask[i].numpy()
+            header = Header(frame_id=schema.DATA_FRAME)
+            request = PredictRollout.Request(steps=steps, mode=mode)
+            request.keypoints = keypoints_to_cloud(keypoints[i].numpy(), grasped[i].numpy(), header)
+            request.spheres = spheres_to_cloud(spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], header)
+            request.action = Action(header=header, controlled_object=self.controlled,
+                                    radius=float(action_radius[i]), time_step=0.1)  # fmt: skip
+            request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in trajectory[i, : steps + 1].tolist()]
+            response = self._call(request)
+            out_kp[i] = [
+                [[p.position.x, p.position.y, p.position.z] for p in a.poses] for a in response.rollout.keypoints
+            ]
+            if valid.any():
+                got = np.array([[[p.position.x, p.position.y, p.position.z] for p in a.poses]
+                                for a in response.rollout.spheres], np.float32)  # fmt: skip
+                out_sp[i][:, valid] = got
+            if mode == 3 and steps > 1:
+                self.recorded.append((out_kp[i], out_sp[i][:, valid]))
+        return torch.from_numpy(out_kp), torch.from_numpy(out_sp)
+
+    def _call(self, request: PredictRollout.Request) -> PredictRollout.Response:
+        start = time.perf_counter()
+        future = self.client.call_async(request)
+        rclpy.spin_until_future_complete(self.node, future, timeout_sec=self.timeout)
+        if not future.done():
+            raise ReplayError(f"{SERVICE} did not answer within {self.timeout} s")
+        response = future.result()
+        elapsed = time.perf_counter() - start
+        self.round_trips.append(elapsed)
+        if not response.success:
+            raise ReplayError(f"the node refused a request: {response.message}")
+        if self.rate == "recorded":  # one request per recorded frame (0.1 s), as a live robot would send
+            time.sleep(max(0.0, 0.1 - elapsed))
+        return response
+
+
+def write_replay_bag(path: Path, episodes: list, recorded: list[tuple[np.ndarray, np.ndarray]]) -> Path:
+    """Ground truth (clouds) and the node's mixed-horizon predictions (PoseArray) per frame."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from bag_dynamics_predictor.rollout_adapter import pose_array
+
+    store = schema.typestore()
+    tmp = path.with_name(f".{path.name}.partial")
+    if tmp.exists():
+        import shutil
+
+        shutil.rmtree(tmp)
+    with Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        truth_kp = writer.add_connection("/truth/keypoints", schema.POINT_CLOUD, typestore=store)
+        truth_sp = writer.add_connection("/truth/spheres", schema.POINT_CLOUD, typestore=store)
+        pred_kp = writer.add_connection("/predicted/keypoints", "geometry_msgs/msg/PoseArray", typestore=store)
+        pred_sp = writer.add_connection("/predicted/spheres", "geometry_msgs/msg/PoseArray", typestore=store)
+        t0 = 1_000_000_000
+        for e, (episode, (kp, sp)) in enumerate(zip(episodes, recorded, strict=False)):
+            for k in range(kp.shape[0] + 1):
+                stamp = t0 + round((e * (episode.num_frames + 10) + k) * 0.1 * 1e9)
+                header = Header(frame_id=schema.DATA_FRAME)
+                header.stamp.sec, header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+                clouds = (keypoints_to_cloud(episode.keypoints[k], episode.grasped[k], header),
+                          spheres_to_cloud(episode.spheres[k], episode.sphere_radii[k], header))  # fmt: skip
+                writer.write(truth_kp, stamp, serialize_message(clouds[0]))
+                writer.write(truth_sp, stamp, serialize_message(clouds[1]))
+                if k:
+                    writer.write(pred_kp, stamp, serialize_message(pose_array(kp[k - 1], header)))
+                    writer.write(pred_sp, stamp, serialize_message(pose_array(sp[k - 1], header)))
+    tmp.replace(path)
+    return path
+
+
+def latency(predictor: ServicePredictor, episode: object, repeats: int = 20) -> dict[str, float]:
+    """Service round trip of a 60-step mixed-horizon rollout (p50, p99 in ms)."""
+    steps = min(60, episode.num_frames - 1)
+    inputs = _scene_tensors(episode, steps)
+    predictor.round_trips.clear()
+    for _ in range(repeats):
+        predictor.rollout(3, steps, *inputs)
+    times = np.array(predictor.round_trips) * 1000
+    return {"steps": steps, "p50_ms": float(np.percentile(times, 50)), "p99_ms": float(np.percentile(times, 99))}
+
+
+def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, float]:
+    """From publishing an action (after fresh clouds) to receiving the node's Rollout."""
+    from bag_dynamics_msgs.msg import Rollout
+    from sensor_msgs.msg import PointCloud2
+
+    keypoints = node.create_publisher(PointCloud2, "/bag_dynamics/keypoints", 10)
+    spheres = node.create_publisher(PointCloud2, "/bag_dynamics/spheres", 10)
+    actions = node.create_publisher(Action, "/bag_dynamics/action", 10)
+    arrived: list[float] = []
+    node.create_subscription(Rollout, "/bag_dynamics/rollout", lambda _: arrived.append(time.perf_counter()), 10)
+    header = Header(frame_id=schema.DATA_FRAME)
+    steps = min(60, episode.num_frames - 1)
+    action = Action(header=header, controlled_object=int(episode.controlled_object),
+                    radius=float(episode.controlled_radius), time_step=0.1)  # fmt: skip
+    action.positions = [Point(x=x, y=y, z=z) for x, y, z in episode.controlled[: steps + 1].tolist()]
+    clouds = (keypoints_to_cloud(episode.keypoints[0], episode.grasped[0], header),
+              spheres_to_cloud(episode.spheres[0], episode.sphere_radii[0], header))  # fmt: skip
+    deadline = time.monotonic() + 30
+    while (keypoints.get_subscription_count() == 0 or actions.get_subscription_count() == 0) and (
+        time.monotonic() < deadline
+    ):
+        rclpy.spin_once(node, timeout_sec=0.1)
+    times = []
+    for _ in range(repeats + 1):  # the first one warms up discovery and is not counted
+        keypoints.publish(clouds[0])
+        spheres.publish(clouds[1])
+        rclpy.spin_once(node, timeout_sec=0.05)
+        arrived.clear()
+        sent = time.perf_counter()
+        actions.publish(action)
+        end = time.monotonic() + 30
+        while not arrived and time.monotonic() < end:
+            rclpy.spin_once(node, timeout_sec=0.01)
+        if not arrived:
+            raise ReplayError("the node published no rollout for an action within 30 s")
+        times.append((arrived[0] - sent) * 1000)
+    times = np.array(times[1:])
+    return {"steps": steps, "p50_ms": float(np.percentile(times, 50)), "p99_ms": float(np.percentile(times, 99))}
+
+
+def _scene_tensors(episode: object, steps: int) -> tuple[Tensor, ...]:
+    m = episode.spheres.shape[1]
+    return (
+        torch.from_numpy(episode.keypoints[:1].copy()), torch.from_numpy(episode.grasped[:1].copy()),
+        torch.zeros(1), torch.from_numpy(episode.spheres[:1].copy()), torch.from_numpy(episode.sphere_radii[:1].copy()),
+        torch.ones(1, m, dtype=torch.bool), torch.from_numpy(episode.controlled[None, : steps + 1].copy()),
+        torch.tensor([episode.controlled_radius], dtype=torch.float32),
+    )  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="replay", description=__doc__.split("\n\n")[0])
+    parser.add_argument("bag", type=Path, help="a dataset bag folder (e.g. a test split)")
+    parser.add_argument("--out", type=Path, required=True, help="report folder")
+    parser.add_argument("--split", default="test", help="name of the bag's split in the report")
+    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--rate", choices=["fast", "recorded"], default="fast",
+                        help="fast: as fast as the node answers; recorded: one request per 0.1 s frame")  # fmt: skip
+    parser.add_argument("--latency-repeats", type=int, default=20)
+    parser.add_argument("--timeout", type=float, default=60.0)
+    args, ros_args = parser.parse_known_args(argv)
+    rclpy.init(args=ros_args)
+    node = Node("bag_dynamics_replay")
+    try:
+        contents = load_episodes(args.bag)
+        predictor = ServicePredictor(node, contents.episodes[0].controlled_object, args.timeout, args.rate)
+        results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
+                           title="replay through predictor_node")  # fmt: skip
+        write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded)
+        results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
+        results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)
+        import json
+
+        (args.out / "results.json").write_text(json.dumps(results, indent=1))
+        manifest = {"task": {"index": contents.episodes[0].meta["task_index"],
+                             "stem": contents.custom.get(schema.META_TASK, "?")}}  # fmt: skip
+        report = markdown(results, manifest)
+        lat = results["latency_60_step_rollout"]
+        topic = results["latency_topic_to_rollout"]
+        report += (f"\n## Latency\n\nService round trip of a {lat['steps']}-step mixed-horizon rollout: "
+                   f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms. Action published to rollout "
+                   f"received ({topic['steps']} steps, the node's mode): p50 {topic['p50_ms']:.1f} ms, "
+                   f"p99 {topic['p99_ms']:.1f} ms.\n")  # fmt: skip
+        (args.out / "report.md").write_text(report)
+        print(report)
+        return 0
+    except BagDynamicsError as error:
+        print(f"replay: {error}", file=sys.stderr)
+        return 2
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

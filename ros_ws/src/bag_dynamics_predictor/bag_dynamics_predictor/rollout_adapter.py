@@ -1,0 +1,139 @@
+"""Messages -> arrays -> the bundle's scripted predictor -> messages.
+
+Everything the node does with a request, without the node: checking clouds
+and actions against the bundle, running the TorchScript predictor, and
+building the ``Rollout`` message. Every bad input raises :class:`RequestError`
+whose message says what is wrong; nothing here keeps state between calls.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from bag_dynamics_msgs.msg import Action, Rollout
+from bag_dynamics_training.bags.schema import HANDLE_RADIUS
+from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.model.bundle import Bundle
+from bag_dynamics_training.model.predictor import MODES
+from geometry_msgs.msg import Pose, PoseArray
+from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import Header
+
+from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
+
+MODE_NAMES = {value: name for name, value in MODES.items()}
+CONTROLLED = {"sphere_effector": Action.CONTROLLED_SPHERE_EFFECTOR, "left_handle": Action.CONTROLLED_LEFT_HANDLE,
+              "right_handle": Action.CONTROLLED_RIGHT_HANDLE}  # fmt: skip
+
+
+class RequestError(BagDynamicsError, ValueError):
+    """A request, cloud or action the predictor cannot take; the message says why."""
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One input state, checked: K keypoints and M spheres in ``header.frame_id``."""
+
+    header: Header
+    keypoints: np.ndarray  # float32 (K, 3)
+    grasped: np.ndarray  # bool (K,)
+    spheres: np.ndarray  # float32 (M, 3)
+    radii: np.ndarray  # float32 (M,)
+
+
+class RolloutAdapter:
+    def __init__(self, bundle: Bundle, device: str = "cpu") -> None:
+        self.bundle = bundle
+        self.device = torch.device(device)
+        self.predictor = bundle.predictor
+        self.num_keypoints = bundle.spec.num_keypoints
+        self.connectivity = bundle.connectivity.to(self.device)
+        self.controlled = CONTROLLED[bundle.manifest["task"]["controlled"]]
+
+    def scene(self, keypoints: PointCloud2, spheres: PointCloud2) -> Scene:
+        try:
+            kp = cloud_to_keypoints(keypoints)
+            sp = cloud_to_spheres(spheres)
+        except BagDynamicsError as error:
+            raise RequestError(str(error)) from error
+        if kp.positions.shape[0] != self.num_keypoints:
+            raise RequestError(
+                f"keypoint cloud has {kp.positions.shape[0]} points, the bundle's task has {self.num_keypoints}"
+            )
+        if not keypoints.header.frame_id:
+            raise RequestError("keypoint cloud has an empty header.frame_id")
+        if spheres.width * spheres.height and spheres.header.frame_id != keypoints.header.frame_id:
+            raise RequestError(
+                f"sphere cloud is in frame '{spheres.header.frame_id}', the keypoints in '{keypoints.header.frame_id}'"
+            )
+        return Scene(keypoints.header, kp.positions, kp.grasped, sp.positions, sp.radii)
+
+    def trajectory(self, action: Action, steps: int, frame_id: str) -> np.ndarray:
+        """The action's first ``steps + 1`` planned positions, float32 (steps + 1, 3)."""
+        if action.header.frame_id != frame_id:
+            raise RequestError(f"action is in frame '{action.header.frame_id}', the clouds in '{frame_id}'")
+        if action.controlled_object != self.controlled:
+            raise RequestError(
+                f"action controls object {action.controlled_object}, the bundle's task controls {self.controlled}"
+            )
+        if len(action.positions) < steps + 1:
+            raise RequestError(
+                f"a {steps}-step rollout needs {steps + 1} action positions, got {len(action.positions)}"
+            )
+        if not (math.isfinite(action.time_step) and action.time_step > 0):
+            raise RequestError(f"action time_step must be > 0 seconds, got {action.time_step}")
+        if not (math.isfinite(action.radius) and action.radius >= 0):
+            raise RequestError(f"action radius must be >= 0 metres, got {action.radius}")
+        points = np.array([[p.x, p.y, p.z] for p in action.positions[: steps + 1]], dtype=np.float32)
+        if not np.isfinite(points).all():
+            raise RequestError("action positions contain NaN or infinite values")
+        return points
+
+    def predict(
+        self, scene: Scene, trajectory: np.ndarray, radius: float, steps: int, mode: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(keypoints (T, K, 3), spheres (T, M, 3)) of one scene."""
+        if mode not in MODE_NAMES:
+            raise RequestError(f"unknown mode {mode}: modes are " + ", ".join(f"{v} ({k})" for k, v in MODES.items()))
+        d = self.device
+        m = scene.spheres.shape[0]
+        radius = radius if radius > 0 else HANDLE_RADIUS
+        with torch.inference_mode():
+            kp, sp = self.predictor.rollout(
+                mode,
+                steps,
+                torch.from_numpy(scene.keypoints[None]).to(d),
+                torch.from_numpy(scene.grasped[None]).to(d),
+                self.connectivity,
+                torch.from_numpy(scene.spheres.reshape(1, m, 3)).to(d),
+                torch.from_numpy(scene.radii.reshape(1, m)).to(d),
+                torch.ones(1, m, dtype=torch.bool, device=d),
+                torch.from_numpy(trajectory[None]).to(d),
+                torch.tensor([radius], dtype=torch.float32, device=d),
+            )
+        return kp[0].cpu().numpy(), sp[0].cpu().numpy()
+
+    def rollout_message(
+        self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float
+    ) -> Rollout:
+        rollout = Rollout(header=scene.header, mode=mode, time_step=float(time_step))
+        start = scene.header.stamp.sec * 1_000_000_000 + scene.header.stamp.nanosec
+        for k in range(keypoints.shape[0]):
+            stamp = start + round((k + 1) * time_step * 1e9)
+            header = Header(frame_id=scene.header.frame_id)
+            header.stamp.sec, header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+            rollout.keypoints.append(pose_array(keypoints[k], header))
+            rollout.spheres.append(pose_array(spheres[k], header))
+        return rollout
+
+
+def pose_array(points: np.ndarray, header: Header) -> PoseArray:
+    poses = PoseArray(header=header)
+    for x, y, z in points.tolist():  # tolist(): plain floats (rclpy serialises numpy float32 as garbage)
+        pose = Pose()
+        pose.position.x, pose.position.y, pose.position.z = x, y, z
+        poses.poses.append(pose)
+    return poses

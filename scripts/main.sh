@@ -1,0 +1,29 @@
+#!/usr/bin/env bash
+# The main job: start predictor_node (the installed executable `ros2 run`
+# starts) with the committed bundle, replay the committed sample test bag
+# through it over DDS, and print the error table. Writes report.md, CSV, PNG
+# plots and a replay bag (ground truth beside the node's predictions, MCAP,
+# for Foxglove) to $OUT (default runs/main_job).
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+bash "$ROOT/scripts/setup.sh"
+# shellcheck disable=SC1091
+source "$ROOT/scripts/env.sh"
+cd "$ROOT"
+
+OUT="${OUT:-runs/main_job}"
+BAG="${BAG:-models/task1/test_bag}"
+export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST}"
+mkdir -p "$OUT"
+lib="ros_ws/install/bag_dynamics_predictor/lib/bag_dynamics_predictor"
+
+"$lib/predictor_node" > "$OUT/predictor_node.log" 2>&1 &
+node=$!
+trap 'kill -INT $node 2>/dev/null; wait $node 2>/dev/null || true' EXIT
+for _ in $(seq 120); do
+  grep -q "loaded bundle" "$OUT/predictor_node.log" && break
+  kill -0 $node 2>/dev/null || { cat "$OUT/predictor_node.log"; exit 1; }
+  sleep 0.5
+done
+"$lib/replay" "$BAG" --out "$OUT" "$@"
+echo "report, plots and the replay bag: $OUT"

@@ -1,0 +1,41 @@
+"""The predictor node's fixtures: a small untrained bundle and the installed
+executable started with it."""
+
+from __future__ import annotations
+
+import pytest
+from support import ROOT, SMALL_SPEC, wait_for_line
+
+EXECUTABLE = (
+    ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "lib" / "bag_dynamics_predictor" / "predictor_node"
+)
+K = SMALL_SPEC.num_keypoints
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    import torch
+    from bag_dynamics_training.model.bundle import export_bundle
+    from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+    from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+    from bag_dynamics_training.tasks import task
+
+    torch.manual_seed(0)
+    config = ModelConfig(processing_steps=2, predict_displacement=True)
+    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(config) for m in ("apm", "ppm") for h in (1, 5)}
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
+    return export_bundle(tmp_path_factory.mktemp("bundle") / "b", task(1), SMALL_SPEC, modules, configs)
+
+
+def start_node(processes, *params: str):
+    args = [str(EXECUTABLE), "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return processes.start(args)
+
+
+@pytest.fixture
+def node(processes, ros_domain, bundle):
+    process = start_node(processes, f"bundle_path:={bundle}", "max_steps:=20", "max_input_age:=5.0")
+    wait_for_line(process, "loaded bundle", timeout=60)
+    return process

@@ -1,0 +1,216 @@
+"""predictor_node over real DDS: the installed executable (what `ros2 run`
+starts) in its own process, with a small untrained bundle."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from .conftest import EXECUTABLE, K, start_node
+
+
+class Client:
+    """A test-side node: publishes clouds and actions, calls the service."""
+
+    def __init__(self, context):
+        import rclpy
+        from bag_dynamics_msgs.msg import Action, Rollout
+        from bag_dynamics_msgs.srv import PredictRollout
+        from geometry_msgs.msg import PoseArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import PointCloud2
+
+        self.node = rclpy.create_node("predictor_test_client", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.client = self.node.create_client(PredictRollout, "/bag_dynamics/predict_rollout")
+        self.keypoints_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/keypoints", 10)
+        self.spheres_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/spheres", 10)
+        self.action_pub = self.node.create_publisher(Action, "/bag_dynamics/action", 10)
+        self.rollouts, self.finals = [], []
+        self.node.create_subscription(Rollout, "/bag_dynamics/rollout", self.rollouts.append, 10)
+        self.node.create_subscription(PoseArray, "/bag_dynamics/predicted_keypoints", self.finals.append, 10)
+        assert self.client.wait_for_service(timeout_sec=30), "predict_rollout is not offered"
+
+    def spin_until(self, done, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while not done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return done()
+
+    def call(self, request):
+        future = self.client.call_async(request)
+        assert self.spin_until(future.done), "no response from predict_rollout"
+        return future.result()
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def client(node, rclpy_context):
+    c = Client(rclpy_context)
+    yield c
+    c.close()
+
+
+def clouds(frame="world", keypoints=K, nan=False):
+    from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
+    from std_msgs.msg import Header
+
+    rng = np.random.default_rng(0)
+    header = Header(frame_id=frame)
+    header.stamp.sec = 100
+    kp = rng.uniform(-0.1, 0.1, (keypoints, 3)).astype(np.float32)
+    kp_cloud = keypoints_to_cloud(kp, np.zeros(keypoints, bool), header)
+    if nan:
+        data = bytearray(bytes(kp_cloud.data))
+        data[0:4] = np.float32(np.nan).tobytes()
+        kp_cloud.data = bytes(data)
+    return kp_cloud, spheres_to_cloud(np.array([[0.2, 0.0, 0.03]]), np.array([0.03]), header)
+
+
+def action(points=11, frame="world", controlled=0, radius=0.03):
+    from bag_dynamics_msgs.msg import Action
+    from geometry_msgs.msg import Point
+
+    a = Action(controlled_object=controlled, radius=radius, time_step=0.1)
+    a.header.frame_id = frame
+    a.positions = [Point(x=0.3 - 0.01 * k, y=0.0, z=0.03) for k in range(points)]
+    return a
+
+
+def request(steps=10, mode=3, **kw):
+    from bag_dynamics_msgs.srv import PredictRollout
+
+    r = PredictRollout.Request(steps=steps, mode=mode)
+    r.keypoints, r.spheres = clouds(**{k: v for k, v in kw.items() if k in ("frame", "keypoints", "nan")})
+    r.action = action(**{k: v for k, v in kw.items() if k in ("points", "controlled")},
+                      frame=kw.get("action_frame", "world"))  # fmt: skip
+    return r
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize(("mode", "name"), [(1, "one-stage"), (2, "two-stage"), (3, "mixed-horizon"),
+                                            (0, "mixed-horizon")])  # fmt: skip
+def test_service_predicts_in_each_mode(client, mode, name):
+    response = client.call(request(steps=10, mode=mode))
+    assert response.success, response.message
+    assert response.message == f"predicted 10 steps ({name})"
+    rollout = response.rollout
+    assert (
+        rollout.mode == (mode or 3) and rollout.header.frame_id == "world" and rollout.time_step == pytest.approx(0.1)
+    )
+    assert len(rollout.keypoints) == len(rollout.spheres) == 10
+    assert all(len(p.poses) == K for p in rollout.keypoints) and len(rollout.spheres[0].poses) == 1
+    assert rollout.keypoints[2].header.stamp.sec == 100 and rollout.keypoints[2].header.stamp.nanosec == 300_000_000
+    assert all(math.isfinite(p.position.x) and abs(p.position.x) < 10 for p in rollout.keypoints[-1].poses)
+
+
+BAD_REQUESTS = {
+    "unknown mode": (dict(mode=9), "unknown mode 9"),
+    "zero steps": (dict(steps=0), "steps must be 1 .. 20 (max_steps), got 0"),
+    "too many steps": (dict(steps=21, points=22), "steps must be 1 .. 20 (max_steps), got 21"),
+    "short trajectory": (dict(steps=10, points=5), "a 10-step rollout needs 11 action positions, got 5"),
+    "keypoint count": (dict(keypoints=31), "keypoint cloud has 31 points, the bundle's task has 6"),
+    "nan": (dict(nan=True), "point 0 has a NaN or infinite coordinate"),
+    "frames": (dict(action_frame="base_link"), "action is in frame 'base_link', the clouds in 'world'"),
+    "controlled object": (dict(controlled=1), "action controls object 1, the bundle's task controls 0"),
+}
+
+
+@pytest.mark.dds
+def test_every_bad_request_is_refused_with_a_reason(client):
+    for case, (kwargs, message) in BAD_REQUESTS.items():
+        response = client.call(request(**kwargs))
+        assert not response.success, case
+        assert message in response.message, (case, response.message)
+    bad = request()
+    bad.keypoints = bad.spheres  # a sphere cloud where keypoints belong: wrong fields
+    response = client.call(bad)
+    assert not response.success and "field 'grasped' is missing" in response.message
+    assert client.call(request()).success  # and the node is still serving
+
+
+@pytest.mark.dds
+def test_topic_path_and_latest_clouds(client):
+    from bag_dynamics_msgs.srv import PredictRollout
+
+    empty = PredictRollout.Request(steps=5, mode=2)
+    empty.action = action()
+    response = client.call(empty)
+    assert not response.success and "no keypoints cloud received yet" in response.message
+
+    kp, sp = clouds()
+    bad_kp, _ = clouds(keypoints=31)
+    client.keypoints_pub.publish(bad_kp)  # a bad message first: counted, warned about, not predicted on
+    client.spin_until(lambda: False, timeout=0.5)
+    client.action_pub.publish(action())
+    assert not client.spin_until(lambda: bool(client.rollouts), timeout=1.5)
+
+    def publish_until_received():
+        client.keypoints_pub.publish(kp)
+        client.spheres_pub.publish(sp)
+        client.action_pub.publish(action(points=8))
+        return bool(client.rollouts) and bool(client.finals)
+
+    assert client.spin_until(lambda: publish_until_received() and client.spin_until(
+        lambda: bool(client.finals), timeout=0.3), timeout=30)  # fmt: skip
+    rollout = client.rollouts[-1]
+    assert len(rollout.keypoints) == 7 and rollout.mode == 3  # the node's default mode
+    assert len(client.finals[-1].poses) == K
+    response = client.call(empty)  # the latest clouds now stand in for an empty request
+    assert response.success and len(response.rollout.keypoints) == 5
+
+
+@pytest.mark.dds
+def test_parameter_changes_are_checked(client):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    setter = client.node.create_client(SetParameters, "/bag_dynamics_predictor/set_parameters")
+    assert setter.wait_for_service(timeout_sec=20)
+
+    def set_string(name, value):
+        req = SetParameters.Request(parameters=[Parameter(
+            name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))])  # fmt: skip
+        future = setter.call_async(req)
+        assert client.spin_until(future.done)
+        return future.result().results[0]
+
+    refused = set_string("mode", "bogus")
+    assert not refused.successful and "mode must be one of" in refused.reason
+    assert set_string("mode", "one-stage").successful
+    assert client.call(request(mode=0)).rollout.mode == 1
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize("damage", ["missing", "hash"])
+def test_refuses_to_start_on_a_bad_bundle(processes, ros_domain, bundle, tmp_path, damage):
+    import shutil
+
+    if damage == "missing":
+        path, expected = tmp_path / "nope", "no such bundle folder"
+    else:
+        path = tmp_path / "b"
+        shutil.copytree(bundle, path)
+        with (path / "ppm_h1.pt").open("ab") as f:
+            f.write(b"x")
+        expected = "ppm_h1.pt: sha256 is"
+    process = start_node(processes, f"bundle_path:={path}")
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 1
+    assert "cannot start" in output and expected in output
+
+
+def test_the_executable_is_where_ros2_run_looks():
+    assert EXECUTABLE.is_file() and EXECUTABLE.stat().st_mode & 0o111
+    first = EXECUTABLE.read_text().splitlines()[0]
+    assert first.startswith("#!") and "python" in first
+    result = subprocess.run([str(EXECUTABLE), "--help"], capture_output=True, text=True, timeout=60)
+    assert result.returncode in (0, 1, 2)

@@ -1,0 +1,71 @@
+"""Replay through the node over DDS gives the offline evaluation's errors, and
+writes a bag of ground truth beside the node's predictions."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import numpy as np
+import pytest
+from bag_dynamics_training.bags.convert import convert_task_file
+from bag_dynamics_training.dataset.cache import load_episodes
+from bag_dynamics_training.hdf5_layout import write_task_file
+from bag_dynamics_training.model.bundle import load_bundle
+from bag_dynamics_training.model.evaluate import evaluate
+from bag_dynamics_training.synthetic import random_trajectory
+from bag_dynamics_training.tasks import task
+from support import ROOT, SMALL_SPEC
+
+REPLAY = ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "lib" / "bag_dynamics_predictor" / "replay"
+
+
+@pytest.fixture
+def test_bag(tmp_path):
+    rng = np.random.default_rng(11)
+    folder = tmp_path / "gen"
+    trajectories = [random_trajectory(rng, task(1), SMALL_SPEC, index=i, frames=7, num_spheres=1 + i % 2)
+                    for i in range(3)]  # fmt: skip
+    path = write_task_file(folder / task(1).file_name("test"), trajectories)
+    (folder / "keypoint_spec.json").write_text(SMALL_SPEC.to_json())
+    return convert_task_file(path, tmp_path / "bags", progress=False)
+
+
+@pytest.mark.dds
+def test_replay_through_the_node_equals_offline_evaluation(node, bundle, test_bag, tmp_path):
+    out = tmp_path / "replay_report"
+    result = subprocess.run([str(REPLAY), str(test_bag), "--out", str(out), "--steps", "5", "--latency-repeats", "3"],
+                            capture_output=True, text=True, timeout=300)  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    replayed = json.loads((out / "results.json").read_text())
+
+    offline = evaluate(load_bundle(bundle).predictor, SMALL_SPEC, {"test": load_episodes(test_bag).episodes},
+                       tmp_path / "offline", steps=5)  # fmt: skip
+    for model, parts in offline["single_step"]["test"].items():
+        for part, figures in parts.items():
+            got = replayed["single_step"]["test"][model][part]
+            assert got["count"] == figures["count"]
+            assert got["mean"] == pytest.approx(figures["mean"], abs=1e-5), (model, part)
+            assert got["std"] == pytest.approx(figures["std"], abs=1e-5), (model, part)
+    for model, figures in offline["long_horizon"]["pushing"].items():
+        np.testing.assert_allclose(replayed["long_horizon"]["pushing"][model]["keypoints_mean"],
+                                   figures["keypoints_mean"], atol=1e-5, err_msg=model)  # fmt: skip
+    latency = replayed["latency_60_step_rollout"]
+    assert latency["steps"] == 6 and 0 < latency["p50_ms"] <= latency["p99_ms"]
+    assert replayed["latency_topic_to_rollout"]["p50_ms"] > 0
+    for name in ("report.md", "single_step.csv", "long_horizon_pushing.png"):
+        assert (out / name).stat().st_size > 0
+
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([out / "replay"]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/truth/keypoints"] == 3 * 6 and counts["/predicted/keypoints"] == 3 * 5
+
+
+@pytest.mark.dds
+def test_replay_without_a_node_fails_clearly(ros_domain, test_bag, tmp_path):
+    result = subprocess.run([str(REPLAY), str(test_bag), "--out", str(tmp_path / "r"), "--timeout", "2"],
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 2
+    assert "is not offered: is predictor_node running" in result.stderr
