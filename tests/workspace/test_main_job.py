@@ -24,7 +24,7 @@ def test_main_job_runs(ros_domain, tmp_path):
     )
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     assert "## Single step" in result.stdout and "| test | " in result.stdout
-    assert "Service round trip of a 10-step mixed-horizon rollout" in result.stdout
+    assert "Service round trip of a 60-step mixed-horizon rollout" in result.stdout
     for name in ("report.md", "results.json", "single_step_per_split.png", "replay/metadata.yaml"):
         assert (out / name).is_file(), name
     log = (out / "predictor_node.log").read_text()

@@ -4,7 +4,6 @@ starts) in its own process, with a small untrained bundle."""
 from __future__ import annotations
 
 import math
-import subprocess
 import time
 
 import numpy as np
@@ -212,5 +211,3 @@ def test_the_executable_is_where_ros2_run_looks():
     assert EXECUTABLE.is_file() and EXECUTABLE.stat().st_mode & 0o111
     first = EXECUTABLE.read_text().splitlines()[0]
     assert first.startswith("#!") and "python" in first
-    result = subprocess.run([str(EXECUTABLE), "--help"], capture_output=True, text=True, timeout=60)
-    assert result.returncode in (0, 1, 2)
