@@ -42,9 +42,12 @@ else
 fi
 
 ws="$ROOT/ros_ws"
-# The bundles under models/ are installed by the predictor package: they count too.
+# The bundles under models/ are installed by the predictor package: they count
+# too (only they: replay leaves caches beside the sample bags there).
 stamped=(ros_ws/src)
-[[ -d "$ROOT/models" ]] && stamped+=(models)
+for bundle in "$ROOT"/models/*/bundle; do
+  [[ -d "$bundle" ]] && stamped+=("${bundle#"$ROOT"/}")
+done
 ws_stamp="$( { echo "$venv_stamp"; cd "$ROOT" && find "${stamped[@]}" -type f ! -name '*.pyc' -print0 | sort -z \
     | xargs -0 sha256sum; } | sha256sum | cut -d' ' -f1)"
 if [[ -d "$ws/install" && "$(cat "$ws/install/.setup-stamp" 2>/dev/null)" == "$ws_stamp" ]]; then
