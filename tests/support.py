@@ -86,3 +86,19 @@ def wait_for_line(process: subprocess.Popen, text: str, timeout: float = 30.0) -
     finally:
         selector.close()
     raise AssertionError(f"no line with {text!r} within {timeout} s:\n" + "".join(lines))
+
+
+def kill_once(args: list[str], ready: object, what: str, timeout: float = 120.0) -> None:
+    """Start ``args`` in its own process group and SIGKILL the group as soon as
+    ``ready()`` is true (the test's sign that work is under way)."""
+    process = subprocess.Popen(args, start_new_session=True)
+    try:
+        deadline = time.monotonic() + timeout
+        while not ready() and time.monotonic() < deadline:
+            assert process.poll() is None, f"{what} ended before it could be killed"
+            time.sleep(0.01)
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(timeout=10)
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)

@@ -4,11 +4,7 @@ that looks complete."""
 
 from __future__ import annotations
 
-import os
-import signal
-import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -20,7 +16,7 @@ from bag_dynamics_training.hdf5_layout import TaskFile, write_task_file
 from bag_dynamics_training.keypoints import published_spec
 from bag_dynamics_training.synthetic import random_trajectory
 from bag_dynamics_training.tasks import task
-from support import SMALL_SPEC
+from support import SMALL_SPEC, kill_once
 
 
 def _unity_to_rep103_by_hand(v):
@@ -180,17 +176,7 @@ def test_killed_conversion_leaves_no_bag_and_reruns(tmp_path):
         str(out),
         "--quiet",
     ]
-    process = subprocess.Popen(command, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 60
-        while not list(out.glob(".*.partial-*/*/*.mcap")) and time.monotonic() < deadline:
-            assert process.poll() is None, "conversion ended before it could be killed"
-            time.sleep(0.01)
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait(timeout=10)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
+    kill_once(command, lambda: bool(list(out.glob(".*.partial-*/*/*.mcap"))), "conversion", timeout=60)
     assert not (out / path.stem).exists()
     assert [p.name for p in out.iterdir() if not p.name.startswith(".")] == []
     bag = convert_task_file(path, out, progress=False)

@@ -2,10 +2,7 @@
 workers, resume after a kill (equal to an uninterrupted run)."""
 
 import os
-import signal
-import subprocess
 import sys
-import time
 
 import h5py
 import numpy as np
@@ -16,6 +13,7 @@ from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.sim.generate import SHARDS, generate
 from bag_dynamics_training.tasks import task
 from bag_dynamics_training.topology import bag_faces
+from support import kill_once
 
 from .conftest import FAST
 
@@ -58,18 +56,9 @@ generate([1], ["train"], {{"train": 4}}, {out!r}, seed=3, settings=FAST, workers
 def test_a_killed_run_resumes_to_the_same_data(tmp_path):
     here = os.path.dirname(__file__)
     killed, straight = tmp_path / "killed", tmp_path / "straight"
-    process = subprocess.Popen([sys.executable, "-c", RUN.format(here=here, out=str(killed))], start_new_session=True)
     shards = killed / SHARDS / task(1).file_name("train").removesuffix(".h5")
-    try:
-        deadline = time.monotonic() + 120
-        while not list(shards.glob("0*.npz")) and time.monotonic() < deadline:
-            assert process.poll() is None, "generation ended before it could be killed"
-            time.sleep(0.05)
-        os.killpg(process.pid, signal.SIGKILL)
-        process.wait(timeout=10)
-    finally:
-        if process.poll() is None:
-            os.killpg(process.pid, signal.SIGKILL)
+    command = [sys.executable, "-c", RUN.format(here=here, out=str(killed))]
+    kill_once(command, lambda: bool(list(shards.glob("0*.npz"))), "generation")
     final = killed / task(1).file_name("train")
     assert not final.exists()
     done = sorted(p.name for p in shards.glob("0*.npz"))

@@ -20,7 +20,6 @@ import math
 import warnings
 from collections import defaultdict
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -54,14 +53,6 @@ def summary(values: np.ndarray) -> dict[str, float]:
     if values.size == 0:
         return {"mean": math.nan, "std": math.nan, "count": 0}
     return {"mean": float(values.mean()), "std": float(values.std()), "count": int(values.size)}
-
-
-@dataclass(frozen=True)
-class EpisodeGroup:
-    """Episodes of one split (and their task's action and stiffness)."""
-
-    split: str
-    episodes: Sequence[EpisodeArrays]
 
 
 def single_step(

@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from bag_dynamics_training.bags.convert import KEYPOINT_SPEC_FILE
-from bag_dynamics_training.errors import ConfigError, DatasetError
+from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.hdf5_layout import Trajectory, write_task_file
 from bag_dynamics_training.sim.episode import SimSettings, Simulator
 from bag_dynamics_training.tasks import SPLITS, Task, check_split, task
@@ -183,14 +183,4 @@ def _consume(results: object, failures: Counter, bar: tqdm) -> None:
         bar.set_postfix(resampled=sum(failures.values()))
 
 
-def read_failures(path: Path) -> int:
-    import h5py
-
-    try:
-        with h5py.File(path, "r") as f:
-            return int(f.attrs.get("resampled_failures", 0))
-    except OSError as error:
-        raise DatasetError(f"{path}: not readable: {error}") from error
-
-
-__all__ = ["DEFAULT_COUNTS", "SPLITS", "Job", "Report", "generate", "read_failures"]
+__all__ = ["DEFAULT_COUNTS", "SPLITS", "Job", "Report", "generate"]

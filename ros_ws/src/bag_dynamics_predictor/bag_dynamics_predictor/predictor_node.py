@@ -31,7 +31,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import PointCloud2
 
-from bag_dynamics_predictor.rollout_adapter import RequestError, RolloutAdapter
+from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, RequestError, RolloutAdapter
 
 PACKAGE = "bag_dynamics_predictor"
 DEFAULT_BUNDLE = "bundles/task1"  # in the package's share/: the committed bundle
@@ -161,7 +161,7 @@ class PredictorNode(Node):
             response.success, response.message = False, str(error)
             return response
         response.success = True
-        response.message = f"predicted {request.steps} steps ({self._mode_name(mode)})"
+        response.message = f"predicted {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
         return response
 
     # --- shared ----------------------------------------------------------------------------------
@@ -173,10 +173,6 @@ class PredictorNode(Node):
         trajectory = self.adapter.trajectory(action, steps, scene.header.frame_id)
         kp, sp = self.adapter.predict(scene, trajectory, action.radius, steps, mode)
         return self.adapter.rollout_message(scene, kp, sp, mode, action.time_step)
-
-    @staticmethod
-    def _mode_name(mode: int) -> str:
-        return next((name for name, value in MODES.items() if value == mode), str(mode))
 
 
 def main(args: list[str] | None = None) -> None:
