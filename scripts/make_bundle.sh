@@ -4,7 +4,7 @@
 # h=5, export a TorchScript bundle and evaluate it (report.md, CSV, PNG).
 # Every step resumes or skips what is done, so running it again continues.
 #
-#   TASK=1 OUT=runs/task1 COUNTS="64 8 8" EPOCHS=6 BATCHES=60 bash scripts/make_bundle.sh
+#   TASK=1 OUT=runs/task1 COUNTS="64 8 8" EPOCHS=14 BATCHES=60 bash scripts/make_bundle.sh
 #
 # The defaults are a budget this 2-core machine affords in well under an hour;
 # the paper's scale is COUNTS="800 100 100" with no epoch or batch cap
@@ -19,7 +19,7 @@ cd "$ROOT"
 TASK="${TASK:-1}"
 OUT="${OUT:-runs/task$TASK}"
 read -r -a COUNTS <<< "${COUNTS:-64 8 8}"
-EPOCHS="${EPOCHS:-6}"
+EPOCHS="${EPOCHS:-14}"
 BATCHES="${BATCHES:-60}"
 DEVICE="${DEVICE:-cpu}"
 SEED="${SEED:-0}"
