@@ -28,6 +28,7 @@ def test_second_load_comes_from_the_cache(generated_file, tmp_path, monkeypatch)
     caches = list(bag.parent.glob(f"{bag.name}.episodes-*.npz"))
     assert len(caches) == 1
     assert second.spec == first.spec and second.custom == first.custom
+    assert first.content_key == second.content_key == cache.content_key(bag)
     for a, b in zip(first.episodes, second.episodes, strict=True):
         assert a.meta == b.meta and a.controlled_radius == b.controlled_radius
         for name in ("keypoints", "grasped", "spheres", "sphere_radii", "controlled"):

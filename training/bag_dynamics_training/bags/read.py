@@ -66,6 +66,7 @@ class BagContents:
     custom: dict[str, str]
     spec: KeypointSpec
     episodes: list[EpisodeArrays] = field(default_factory=list)
+    content_key: str = ""  # set by dataset.cache.load_episodes: sha256 of the bag's files
 
 
 EPISODE_FIELDS = (

@@ -54,10 +54,13 @@ def load_episodes(bag: Path | str, *, use_cache: bool = True) -> BagContents:
     path = cache_path(bag, key)
     if path.is_file():
         try:
-            return _load(path, bag)
+            contents = _load(path, bag)
+            contents.content_key = key
+            return contents
         except (OSError, ValueError, KeyError, zipfile.BadZipFile):
             path.unlink(missing_ok=True)  # a damaged cache is rebuilt, never trusted
     contents = read_bag(bag)
+    contents.content_key = key
     _save(path, contents)
     for stale in bag.parent.glob(f"{bag.name}.episodes-*.npz"):
         if stale != path:

@@ -84,32 +84,35 @@ class Predictor(nn.Module):
     def _positions(
         self, horizon: int, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
     ) -> tuple[Tensor, Tensor]:
-        kps: list[Tensor] = []
-        sps: list[Tensor] = []
-        for part, part_radius in self._chunks(scene, radius):
-            # TorchScript calls submodules by attribute only, hence one branch per horizon.
-            if horizon == 1:
-                kp, sp = self.ppm1(*part, part_radius)
-            elif horizon == self.long_horizon:
-                kp, sp = self.ppm5(*part, part_radius)
-            else:
-                raise ValueError(f"horizon must be 1 or 5, got {horizon}")
-            kps.append(kp)
-            sps.append(sp)
-        return torch.cat(kps), torch.cat(sps)
+        return self._run(False, horizon, scene, radius)
 
     def _moving(
         self, horizon: int, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
     ) -> tuple[Tensor, Tensor]:
+        return self._run(True, horizon, scene, radius)
+
+    def _run(
+        self,
+        apm: bool,
+        horizon: int,
+        scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor],
+        radius: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """APM (``apm``) or PPM at ``horizon`` over the scene, chunk by chunk."""
+        if horizon != 1 and horizon != self.long_horizon:
+            raise ValueError(f"horizon must be 1 or 5, got {horizon}")
         kps: list[Tensor] = []
         sps: list[Tensor] = []
         for part, part_radius in self._chunks(scene, radius):
-            if horizon == 1:
+            # TorchScript calls submodules by attribute only, hence one branch per module.
+            if apm and horizon == 1:
                 kp, sp = self.apm1(*part, part_radius)
-            elif horizon == self.long_horizon:
+            elif apm:
                 kp, sp = self.apm5(*part, part_radius)
+            elif horizon == 1:
+                kp, sp = self.ppm1(*part, part_radius)
             else:
-                raise ValueError(f"horizon must be 1 or 5, got {horizon}")
+                kp, sp = self.ppm5(*part, part_radius)
             kps.append(kp)
             sps.append(sp)
         return torch.cat(kps), torch.cat(sps)

@@ -118,7 +118,6 @@ class TrainData:
 
 def load_data(config: TrainConfig, train_bags: Sequence[Path], valid_bags: Sequence[Path]) -> TrainData:
     from bag_dynamics_training.bags.schema import META_TASK
-    from bag_dynamics_training.dataset.cache import content_key
 
     specs, splits, keys, tasks = [], {}, {}, set()
     for split, bags in (("train", train_bags), ("valid", valid_bags)):
@@ -130,7 +129,7 @@ def load_data(config: TrainConfig, train_bags: Sequence[Path], valid_bags: Seque
             specs.append((bag, contents.spec))
             tasks.add(contents.custom.get(META_TASK, "?"))
             episodes += contents.episodes
-            keys[str(bag)] = content_key(Path(bag))
+            keys[str(bag)] = contents.content_key
         splits[split] = episodes
     spec = specs[0][1]
     for bag, other in specs[1:]:

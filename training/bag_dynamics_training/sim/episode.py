@@ -114,7 +114,7 @@ class Simulator:
     def _run(self, task: Task, rng: np.random.Generator) -> Trajectory:
         s = self.settings
         spheres = self._spheres(task, rng)
-        outside = [sp for sp in spheres[int(task.sphere_inside) :]]
+        outside = spheres[int(task.sphere_inside) :]
         record = _Record(s.frames, len(spheres))
         effector_radius = float(rng.uniform(0.02, 0.04)) if task.action == Action.PUSHING else None
         world = BagWorld(SceneSpec(self.mesh, MATERIALS[task.stiffness], spheres, effector_radius, s.physics))

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from bag_dynamics_training.bags.convert import KEYPOINT_SPEC_FILE
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.hdf5_layout import Trajectory, write_task_file
+from bag_dynamics_training.sim.bag_mesh import build_bag
 from bag_dynamics_training.sim.episode import SimSettings, Simulator
 from bag_dynamics_training.tasks import SPLITS, Task, check_split, task
 from bag_dynamics_training.topology import save_topology
@@ -122,7 +123,7 @@ def generate(
                           "use another output folder or remove the shards")  # fmt: skip
     settings_path.write_text(json.dumps(record, indent=1))
 
-    mesh = Simulator(settings).mesh  # only the mesh; each worker settles its own bags
+    mesh = build_bag(settings.shape)  # each worker builds its own simulator
     spec_path = out / KEYPOINT_SPEC_FILE
     if spec_path.is_file() and spec_path.read_text() != mesh.spec.to_json():
         raise ConfigError(f"{spec_path}: the folder holds data of another mesh; use another output folder")
