@@ -99,16 +99,20 @@ def model(args: argparse.Namespace) -> None:
 
     def scene(b: int, m: int = 5) -> SceneBatch:
         g = torch.Generator().manual_seed(b)
+        keypoints = 0.1 * torch.randn(b, spec.num_keypoints, 3, generator=g)
+        spheres = 0.1 * torch.randn(b, m, 3, generator=g)
         return SceneBatch(
-            keypoints=0.1 * torch.randn(b, spec.num_keypoints, 3, generator=g),
+            keypoints=keypoints,
             grasped=torch.zeros(b, spec.num_keypoints, dtype=torch.bool),
             connectivity=connectivity,
-            spheres=0.1 * torch.randn(b, m, 3, generator=g),
+            spheres=spheres,
             sphere_radii=torch.full((b, m), 0.04),
             sphere_mask=torch.ones(b, m, dtype=torch.bool),
             action_start=torch.zeros(b, 3),
             action_end=torch.full((b, 3), 0.01),
             action_radius=torch.full((b,), 0.03),
+            previous_keypoints=keypoints - 0.001,
+            previous_spheres=spheres,
         )
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -127,6 +131,7 @@ def _model_figures(
     threads: int, repeats: int, predictor: object, ppm: object, config: object, scene: object, pass_flops: int
 ) -> None:
     import torch
+    from torch.utils.flop_counter import FlopCounterMode
 
     from bag_dynamics_training.model.train import loss_and_metric
     from bag_dynamics_training.scene import SceneTargets
@@ -144,14 +149,16 @@ def _model_figures(
                   f"({100 * b * pass_flops / ms / 1e6 / peak:.0f}% of GEMM peak)")  # fmt: skip
         one = scene(1)
         trajectory = torch.cumsum(torch.full((1, 61, 3), 0.005), dim=1)
-        ms = _median_ms(lambda: predictor.rollout(3, 60, *one.inputs()[:6], trajectory, one.action_radius),
+        ms = _median_ms(lambda: predictor.rollout(
+            3, 60, *one.inputs()[:6], trajectory, one.action_radius, one.previous_keypoints, one.previous_spheres),
                         max(3, repeats // 4))  # fmt: skip
         print(f"  60-step mixed-horizon rollout, 1 scene (120 passes): {ms:8.1f} ms")
         for b in (16, 64):
             many = scene(b)
             paths = torch.cumsum(0.01 * torch.randn(b, 61, 3, generator=torch.Generator().manual_seed(1)), dim=1)
             ms = _median_ms(lambda many=many, paths=paths: predictor.rollout(
-                3, 60, *many.inputs()[:6], paths, many.action_radius), 3, warmup=1)  # fmt: skip
+                3, 60, *many.inputs()[:6], paths, many.action_radius, many.previous_keypoints, many.previous_spheres),
+                3, warmup=1)  # fmt: skip
             print(f"  planner: {b} candidate action sequences x 60 steps: {ms:8.1f} ms, "
                   f"{b * 60 / ms * 1000:,.0f} scene-steps/s")  # fmt: skip
     batch = scene(32)
@@ -165,7 +172,13 @@ def _model_figures(
         optimizer.step()
 
     ppm.train()
-    print(f"  training step (PPM, 32 scenes): {_median_ms(train_step, max(3, repeats // 4)):8.1f} ms")
+    with FlopCounterMode(display=False) as counter:
+        train_step()
+    step_flops = counter.get_total_flops()
+    ms = _median_ms(train_step, max(3, repeats // 4))
+    achieved = step_flops / ms / 1e6
+    print(f"  training step (PPM, 32 scenes): {ms:8.1f} ms, {step_flops / 1e9:.2f} GFLOP, {achieved:.1f} GFLOP/s "
+          f"({100 * achieved / peak:.0f}% of GEMM peak)")  # fmt: skip
     ppm.eval()
 
 

@@ -81,7 +81,7 @@ def _train(args: argparse.Namespace) -> int:
             overrides[name] = value
     config = from_dict(TrainConfig, {**overrides, "model": model})
     summary = train(config, args.train, args.valid, args.run, progress=not args.quiet)
-    print(json.dumps({k: v for k, v in summary.items() if k not in ("bags", "content_keys")}))
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("bags", "content_keys", "normalization")}))
     return 0
 
 
@@ -93,8 +93,11 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
+    import torch
+
     from bag_dynamics_training.model.report import evaluate_bundle_on_bags
 
+    torch.set_num_threads(max(1, args.threads))
     splits = {}
     for item in args.split:
         name, _, bags = item.partition("=")
@@ -174,7 +177,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--split", action="append", required=True, help="NAME=BAG[,BAG...], e.g. test=bags/s1_..._test"
     )
     evaluate.add_argument("--out", type=Path, required=True)
-    evaluate.add_argument("--steps", type=int, default=60)
+    evaluate.add_argument("--steps", type=int, default=60, help="long-horizon rollout length (default 60)")
+    evaluate.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: the pool stalls when another process holds a core)",
+    )
     evaluate.set_defaults(handler=_evaluate)
 
     benchmark = commands.add_parser("benchmark", help="print speed figures")

@@ -76,6 +76,21 @@ class KeypointSpec:
         matrix[edges[:, 1], edges[:, 0]] = True
         return matrix
 
+    def difference(self, other: KeypointSpec) -> str | None:
+        """None when equal; else the first difference, in words (the first
+        keypoint whose mesh vertex differs, or the edges, groups, ...)."""
+        if self.mesh_vertices != other.mesh_vertices:
+            return f"mesh has {self.mesh_vertices} vertices, the other {other.mesh_vertices}"
+        if self.num_keypoints != other.num_keypoints:
+            return f"{self.num_keypoints} keypoints, the other {other.num_keypoints}"
+        for i, (a, b) in enumerate(zip(self.keypoint_indices, other.keypoint_indices, strict=True)):
+            if a != b:
+                return f"keypoint {i} is mesh vertex {a}, the other's vertex {b}"
+        for name in ("edges", "groups", "handle_keypoint_indices"):
+            if getattr(self, name) != getattr(other, name):
+                return f"{name} differ ({getattr(self, name)} vs {getattr(other, name)})"
+        return None
+
     def to_json(self, indent: int | None = 1) -> str:
         data = asdict(self)
         data["edges"] = [list(e) for e in self.edges]

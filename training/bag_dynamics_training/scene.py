@@ -20,7 +20,14 @@ sphere_mask     (B, M)      bool     which sphere slots hold a sphere
 action_start    (B, 3)      float32  controlled object's position now
 action_end      (B, 3)      float32  its position ``horizon`` steps later
 action_radius   (B,)        float32  its radius (the effector's, or 1e-5 for a handle)
+previous_       (B, K, 3)   float32  keypoint positions one step (0.1 s) earlier: the
+ keypoints                           motion history of models with ``motion_history``
+previous_       (B, M, 3)   float32  sphere centres one step earlier
+ spheres
 ==============  ==========  =======  =====================================================
+
+A scene at rest has its current positions as previous ones. Models without
+motion history (the paper's reference variant) ignore both previous fields.
 
 The models build node, edge and global features from these themselves (in the
 action-local frame) and return positions in the input frame.
@@ -53,6 +60,8 @@ class SceneBatch:
     action_start: torch.Tensor
     action_end: torch.Tensor
     action_radius: torch.Tensor
+    previous_keypoints: torch.Tensor
+    previous_spheres: torch.Tensor
 
     def __post_init__(self) -> None:
         if self.keypoints.dim() != 3 or self.keypoints.shape[-1] != 3:
@@ -73,6 +82,8 @@ class SceneBatch:
             "action_start": ((b, 3), _FLOAT),
             "action_end": ((b, 3), _FLOAT),
             "action_radius": ((b,), _FLOAT),
+            "previous_keypoints": ((b, k, 3), _FLOAT),
+            "previous_spheres": ((b, m, 3), _FLOAT),
         }
         for name, (shape, dtype) in expected.items():
             value = getattr(self, name)
@@ -101,6 +112,10 @@ class SceneBatch:
 
     def to(self, device: torch.device | str) -> SceneBatch:
         return SceneBatch(*(t.to(device) for t in self.inputs()))
+
+    def replace(self, **changes: torch.Tensor) -> SceneBatch:
+        """A copy with some fields replaced (checked again)."""
+        return SceneBatch(**{f.name: changes.get(f.name, getattr(self, f.name)) for f in fields(self)})
 
 
 @dataclass(frozen=True)

@@ -28,26 +28,33 @@ def mixed_bag(tmp_path):
 def test_samples_pair_t_with_t_plus_h(mixed_bag, horizon):
     contents, trajectories = mixed_bag
     samples = HorizonSamples(contents.episodes, contents.spec, horizon)
-    assert len(samples) == 2 * (8 - horizon)
+    assert len(samples) == 2 * (8 - horizon - 1)  # t = 1 .. 7 - horizon: frame t - 1 is the history
     last = samples[len(samples) - 1]  # episode 1, t = 7 - horizon
     t = 7 - horizon
     indices = list(SMALL_SPEC.keypoint_indices)
     np.testing.assert_array_equal(last.keypoints, trajectories[1].cloth[t, indices])
     np.testing.assert_array_equal(last.target_keypoints, trajectories[1].cloth[t + horizon, indices])
     np.testing.assert_array_equal(last.action_end, trajectories[1].effector[t + horizon, :3])
+    np.testing.assert_array_equal(last.previous_keypoints, trajectories[1].cloth[t - 1, indices])
+    first = samples[0]  # episode 0, t = 1
+    np.testing.assert_array_equal(first.keypoints, trajectories[0].cloth[1, indices])
+    np.testing.assert_array_equal(first.previous_keypoints, trajectories[0].cloth[0, indices])
+    np.testing.assert_array_equal(first.previous_spheres, trajectories[0].rigid[0, :1, :3])
 
 
 def test_batches_pad_spheres_with_a_mask(mixed_bag):
     contents, trajectories = mixed_bag
     samples = HorizonSamples(contents.episodes, contents.spec, 1)
-    loader = DataLoader(samples, batch_size=14, shuffle=False, collate_fn=samples.collate)
+    loader = DataLoader(samples, batch_size=12, shuffle=False, collate_fn=samples.collate)
     batch, targets = next(iter(loader))
-    assert batch.batch_size == 14 and batch.num_sphere_slots == 3
+    assert batch.batch_size == 12 and batch.num_sphere_slots == 3
     assert batch.sphere_mask[0].tolist() == [True, False, False]  # episode 0 has one sphere
-    assert batch.sphere_mask[7].tolist() == [True, True, True]
+    assert batch.sphere_mask[6].tolist() == [True, True, True]
     assert (batch.spheres[0, 1:] == 0).all() and (targets.spheres[0, 1:] == 0).all()
+    assert (batch.previous_spheres[0, 1:] == 0).all()
     assert batch.connectivity.dtype == torch.bool and batch.connectivity.shape == (6, 6)
-    np.testing.assert_array_equal(targets.spheres[7].numpy(), trajectories[1].rigid[1, :, :3])
+    np.testing.assert_array_equal(targets.spheres[6].numpy(), trajectories[1].rigid[2, :, :3])  # episode 1, t = 1
+    np.testing.assert_array_equal(batch.previous_spheres[6].numpy(), trajectories[1].rigid[0, :, :3])
 
 
 def test_bad_horizon_and_spec(mixed_bag):

@@ -8,6 +8,7 @@ from bag_dynamics_training.model.config import ModelConfig
 from bag_dynamics_training.scene import SceneBatch
 
 SMALL = ModelConfig(processing_steps=2)
+SMALL_HISTORY = ModelConfig(processing_steps=2, motion_history=True)
 
 
 def make_scene(
@@ -21,16 +22,24 @@ def make_scene(
     if valid is not None:
         for b, n in enumerate(valid):
             mask[b, n:] = False
+    kp = 0.1 * torch.randn(batch, keypoints, 3, generator=g)
+    grasped = torch.rand(batch, keypoints, generator=g) > 0.7
+    sp = 0.1 * torch.randn(batch, spheres, 3, generator=g)
+    radii = 0.02 + 0.03 * torch.rand(batch, spheres, generator=g)
+    start = 0.1 * torch.randn(batch, 3, generator=g)
+    end = 0.1 * torch.randn(batch, 3, generator=g)
     return SceneBatch(
-        keypoints=0.1 * torch.randn(batch, keypoints, 3, generator=g),
-        grasped=torch.rand(batch, keypoints, generator=g) > 0.7,
+        keypoints=kp,
+        grasped=grasped,
         connectivity=connectivity,
-        spheres=0.1 * torch.randn(batch, spheres, 3, generator=g),
-        sphere_radii=0.02 + 0.03 * torch.rand(batch, spheres, generator=g),
+        spheres=sp,
+        sphere_radii=radii,
         sphere_mask=mask,
-        action_start=0.1 * torch.randn(batch, 3, generator=g),
-        action_end=0.1 * torch.randn(batch, 3, generator=g),
+        action_start=start,
+        action_end=end,
         action_radius=torch.full((batch,), 0.03),
+        previous_keypoints=kp - 0.01 * torch.randn(batch, keypoints, 3, generator=g),
+        previous_spheres=sp - 0.01 * torch.randn(batch, spheres, 3, generator=g),
     )
 
 

@@ -39,18 +39,19 @@ def _inputs():
     scene_inputs = [t.numpy() for t in scene.inputs()[:6]]
     scene_inputs[2] = SMALL_SPEC.connectivity()
     trajectory = np.cumsum(np.full((2, 13, 3), 0.004, np.float32), axis=1)
-    return scene_inputs, trajectory, scene.action_radius.numpy()
+    previous = [t.numpy() for t in scene.inputs()[9:]]
+    return scene_inputs, trajectory, scene.action_radius.numpy(), previous
 
 
 def _eager_rollouts(modules) -> dict[str, np.ndarray]:
     connectivity = torch.from_numpy(SMALL_SPEC.connectivity())
     predictor = Predictor(modules["apm", 1], modules["ppm", 1], modules["apm", 5], modules["ppm", 5], connectivity)
-    scene_inputs, trajectory, radius = _inputs()
+    scene_inputs, trajectory, radius, previous = _inputs()
     out = {}
     with torch.no_grad():
         for mode in (1, 2, 3):
             kp, sp = predictor(*map(torch.from_numpy, scene_inputs), torch.from_numpy(trajectory),
-                               torch.from_numpy(radius), 12, mode)  # fmt: skip
+                               torch.from_numpy(radius), *map(torch.from_numpy, previous), 12, mode)  # fmt: skip
             out[f"keypoints_{mode}"], out[f"spheres_{mode}"] = kp.numpy(), sp.numpy()
     return out
 
@@ -65,7 +66,8 @@ out = {}
 with torch.inference_mode():
     for mode in (1, 2, 3):
         kp, sp = bundle.predictor.rollout(mode, 12, *inputs, torch.from_numpy(data["trajectory"]),
-                                          torch.from_numpy(data["radius"]))
+                                          torch.from_numpy(data["radius"]), torch.from_numpy(data["previous0"]),
+                                          torch.from_numpy(data["previous1"]))
         out[f"keypoints_{mode}"], out[f"spheres_{mode}"] = kp.numpy(), sp.numpy()
 np.savez(sys.argv[3], **out)
 """
@@ -73,9 +75,9 @@ np.savez(sys.argv[3], **out)
 
 def test_exported_bundle_in_a_fresh_process_matches_the_eager_model(tmp_path):
     bundle, modules = _export(tmp_path / "bundle")
-    scene_inputs, trajectory, radius = _inputs()
+    scene_inputs, trajectory, radius, previous = _inputs()
     np.savez(tmp_path / "in.npz", **{f"in{i}": x for i, x in enumerate(scene_inputs)}, trajectory=trajectory,
-             radius=radius)  # fmt: skip
+             radius=radius, previous0=previous[0], previous1=previous[1])  # fmt: skip
     subprocess.run([sys.executable, "-c", FRESH_PROCESS, str(bundle), str(tmp_path / "in.npz"),
                     str(tmp_path / "out.npz")], check=True)  # fmt: skip
     exported = np.load(tmp_path / "out.npz")
@@ -95,10 +97,11 @@ def test_bundle_matches_the_committed_golden_outputs(tmp_path):
         np.savez(GOLDEN, **outputs)
     golden = np.load(GOLDEN)
     bundle = load_bundle(tmp_path / "bundle")
-    scene_inputs, trajectory, radius = _inputs()
+    scene_inputs, trajectory, radius, previous = _inputs()
     with torch.inference_mode():
         kp, _ = bundle.predictor.rollout(MIXED_HORIZON, 12, *map(torch.from_numpy, scene_inputs),
-                                         torch.from_numpy(trajectory), torch.from_numpy(radius))  # fmt: skip
+                                         torch.from_numpy(trajectory), torch.from_numpy(radius),
+                                         *map(torch.from_numpy, previous))  # fmt: skip
     # Same seed, same architecture and features -> same numbers (up to CPU kernels).
     np.testing.assert_allclose(kp.numpy(), golden["keypoints_3"], atol=1e-4)
     np.testing.assert_allclose(outputs["keypoints_1"], golden["keypoints_1"], atol=1e-4)
@@ -143,7 +146,7 @@ def _tamper(bundle: Path, change: str) -> None:
     [
         ("file", r"ppm_h5.pt: sha256 is .*, the manifest says"),
         ("missing", r"apm_h1.pt: missing \(listed in the manifest\)"),
-        ("format", "field 'format' is 99, expected 1"),
+        ("format", "field 'format' is 99, expected 2"),
         ("field", "field 'keypoint_spec' is missing"),
         ("files", "field 'files' must list exactly"),
         ("json", "manifest.json: not readable JSON"),

@@ -1,11 +1,13 @@
 """Feature construction against hand-computed cases, and batching equivalence."""
 
+import dataclasses
+
 import pytest
 import torch
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.scene import SceneBatch, SceneError
 
-from .conftest import SMALL, make_scene
+from .conftest import SMALL, SMALL_HISTORY, make_scene
 
 
 def test_graph_features_by_hand():
@@ -19,6 +21,8 @@ def test_graph_features_by_hand():
         action_start=torch.tensor([[1.0, 1.0, 1.0]]),
         action_end=torch.tensor([[1.5, 1.0, 0.0]]),
         action_radius=torch.tensor([0.04]),
+        previous_keypoints=torch.tensor([[[1.0, 0.0, 0.5], [0.0, 2.0, 0.0]]]),
+        previous_spheres=torch.tensor([[[0.0, 0.1, 3.0], [9.0, 9.0, 9.0]]]),
     )
     nodes, edges, globals_, mask = PositionModel(SMALL).graph(*scene.inputs())
     # Nodes: keypoints then spheres, positions relative to action_start; radius; flag 1 free / 0 grasped.
@@ -38,6 +42,11 @@ def test_graph_features_by_hand():
         torch.testing.assert_close(edges[0, i, i], torch.zeros(4))
     torch.testing.assert_close(globals_[0], torch.tensor([0.5, 0.0, -1.0, 0.04]))
     assert mask.tolist() == [[True, True, True, False]]
+    # With motion history, each node also carries its displacement over the previous step.
+    history_nodes, *_ = PositionModel(SMALL_HISTORY).graph(*scene.inputs())
+    torch.testing.assert_close(history_nodes[0, :, :5], expected_nodes)
+    torch.testing.assert_close(history_nodes[0, :, 5:], torch.tensor([
+        [0.0, 0.0, -0.5], [1.0, 0.0, 0.0], [0.0, -0.1, 0.0], [0.0, 0.0, 0.0]]))  # fmt: skip
 
 
 def test_frame_shift_does_not_change_predictions():
@@ -47,6 +56,7 @@ def test_frame_shift_does_not_change_predictions():
     moved = SceneBatch(
         scene.keypoints + shift, scene.grasped, scene.connectivity, scene.spheres + shift, scene.sphere_radii,
         scene.sphere_mask, scene.action_start + shift, scene.action_end + shift, scene.action_radius,
+        scene.previous_keypoints + shift, scene.previous_spheres + shift,
     )  # fmt: skip
     with torch.no_grad():
         kp, sp = model(*scene.inputs())
@@ -55,10 +65,11 @@ def test_frame_shift_does_not_change_predictions():
     torch.testing.assert_close(sp2, sp + shift, atol=1e-5, rtol=0)
 
 
+@pytest.mark.parametrize("config", [SMALL, SMALL_HISTORY], ids=["single-frame", "history"])
 @pytest.mark.parametrize("model_type", [PositionModel, ActivityModel])
-def test_batch_with_padding_equals_scenes_one_at_a_time(model_type):
+def test_batch_with_padding_equals_scenes_one_at_a_time(model_type, config):
     torch.manual_seed(0)
-    model = model_type(SMALL).eval()
+    model = model_type(config).eval()
     batch = make_scene(3, 3, valid=[1, 3, 0], seed=4)
     with torch.no_grad():
         kp, sp = model(*batch.inputs())
@@ -67,6 +78,7 @@ def test_batch_with_padding_equals_scenes_one_at_a_time(model_type):
                 batch.keypoints[b : b + 1], batch.grasped[b : b + 1], batch.connectivity,
                 batch.spheres[b : b + 1, :n], batch.sphere_radii[b : b + 1, :n], batch.sphere_mask[b : b + 1, :n],
                 batch.action_start[b : b + 1], batch.action_end[b : b + 1], batch.action_radius[b : b + 1],
+                batch.previous_keypoints[b : b + 1], batch.previous_spheres[b : b + 1, :n],
             )  # fmt: skip
             kp1, sp1 = model(*single.inputs())
             torch.testing.assert_close(kp[b : b + 1], kp1, atol=1e-5, rtol=1e-5)
@@ -75,15 +87,14 @@ def test_batch_with_padding_equals_scenes_one_at_a_time(model_type):
 
 def test_padding_values_never_reach_valid_nodes():
     torch.manual_seed(1)
-    model = PositionModel(SMALL).eval()
+    model = PositionModel(SMALL_HISTORY).eval()
     batch = make_scene(2, 3, valid=[2, 1])
     garbage = batch.spheres.clone()
     garbage[0, 2] = 1e3
     garbage[1, 1:] = -50.0
-    other = SceneBatch(
-        batch.keypoints, batch.grasped, batch.connectivity, garbage, batch.sphere_radii, batch.sphere_mask,
-        batch.action_start, batch.action_end, batch.action_radius,
-    )  # fmt: skip
+    previous = batch.previous_spheres.clone()
+    previous[~batch.sphere_mask] = 7.0
+    other = batch.replace(spheres=garbage, previous_spheres=previous)
     with torch.no_grad():
         kp, sp = model(*batch.inputs())
         kp2, sp2 = model(*other.inputs())
@@ -118,3 +129,26 @@ def test_scene_shapes_are_checked():
     asym[0, 2] = True
     with pytest.raises(SceneError, match="connectivity is not symmetric"):
         SceneBatch(*[asym if i == 2 else t for i, t in enumerate(scene.inputs())])
+
+
+def test_normalization_is_fitted_from_data_and_applied_inside():
+    torch.manual_seed(2)
+    scene = make_scene(4, 2, valid=[2, 1, 0, 2])
+    model = PositionModel(dataclasses.replace(SMALL_HISTORY, predict_displacement=True)).eval()
+    target = torch.cat([scene.keypoints, scene.spheres], dim=1) + 0.003
+    with torch.no_grad():
+        before = model(*scene.inputs())
+        model.fit_normalization([(scene.inputs(), target)])
+        after = model(*scene.inputs())
+    nodes, _, _, mask = model.graph(*scene.inputs())
+    valid = nodes[mask]
+    torch.testing.assert_close(model.node_norm.mean, valid.mean(0), atol=1e-6, rtol=0)
+    torch.testing.assert_close(model.node_norm.std[:3], valid[:, :3].std(0, unbiased=False), atol=1e-6, rtol=1e-5)
+    assert model.target_norm.mean.tolist() == pytest.approx([0.003] * 3, abs=1e-6)
+    assert model.target_norm.std.tolist() == [1.0, 1.0, 1.0]  # a constant target is centred, not scaled
+    assert bool(model.node_norm.fitted) and not torch.allclose(before[0], after[0])
+    normalized = model.normalized_target(target, torch.cat([scene.keypoints, scene.spheres], dim=1), scene.action_start)
+    torch.testing.assert_close(normalized, torch.zeros_like(normalized), atol=1e-5, rtol=0)
+    # The statistics are buffers: they travel in the state dict (checkpoints, bundles).
+    state = model.state_dict()
+    assert {"node_norm.mean", "node_norm.std", "target_norm.mean", "edge_norm.std"} <= set(state)

@@ -5,15 +5,16 @@ from collections import Counter
 
 import pytest
 import torch
+from bag_dynamics_training.model.config import ModelConfig
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import MIXED_HORIZON, ONE_STAGE, TWO_STAGE, Predictor
 
-from .conftest import SMALL, make_scene
+from .conftest import SMALL, SMALL_HISTORY, make_scene
 
 
-def _predictor(chunk: int = 4, count: bool = True) -> tuple[Predictor, Counter]:
+def _predictor(chunk: int = 4, count: bool = True, config: ModelConfig = SMALL) -> tuple[Predictor, Counter]:
     torch.manual_seed(0)
-    modules = [ActivityModel(SMALL), PositionModel(SMALL), ActivityModel(SMALL), PositionModel(SMALL)]
+    modules = [ActivityModel(config), PositionModel(config), ActivityModel(config), PositionModel(config)]
     calls: Counter = Counter()
     for name, module in zip(("apm1", "ppm1", "apm5", "ppm5"), modules, strict=True):
         if count:
@@ -37,45 +38,95 @@ def test_rollout_chains_the_right_models(mode, steps, expected):
     scene = make_scene(1, 2)
     trajectory = torch.cumsum(torch.full((1, steps + 1, 3), 0.01), dim=1)
     with torch.no_grad():
-        kp, sp = predictor(*scene.inputs()[:6], trajectory, scene.action_radius, steps, mode)
+        kp, sp = predictor(*scene.inputs()[:6], trajectory, scene.action_radius, *scene.inputs()[9:], steps, mode)
     assert dict(calls) == expected
     assert kp.shape == (1, steps, 4, 3) and sp.shape == (1, steps, 2, 3)
 
 
-def test_mixed_horizon_frames_come_from_anchors():
-    predictor, _ = _predictor()
+@pytest.mark.parametrize("config", [SMALL, SMALL_HISTORY], ids=["single-frame", "history"])
+def test_mixed_horizon_frames_come_from_anchors_with_their_history(config):
+    predictor, _ = _predictor(config=config)
     scene = make_scene(1, 1)
     inputs = scene.inputs()[:6]
+    previous = scene.inputs()[9:]
     trajectory = torch.cumsum(torch.full((1, 11, 3), 0.01), dim=1)
     r = scene.action_radius
+    _, g, c, _, sr, sm = inputs
     with torch.no_grad():
-        kp, _ = predictor.rollout(MIXED_HORIZON, 10, *inputs, trajectory, r)
-        anchor5 = predictor.step(TWO_STAGE, 5, *inputs, trajectory[:, 0], trajectory[:, 5], r)
-        _, g, c, _, sr, sm = inputs
-        frame6 = predictor.step(
-            TWO_STAGE, 1, anchor5[0], g, c, anchor5[1], sr, sm, trajectory[:, 5], trajectory[:, 6], r
-        )
+        kp, sp = predictor.rollout(MIXED_HORIZON, 10, *inputs, trajectory, r, *previous)
+        anchor5 = predictor.step(TWO_STAGE, 5, *inputs, trajectory[:, 0], trajectory[:, 5], r, *previous)
+        # Frame 4 (index 3) of the h=1 chain is the history of the anchor at frame 5.
+        frame4 = (kp[:, 3], sp[:, 3])
+        frame6 = predictor.step(TWO_STAGE, 1, anchor5[0], g, c, anchor5[1], sr, sm, trajectory[:, 5],
+                                trajectory[:, 6], r, *frame4)  # fmt: skip
         anchor10 = predictor.step(TWO_STAGE, 5, anchor5[0], g, c, anchor5[1], sr, sm, trajectory[:, 5],
-                                  trajectory[:, 10], r)  # fmt: skip
+                                  trajectory[:, 10], r, *frame4)  # fmt: skip
+        frame2 = predictor.step(TWO_STAGE, 1, kp[:, 0], g, c, sp[:, 0], sr, sm, trajectory[:, 1], trajectory[:, 2],
+                                r, *inputs[:1], inputs[3])  # fmt: skip
     torch.testing.assert_close(kp[:, 4], anchor5[0])
     torch.testing.assert_close(kp[:, 5], frame6[0])
     torch.testing.assert_close(kp[:, 9], anchor10[0])
+    torch.testing.assert_close(kp[:, 1], frame2[0])  # step 2 sees step 1's prediction and frame 0 as history
 
 
-@pytest.mark.parametrize(("moving", "expect_ppm"), [(True, True), (False, False)])
-def test_two_stage_applies_ppm_only_where_apm_says_moving(moving, expect_ppm):
+def test_history_changes_predictions_only_for_history_models():
+    scene = make_scene(2, 2)
+    still = scene.replace(previous_keypoints=scene.keypoints, previous_spheres=scene.spheres)
+    for config, changes in ((SMALL, False), (SMALL_HISTORY, True)):
+        torch.manual_seed(0)
+        model = PositionModel(config).eval()
+        with torch.no_grad():
+            moving_kp, _ = model(*scene.inputs())
+            still_kp, _ = model(*still.inputs())
+        assert (not torch.allclose(moving_kp, still_kp)) == changes
+
+
+class FixedActivity(torch.nn.Module):
+    """An APM that answers fixed per-node probabilities (keypoints, spheres)."""
+
+    def __init__(self, keypoints: torch.Tensor, spheres: torch.Tensor) -> None:
+        super().__init__()
+        self.keypoints, self.spheres = keypoints, spheres
+
+    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b = inputs[0].shape[0]
+        return self.keypoints.expand(b, -1), self.spheres.expand(b, -1)
+
+
+@pytest.mark.parametrize("horizon", [1, 5])
+def test_two_stage_applies_ppm_per_node_where_apm_says_moving(horizon):
     predictor, _ = _predictor()
-    with torch.no_grad():  # make APM h=1 certain: its head's bias decides the class
-        head = predictor.apm1.net.head
-        head.weight.zero_()
-        head.bias.copy_(torch.tensor([-10.0, 10.0]) if moving else torch.tensor([10.0, -10.0]))
+    kp_moving = torch.tensor([[0.9, 0.1, 0.7, 0.3]])
+    sp_moving = torch.tensor([[0.2, 0.8]])
+    fixed = FixedActivity(kp_moving, sp_moving)
+    if horizon == 1:
+        predictor.apm1 = fixed
+    else:
+        predictor.apm5 = fixed
+    predictor.moving_threshold = predictor.moving_threshold_h5 = 0.5
     scene = make_scene(2, 2)
     with torch.no_grad():
-        two = predictor.step(TWO_STAGE, 1, *scene.inputs())
-        one = predictor.step(ONE_STAGE, 1, *scene.inputs())
-    expected = one if expect_ppm else (scene.keypoints, scene.spheres)
-    torch.testing.assert_close(two[0], expected[0])
-    torch.testing.assert_close(two[1], expected[1])
+        two = predictor.step(TWO_STAGE, horizon, *scene.inputs())
+        one = predictor.step(ONE_STAGE, horizon, *scene.inputs())
+    for got, ppm, current, moving in ((two[0], one[0], scene.keypoints, kp_moving), (two[1], one[1], scene.spheres,
+                                                                                     sp_moving)):  # fmt: skip
+        chosen = (moving > 0.5)[0]
+        torch.testing.assert_close(got[:, chosen], ppm[:, chosen])
+        torch.testing.assert_close(got[:, ~chosen], current[:, ~chosen])
+        assert not torch.allclose(ppm[:, ~chosen], current[:, ~chosen])  # the mask made a difference
+
+
+def test_two_stage_thresholds_are_per_horizon():
+    predictor, _ = _predictor()
+    predictor.apm1 = predictor.apm5 = FixedActivity(torch.full((1, 4), 0.6), torch.full((1, 2), 0.6))
+    predictor.moving_threshold, predictor.moving_threshold_h5 = 0.5, 0.7
+    scene = make_scene(1, 2)
+    with torch.no_grad():
+        h1 = predictor.step(TWO_STAGE, 1, *scene.inputs())
+        h5 = predictor.step(TWO_STAGE, 5, *scene.inputs())
+        one1 = predictor.step(ONE_STAGE, 1, *scene.inputs())
+    torch.testing.assert_close(h1[0], one1[0])  # 0.6 > 0.5: every node moves at h=1
+    torch.testing.assert_close(h5[0], scene.keypoints)  # 0.6 < 0.7: none at h=5
 
 
 def test_chunked_batches_equal_whole_batches():
@@ -84,9 +135,11 @@ def test_chunked_batches_equal_whole_batches():
     scene = make_scene(5, 3, valid=[3, 1, 2, 0, 3])
     trajectory = torch.cumsum(torch.full((5, 8, 3), 0.01), dim=1)
     with torch.no_grad():
-        a = whole.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius)
-        b = chunked.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius)
+        a = whole.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius, *scene.inputs()[9:])
+        b = chunked.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius, *scene.inputs()[9:])
     torch.testing.assert_close(a[0], b[0], atol=1e-5, rtol=1e-5)
+    valid = scene.sphere_mask[:, None, :].expand(-1, 7, -1)
+    torch.testing.assert_close(a[1][valid], b[1][valid], atol=1e-5, rtol=1e-5)
 
 
 @pytest.mark.parametrize(
@@ -103,4 +156,6 @@ def test_bad_rollout_requests(mode, steps, points, message):
     predictor = script(_predictor(count=False)[0])
     scene = make_scene(1, 1)
     with pytest.raises(torch.jit.Error, match=message):
-        predictor.rollout(mode, steps, *scene.inputs()[:6], torch.zeros(1, points, 3), scene.action_radius)
+        predictor.rollout(
+            mode, steps, *scene.inputs()[:6], torch.zeros(1, points, 3), scene.action_radius, *scene.inputs()[9:]
+        )

@@ -55,7 +55,9 @@ def bags(tmp_path):
 
 
 def _config(**kw):
-    return TrainConfig(module="ppm", batch_size=8, max_epochs=3, model=SMALL, learning_rate=1e-3, **kw)
+    return TrainConfig(
+        **{"module": "ppm", "batch_size": 8, "max_epochs": 3, "model": SMALL, "learning_rate": 1e-3, **kw}
+    )
 
 
 def _weights(run):
@@ -73,7 +75,7 @@ def test_run_files_and_determinism(bags, tmp_path):
     assert {"train_loss", "valid_loss", "valid_keypoint_error_m", "best_valid_loss"} <= set(lines[0])
     saved = json.loads((tmp_path / "a" / "config.json").read_text())
     assert saved["module"] == "ppm" and saved["model"]["processing_steps"] == 2
-    assert summary["task"] == "s1_soft_ballin_f_f_ballmove" and summary["train_samples"] == 3 * 8
+    assert summary["task"] == "s1_soft_ballin_f_f_ballmove" and summary["train_samples"] == 3 * 7
     assert (tmp_path / "a" / "best.pt").is_file()
     other_seed = train(_config(seed=1), [train_bag], [valid_bag], tmp_path / "c", progress=False)
     assert other_seed["best_valid_loss"] != summary["best_valid_loss"]
@@ -108,10 +110,86 @@ def test_resume_with_another_learning_config_is_refused(bags, tmp_path):
     with pytest.raises(ConfigError, match=r"started with other \['learning_rate'\]"):
         train(TrainConfig(module="ppm", batch_size=8, max_epochs=3, model=SMALL, learning_rate=1e-2),
               [train_bag], [valid_bag], tmp_path / "run", progress=False)  # fmt: skip
-    # A larger budget is a resume, not a new run.
+    # A larger budget is a resume, not a new run: the three epochs stay as they were, one is added.
+    before = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     summary = train(dataclasses.replace(_config(), max_epochs=4), [train_bag], [valid_bag], tmp_path / "run",
                     progress=False)  # fmt: skip
+    after = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert summary["epochs"] == 4
+    assert after[:3] == before and [json.loads(x)["epoch"] for x in after] == [0, 1, 2, 3]
+
+
+KILL_BETWEEN_METRICS_AND_CHECKPOINT = """
+import os, signal, sys
+from pathlib import Path
+from bag_dynamics_training.model import train as t
+from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+real = t._atomic_save
+def save(obj, path):
+    # Epoch 1's metrics line is written; die before its checkpoint is.
+    if path.name == t.CHECKPOINT_FILE and obj["epoch"] == 2:
+        os.kill(os.getpid(), signal.SIGKILL)
+    real(obj, path)
+t._atomic_save = save
+config = TrainConfig(module="ppm", batch_size=8, max_epochs=3, model=ModelConfig(processing_steps=2),
+                     learning_rate=1e-3)
+t.train(config, [Path(sys.argv[1])], [Path(sys.argv[2])], Path(sys.argv[3]), progress=False)
+"""
+
+
+def test_sigkill_between_metrics_and_checkpoint_resumes_without_a_duplicate_epoch(bags, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    train_bag, valid_bag = bags
+    run = tmp_path / "killed"
+    result = subprocess.run([sys.executable, "-c", KILL_BETWEEN_METRICS_AND_CHECKPOINT, str(train_bag),
+                             str(valid_bag), str(run)])  # fmt: skip
+    assert result.returncode == -signal.SIGKILL
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(x)["epoch"] for x in lines] == [0, 1]  # epoch 1 logged, its checkpoint not saved
+    train(_config(), [train_bag], [valid_bag], run, progress=False)
+    assert [json.loads(x)["epoch"] for x in (run / "metrics.jsonl").read_text().splitlines()] == [0, 1, 2]
+    train(_config(), [train_bag], [valid_bag], tmp_path / "straight", progress=False)
+    a, b = _weights(tmp_path / "straight"), _weights(run)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_normalization_noise_and_apm_report_land_in_the_summary(bags, tmp_path):
+    train_bag, valid_bag = bags
+    history = dataclasses.replace(SMALL, motion_history=True, predict_displacement=True)
+    ppm = train(_config(noise_std=0.5, noise_units="step", model=history, max_epochs=1), [train_bag],
+                [valid_bag], tmp_path / "ppm", progress=False)  # fmt: skip
+    step = train_module.step_std(train_module.load_data(_config(), [train_bag], [valid_bag]).train)
+    assert ppm["noise_std_m"] == pytest.approx(0.5 * step) and step > 0
+    assert set(ppm["normalization"]) == {"node", "edge", "global", "target"}
+    assert len(ppm["normalization"]["node"]["mean"]) == 8  # 5 features + the previous step's displacement
+    weights = torch.load(tmp_path / "ppm" / "best.pt", weights_only=True)
+    assert torch.allclose(weights["target_norm.std"], torch.tensor(ppm["normalization"]["target"]["std"]))
+    apm = train(TrainConfig(module="apm", batch_size=8, max_epochs=1, model=SMALL), [train_bag], [valid_bag],
+                tmp_path / "apm", progress=False)  # fmt: skip
+    tuned = apm["classification"]["tuned"]
+    assert 0 < tuned["threshold"] < 1 and tuned["balanced_accuracy"] >= apm["classification"]["at_0.5"][
+        "balanced_accuracy"]  # fmt: skip
+    assert {"moved_precision", "moved_recall", "still_precision", "still_recall"} <= set(tuned)
+
+
+def test_a_run_refuses_bags_of_another_keypoint_spec(bags, tmp_path):
+    from bag_dynamics_training.errors import DatasetError
+    from bag_dynamics_training.keypoints import KeypointSpec
+
+    train_bag, valid_bag = bags
+    train(_config(max_epochs=1), [train_bag], [valid_bag], tmp_path / "run", progress=False)
+    spec_file = tmp_path / "run" / train_module.SPEC_FILE
+    other = dataclasses.replace(SMALL_SPEC, keypoint_indices=(3, 7, 12, 20, 25, 33),
+                                edges=((3, 7), (7, 12), (12, 20), (20, 25), (25, 33)),
+                                groups={"front": (3, 7), "back": (12, 20), "left": (25,), "right": (33,)},
+                                handle_keypoint_indices=(3, 12))  # fmt: skip
+    spec_file.write_text(other.to_json())
+    assert KeypointSpec.load(spec_file) != SMALL_SPEC
+    with pytest.raises(DatasetError, match="keypoint 2 is mesh vertex 11, the other's vertex 12"):
+        train(_config(max_epochs=2), [train_bag], [valid_bag], tmp_path / "run", progress=False)
 
 
 def test_cuda_without_a_gpu_is_refused(bags, tmp_path):

@@ -1,7 +1,8 @@
 """Training samples for horizon h: (frame t, frame t + h) pairs of an episode.
 
 :class:`HorizonSamples` is a PyTorch ``Dataset`` over every (episode, t) with
-t + h inside the episode; :func:`collate` stacks samples into a
+t - 1 and t + h inside the episode (frame t - 1 is the motion history, so
+every model and baseline is scored on the same frames); :func:`collate` stacks samples into a
 :class:`~bag_dynamics_training.scene.SceneBatch` and its
 :class:`~bag_dynamics_training.scene.SceneTargets`, padding the spheres of
 scenes with fewer of them (``sphere_mask`` tells the models which are real).
@@ -35,6 +36,8 @@ class Sample:
     action_radius: float
     target_keypoints: np.ndarray  # (K, 3) at t + h
     target_spheres: np.ndarray  # (M, 3) at t + h
+    previous_keypoints: np.ndarray  # (K, 3) at t - 1
+    previous_spheres: np.ndarray  # (M, 3) at t - 1
 
 
 class HorizonSamples(Dataset):
@@ -53,7 +56,7 @@ class HorizonSamples(Dataset):
                     f"episode {episode.meta.get('name')!r} has {episode.keypoints.shape[1]} keypoints, "
                     f"the spec {spec.num_keypoints}"
                 )
-        self.index = [(e, t) for e, ep in enumerate(self.episodes) for t in range(ep.num_frames - horizon)]
+        self.index = [(e, t) for e, ep in enumerate(self.episodes) for t in range(1, ep.num_frames - horizon)]
 
     def __len__(self) -> int:
         return len(self.index)
@@ -71,6 +74,8 @@ class HorizonSamples(Dataset):
             action_radius=ep.controlled_radius,
             target_keypoints=ep.keypoints[t + h],
             target_spheres=ep.spheres[t + h],
+            previous_keypoints=ep.keypoints[t - 1],
+            previous_spheres=ep.spheres[t - 1],
         )
 
     def collate(self, samples: Sequence[Sample]) -> tuple[SceneBatch, SceneTargets]:
@@ -83,16 +88,13 @@ def collate(samples: Sequence[Sample], connectivity: torch.Tensor) -> tuple[Scen
     m = max(s.spheres.shape[0] for s in samples)
     spheres = np.zeros((b, m, 3), np.float32)
     target_spheres = np.zeros((b, m, 3), np.float32)
+    previous_spheres = np.zeros((b, m, 3), np.float32)
     radii = np.ones((b, m), np.float32)  # padding gets a harmless radius
     mask = np.zeros((b, m), bool)
     for i, s in enumerate(samples):
         n = s.spheres.shape[0]
-        spheres[i, :n], target_spheres[i, :n], radii[i, :n], mask[i, :n] = (
-            s.spheres,
-            s.target_spheres,
-            s.sphere_radii,
-            True,
-        )
+        spheres[i, :n], target_spheres[i, :n], previous_spheres[i, :n] = s.spheres, s.target_spheres, s.previous_spheres
+        radii[i, :n], mask[i, :n] = s.sphere_radii, True
 
     def stack(name: str, dtype: type = np.float32) -> torch.Tensor:
         return torch.from_numpy(np.stack([getattr(s, name) for s in samples]).astype(dtype))
@@ -107,5 +109,7 @@ def collate(samples: Sequence[Sample], connectivity: torch.Tensor) -> tuple[Scen
         action_start=stack("action_start"),
         action_end=stack("action_end"),
         action_radius=torch.tensor([s.action_radius for s in samples], dtype=torch.float32),
+        previous_keypoints=stack("previous_keypoints"),
+        previous_spheres=torch.from_numpy(previous_spheres),
     )
     return batch, SceneTargets(keypoints=stack("target_keypoints"), spheres=torch.from_numpy(target_spheres))

@@ -38,7 +38,7 @@ from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import Predictor
 from bag_dynamics_training.tasks import Task
 
-BUNDLE_FORMAT = 1
+BUNDLE_FORMAT = 2  # 2: previous state inputs, normalization, APM thresholds
 MANIFEST = "manifest.json"
 MODULE_FILES = {("apm", 1): "apm_h1.pt", ("ppm", 1): "ppm_h1.pt", ("apm", 5): "apm_h5.pt", ("ppm", 5): "ppm_h5.pt"}
 PREDICTOR_FILE = "predictor.pt"
@@ -93,14 +93,23 @@ def export_bundle(
     modules: dict[tuple[str, int], ActivityModel | PositionModel],
     configs: dict[tuple[str, int], TrainConfig],
     training: dict[str, Any] | None = None,
+    *,
+    thresholds: dict[int, float] | None = None,
+    baselines: dict[str, Any] | None = None,
 ) -> Path:
-    """Script the four modules and the predictor into a bundle at ``out``."""
+    """Script the four modules and the predictor into a bundle at ``out``;
+    ``thresholds`` are the APM decision thresholds per horizon (default 0.5)."""
     out = Path(out)
     missing = sorted(set(MODULE_FILES) - set(modules))
     if missing:
         raise BundleError(f"{out}: modules {missing} are missing; a bundle needs APM and PPM at h=1 and h=5")
     if out.exists():
         raise BundleError(f"{out}: already exists")
+    histories = {key: bool(config.model.motion_history) for key, config in configs.items()}
+    if len(set(histories.values())) != 1:
+        raise BundleError(f"{out}: modules disagree on motion_history ({histories}); train all four alike")
+    motion_history = histories[("ppm", 1)]
+    thresholds = {1: 0.5, 5: 0.5, **(thresholds or {})}
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
     staging.mkdir()
@@ -111,7 +120,7 @@ def export_bundle(
                 torch.jit.save(script(eval_modules[key]), str(staging / name))
         predictor = Predictor(
             eval_modules[("apm", 1)], eval_modules[("ppm", 1)], eval_modules[("apm", 5)], eval_modules[("ppm", 5)],
-            torch.from_numpy(spec.connectivity()),
+            torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1], moving_threshold_h5=thresholds[5],
         ).eval()  # fmt: skip
         with _torchscript():
             torch.jit.save(script(predictor), str(staging / PREDICTOR_FILE))
@@ -122,6 +131,12 @@ def export_bundle(
             "keypoint_spec": json.loads(spec.to_json()),
             "horizons": [1, 5],
             "modes": {"one-stage": 1, "two-stage": 2, "mixed-horizon": 3},
+            # "history": callers must pass the state one step before the current one.
+            "inputs": "history" if motion_history else "single-frame",
+            "apm_thresholds": {f"h{h}": t for h, t in sorted(thresholds.items())},
+            "normalization": {f"{m}_h{h}": module.normalization() for (m, h), module in modules.items()},
+            # The damped-velocity baseline fitted on the training data: factor per horizon 0..H.
+            "baselines": baselines or {},
             "modules": {
                 f"{m}_h{h}": {"file": name, "module": m, "horizon": h, "config": to_dict(configs[(m, h)])}
                 for (m, h), name in MODULE_FILES.items()
@@ -154,6 +169,19 @@ class Bundle:
         return int(self.manifest["task"]["index"])
 
     @property
+    def damping(self) -> tuple[list[float], str] | None:
+        """The damped-velocity baseline's factors per horizon and where they were fitted."""
+        baselines = self.manifest.get("baselines") or {}
+        if "damping" not in baselines:
+            return None
+        return baselines["damping"], f"training data of bundle {self.path.name}"
+
+    @property
+    def needs_history(self) -> bool:
+        """Whether the models read the previous state (motion history)."""
+        return self.manifest.get("inputs", "single-frame") == "history"
+
+    @property
     def connectivity(self) -> torch.Tensor:
         return torch.from_numpy(self.spec.connectivity())
 
@@ -178,7 +206,7 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
         raise BundleError(f"{manifest_path}: not a JSON object")
     if manifest.get("format") != BUNDLE_FORMAT:
         raise BundleError(f"{manifest_path}: field 'format' is {manifest.get('format')!r}, expected {BUNDLE_FORMAT}")
-    for key in ("task", "keypoint_spec", "horizons", "modules", "files", "versions"):
+    for key in ("task", "keypoint_spec", "horizons", "modules", "files", "versions", "inputs"):
         if key not in manifest:
             raise BundleError(f"{manifest_path}: field '{key}' is missing")
     files = manifest["files"]

@@ -16,6 +16,7 @@ T = TypeVar("T")
 
 MODULES = ("apm", "ppm")
 DEVICES = ("cpu", "cuda")
+NOISE_UNITS = ("m", "step")
 
 
 def _sizes(name: str, sizes: tuple[int, ...]) -> tuple[int, ...]:
@@ -39,6 +40,9 @@ class ModelConfig:
     layer_norm: bool = True
     keypoint_radius: float = 1e-5  # node radius feature of a keypoint
     predict_displacement: bool = False  # PPM head: position (reference) or displacement
+    # Beyond the paper: each node's displacement over the previous step as a
+    # node feature (the reference variant sees one frame of positions only).
+    motion_history: bool = False
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -62,7 +66,10 @@ class TrainConfig:
     horizon: int = 1
     learning_rate: float = 1e-4
     batch_size: int = 32
-    noise_std: float = 0.002  # Gaussian noise on input positions, metres
+    noise_std: float = 0.002  # Gaussian noise on input positions, in noise_units
+    # "m": metres (the reference); "step": multiples of the training data's
+    # per-step displacement std (the scale of the signal, as GNS sets it).
+    noise_units: str = "m"
     moved_threshold: float = 0.001  # APM label: moved when the displacement exceeds this (m)
     patience: int = 10  # early stopping: epochs without validation improvement
     max_epochs: int = 1000
@@ -75,6 +82,8 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.module not in MODULES:
             raise ConfigError(f"module must be one of {MODULES}, got {self.module!r}")
+        if self.noise_units not in NOISE_UNITS:
+            raise ConfigError(f"noise_units must be one of {NOISE_UNITS}, got {self.noise_units!r}")
         if self.device not in DEVICES:
             raise ConfigError(f"device must be one of {DEVICES}, got {self.device!r}")
         checks = {

@@ -5,10 +5,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.bundle import MODULE_FILES, BundleError, export_bundle
+from bag_dynamics_training.model.evaluate import fit_damping
 from bag_dynamics_training.model.train import SPEC_FILE, SUMMARY_FILE, load_best
 from bag_dynamics_training.tasks import TASKS
+
+DAMPING_HORIZON = 120  # the damped-velocity baseline's factors, for horizons 1..this
 
 
 def run_name(module: str, horizon: int) -> str:
@@ -19,7 +23,8 @@ def export_runs(runs: Path | str, out: Path | str) -> Path:
     """``runs/{apm,ppm}_h{1,5}`` (each a finished ``bagdyn train`` run) -> bundle ``out``."""
     runs = Path(runs)
     modules, configs, training = {}, {}, {}
-    specs, tasks = set(), set()
+    specs: dict[Path, KeypointSpec] = {}
+    tasks = set()
     for module, horizon in MODULE_FILES:
         run = runs / run_name(module, horizon)
         modules[(module, horizon)], configs[(module, horizon)] = load_best(run)
@@ -29,12 +34,24 @@ def export_runs(runs: Path | str, out: Path | str) -> Path:
         summary = json.loads(summary_path.read_text())
         training[run_name(module, horizon)] = summary
         tasks.add(summary["task"])
-        specs.add((run / SPEC_FILE).read_text())
-    if len(tasks) != 1 or len(specs) != 1:
-        raise BundleError(f"{runs}: the runs were trained on different tasks or keypoint specs ({sorted(tasks)})")
+        specs[run] = KeypointSpec.load(run / SPEC_FILE)
+    first_run, first_spec = next(iter(specs.items()))
+    for run, other in specs.items():
+        if other != first_spec:
+            raise BundleError(f"{run}: trained on another keypoint spec than {first_run} "
+                              f"({other.difference(first_spec)})")  # fmt: skip
+    if len(tasks) != 1:
+        raise BundleError(f"{runs}: the runs were trained on different tasks ({sorted(tasks)})")
     stem = tasks.pop()
     task = next((t for t in TASKS.values() if t.stem() == stem), None)
     if task is None:
         raise BundleError(f"{runs}: unknown task {stem!r}")
-    spec = KeypointSpec.from_json(specs.pop(), str(runs / SPEC_FILE))
-    return export_bundle(out, task, spec, modules, configs, training)
+    spec = first_spec
+    thresholds = {}
+    for horizon in (1, 5):
+        classification = training[run_name("apm", horizon)].get("classification")
+        thresholds[horizon] = float(classification["tuned"]["threshold"]) if classification else 0.5
+    train_bags = training[run_name("ppm", 1)]["bags"]["train"]
+    episodes = [e for bag in train_bags for e in load_episodes(Path(bag)).episodes]
+    baselines = {"damping": fit_damping(episodes, DAMPING_HORIZON).tolist(), "fitted_on": train_bags}
+    return export_bundle(out, task, spec, modules, configs, training, thresholds=thresholds, baselines=baselines)

@@ -5,18 +5,25 @@ that order) and build the graph themselves, the way the reference did:
 
 * positions are moved into the action-local frame, whose origin is the
   controlled object's current position ``action_start``;
-* node features (5): local position, radius (``keypoint_radius`` for
-  keypoints), flag (1 free, 0 grasped; spheres 1);
+* node features (5, or 8 with ``motion_history``): local position, radius
+  (``keypoint_radius`` for keypoints), flag (1 free, 0 grasped; spheres 1),
+  and with history each node's displacement over the previous step;
 * edge features (4) for every receiver r and sender s, self edges included:
   position of r minus position of s, physical-connection flag (keypoint
   connectivity; 0 for any edge touching a sphere);
 * global features (4): the controlled object's motion over the horizon
   (``action_end - action_start``) and its radius.
 
-The pushing effector is not a node. Outputs are returned in the input frame.
+Every feature group and the PPM's target go through a :class:`Normalizer`
+whose statistics come from the training data (:meth:`fit_normalization`) and
+are buffers, so they travel in checkpoints and in the TorchScript bundle:
+callers pass plain metres. The pushing effector is not a node. Outputs are
+returned in the input frame.
 """
 
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 import torch
 from torch import Tensor, nn
@@ -25,8 +32,63 @@ from bag_dynamics_training.model.config import ModelConfig
 from bag_dynamics_training.model.graph_net import EncodeProcessDecode
 
 NODE_FEATURES = 5
+HISTORY_FEATURES = 3
 EDGE_FEATURES = 4
 GLOBAL_FEATURES = 4
+# A feature whose spread in the training data is below this is constant
+# there (a flag that never changes): it is centred but not scaled.
+MIN_STD = 1e-6
+
+
+class Normalizer(nn.Module):
+    """(x - mean) / std per feature, with statistics fitted once and frozen."""
+
+    def __init__(self, size: int) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("std", torch.ones(size))
+        self.register_buffer("fitted", torch.zeros((), dtype=torch.bool))
+
+    def forward(self, x: Tensor) -> Tensor:
+        return (x - self.mean) / self.std
+
+    @torch.jit.export
+    def inverse(self, x: Tensor) -> Tensor:
+        return x * self.std + self.mean
+
+    def set_statistics(self, total: Tensor, squares: Tensor, count: float) -> None:
+        """From sums of x and x**2 over ``count`` samples (float64)."""
+        mean = total / count
+        std = (squares / count - mean**2).clamp(min=0).sqrt()
+        std = torch.where(std < MIN_STD, torch.ones_like(std), std)
+        self.mean.copy_(mean.to(self.mean.dtype))
+        self.std.copy_(std.to(self.std.dtype))
+        self.fitted.fill_(True)
+
+    def statistics(self) -> dict[str, list[float]]:
+        return {"mean": self.mean.tolist(), "std": self.std.tolist()}
+
+
+class _Moments:
+    """Masked running sums of x and x**2 over the last dimension's features."""
+
+    def __init__(self) -> None:
+        self.total: Tensor | None = None
+        self.squares: Tensor | None = None
+        self.count = 0.0
+
+    def add(self, x: Tensor, mask: Tensor) -> None:
+        x = x.double().reshape(-1, x.shape[-1])
+        w = mask.double().reshape(-1, 1)
+        total, squares = (x * w).sum(0), (x * x * w).sum(0)
+        self.total = total if self.total is None else self.total + total
+        self.squares = squares if self.squares is None else self.squares + squares
+        self.count += float(w.sum())
+
+    def into(self, normalizer: Normalizer) -> None:
+        if self.total is None or self.squares is None or self.count == 0:
+            raise ValueError("no samples to fit normalization statistics on")
+        normalizer.set_statistics(self.total, self.squares, self.count)
 
 
 class SceneGraphModel(nn.Module):
@@ -35,7 +97,12 @@ class SceneGraphModel(nn.Module):
     def __init__(self, config: ModelConfig, node_out: int) -> None:
         super().__init__()
         self.keypoint_radius = float(config.keypoint_radius)
-        self.net = EncodeProcessDecode(NODE_FEATURES, EDGE_FEATURES, GLOBAL_FEATURES, node_out, config)
+        self.motion_history = bool(config.motion_history)
+        node_in = NODE_FEATURES + (HISTORY_FEATURES if self.motion_history else 0)
+        self.node_norm = Normalizer(node_in)
+        self.edge_norm = Normalizer(EDGE_FEATURES)
+        self.global_norm = Normalizer(GLOBAL_FEATURES)
+        self.net = EncodeProcessDecode(node_in, EDGE_FEATURES, GLOBAL_FEATURES, node_out, config)
 
     @torch.jit.export
     def graph(
@@ -49,15 +116,22 @@ class SceneGraphModel(nn.Module):
         action_start: Tensor,
         action_end: Tensor,
         action_radius: Tensor,
+        previous_keypoints: Tensor,
+        previous_spheres: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """(nodes (B, N, 5), edges (B, N, N, 4), globals (B, 4), node mask (B, N))."""
+        """Raw features in metres: (nodes (B, N, 5 or 8), edges (B, N, N, 4),
+        globals (B, 4), node mask (B, N))."""
         b, k = keypoints.shape[0], keypoints.shape[1]
         m = spheres.shape[1]
         origin = action_start.unsqueeze(1)
-        positions = torch.cat([keypoints, spheres], dim=1) - origin
+        current = torch.cat([keypoints, spheres], dim=1)
+        positions = current - origin
         radius = torch.cat([torch.full_like(keypoints[..., 0], self.keypoint_radius), sphere_radii], dim=1)
         flag = torch.cat([1.0 - grasped.to(keypoints.dtype), torch.ones_like(sphere_radii)], dim=1)
-        nodes = torch.cat([positions, radius.unsqueeze(-1), flag.unsqueeze(-1)], dim=-1)
+        parts = [positions, radius.unsqueeze(-1), flag.unsqueeze(-1)]
+        if self.motion_history:
+            parts.append(current - torch.cat([previous_keypoints, previous_spheres], dim=1))
+        nodes = torch.cat(parts, dim=-1)
 
         n = k + m
         connected = torch.zeros(n, n, dtype=keypoints.dtype, device=keypoints.device)
@@ -81,8 +155,11 @@ class SceneGraphModel(nn.Module):
         action_start: Tensor,
         action_end: Tensor,
         action_radius: Tensor,
+        previous_keypoints: Tensor,
+        previous_spheres: Tensor,
     ) -> list[Tensor]:
-        """Raw node outputs (B, N, out) after each processing step (for the loss)."""
+        """Raw node outputs (B, N, out) after each processing step (normalized
+        units: the loss is taken on them)."""
         nodes, edges, globals_, mask = self.graph(
             keypoints,
             grasped,
@@ -93,8 +170,41 @@ class SceneGraphModel(nn.Module):
             action_start,
             action_end,
             action_radius,
+            previous_keypoints,
+            previous_spheres,
         )
-        return self.net(nodes, edges, globals_, mask)
+        # Padded nodes may hold anything finite; normalized they stay finite.
+        return self.net(self.node_norm(nodes), self.edge_norm(edges), self.global_norm(globals_), mask)
+
+    def fit_normalization(self, batches: Iterable[tuple[tuple[Tensor, ...], Tensor]]) -> None:
+        """Fit every normalizer on (scene inputs, target positions (B, N, 3))
+        batches of the training data, clean (without noise)."""
+        moments = {"node": _Moments(), "edge": _Moments(), "global": _Moments(), "target": _Moments()}
+        with torch.no_grad():
+            for inputs, target in batches:
+                nodes, edges, globals_, mask = self.graph(*inputs)
+                moments["node"].add(nodes, mask)
+                moments["edge"].add(edges, mask.unsqueeze(2) & mask.unsqueeze(1))
+                moments["global"].add(globals_, torch.ones_like(globals_[:, 0], dtype=torch.bool))
+                moments["target"].add(self.target_quantity(target, inputs), mask)
+        moments["node"].into(self.node_norm)
+        moments["edge"].into(self.edge_norm)
+        moments["global"].into(self.global_norm)
+        self._fit_target(moments["target"])
+
+    def target_quantity(self, target: Tensor, inputs: tuple[Tensor, ...]) -> Tensor:
+        """What the head predicts, in metres, for target positions (B, N, 3)."""
+        return target
+
+    def _fit_target(self, moments: _Moments) -> None:
+        pass
+
+    def normalization(self) -> dict[str, dict[str, list[float]]]:
+        return {
+            "node": self.node_norm.statistics(),
+            "edge": self.edge_norm.statistics(),
+            "global": self.global_norm.statistics(),
+        }
 
 
 class PositionModel(SceneGraphModel):
@@ -103,13 +213,32 @@ class PositionModel(SceneGraphModel):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config, node_out=3)
         self.predict_displacement = bool(config.predict_displacement)
+        self.target_norm = Normalizer(3)
 
     @torch.jit.export
     def to_positions(self, output: Tensor, current: Tensor, action_start: Tensor) -> Tensor:
-        """A node output (B, N, 3) -> positions (B, N, 3) in the input frame."""
+        """A normalized node output (B, N, 3) -> positions (B, N, 3) in the input frame."""
+        value = self.target_norm.inverse(output)
         if self.predict_displacement:
-            return current + output
-        return action_start.unsqueeze(1) + output
+            return current + value
+        return action_start.unsqueeze(1) + value
+
+    @torch.jit.export
+    def normalized_target(self, target: Tensor, current: Tensor, action_start: Tensor) -> Tensor:
+        """Target positions (B, N, 3) -> the head's normalized target."""
+        if self.predict_displacement:
+            return self.target_norm(target - current)
+        return self.target_norm(target - action_start.unsqueeze(1))
+
+    def target_quantity(self, target: Tensor, inputs: tuple[Tensor, ...]) -> Tensor:
+        current = torch.cat([inputs[0], inputs[3]], dim=1)
+        return target - current if self.predict_displacement else target - inputs[6].unsqueeze(1)
+
+    def _fit_target(self, moments: _Moments) -> None:
+        moments.into(self.target_norm)
+
+    def normalization(self) -> dict[str, dict[str, list[float]]]:
+        return {**super().normalization(), "target": self.target_norm.statistics()}
 
     def forward(
         self,
@@ -122,6 +251,8 @@ class PositionModel(SceneGraphModel):
         action_start: Tensor,
         action_end: Tensor,
         action_radius: Tensor,
+        previous_keypoints: Tensor,
+        previous_spheres: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """(keypoints (B, K, 3), spheres (B, M, 3)) ``horizon`` steps later."""
         outputs = self.step_outputs(
@@ -134,6 +265,8 @@ class PositionModel(SceneGraphModel):
             action_start,
             action_end,
             action_radius,
+            previous_keypoints,
+            previous_spheres,
         )
         current = torch.cat([keypoints, spheres], dim=1)
         positions = self.to_positions(outputs[-1], current, action_start)
@@ -158,6 +291,8 @@ class ActivityModel(SceneGraphModel):
         action_start: Tensor,
         action_end: Tensor,
         action_radius: Tensor,
+        previous_keypoints: Tensor,
+        previous_spheres: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """(keypoints (B, K), spheres (B, M)): P(moved) per node."""
         outputs = self.step_outputs(
@@ -170,6 +305,8 @@ class ActivityModel(SceneGraphModel):
             action_start,
             action_end,
             action_radius,
+            previous_keypoints,
+            previous_spheres,
         )
         moving = torch.softmax(outputs[-1], dim=-1)[..., 1]
         k = keypoints.shape[1]

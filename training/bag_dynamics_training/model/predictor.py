@@ -11,8 +11,13 @@ TorchScript module, the only thing the ROS node calls. Modes (the values of
   two-stage h=1 from the last anchor for the frames between.
 
 A rollout takes the controlled object's planned positions ``trajectory``
-(B, >= T + 1, 3): its position now and after each of the T steps. Grasped
-flags stay as given (handles keep their state within a task).
+(B, >= T + 1, 3): its position now and after each of the T steps, and the
+state one step (0.1 s) before now (``previous_keypoints``,
+``previous_spheres``: the current state again for a scene at rest). Each
+step's motion history is the rollout's own previous prediction; an anchor of
+the mixed-horizon rollout takes the frame before it from the h=1 chain.
+Models without motion history ignore it. Grasped flags stay as given
+(handles keep their state within a task).
 """
 
 from __future__ import annotations
@@ -39,12 +44,16 @@ class Predictor(nn.Module):
         connectivity: Tensor,
         moving_threshold: float = 0.5,
         chunk: int = 4,
+        moving_threshold_h5: float | None = None,
     ) -> None:
         super().__init__()
         self.apm1, self.ppm1, self.apm5, self.ppm5 = apm1, ppm1, apm5, ppm5
         # The keypoint spec's connectivity, for callers that do not pass their own.
         self.register_buffer("connectivity", connectivity.to(torch.bool))
+        # APM decision thresholds per horizon (tuned on validation when exported).
         self.moving_threshold = float(moving_threshold)
+        self.moving_threshold_h5 = float(moving_threshold if moving_threshold_h5 is None else moving_threshold_h5)
+        self.motion_history = bool(ppm1.motion_history)
         # Scenes are run in chunks of this many: a chunk's edge tensors stay in
         # cache, which made a batch of 32 about 1.7x cheaper per scene here.
         self.chunk = int(chunk)
@@ -68,66 +77,60 @@ class Predictor(nn.Module):
         action_start: Tensor,
         action_end: Tensor,
         action_radius: Tensor,
+        previous_keypoints: Tensor,
+        previous_spheres: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """One prediction ``horizon`` (1 or 5) steps ahead, one- or two-stage."""
-        scene = (keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end)
-        kp, sp = self._positions(horizon, scene, action_radius)
+        scene = (keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end,
+                 action_radius, previous_keypoints, previous_spheres)  # fmt: skip
+        kp, sp = self._run(False, horizon, scene)
         if mode == self.one_stage:
             return kp, sp
         if mode != self.two_stage:
             raise ValueError(f"a step is one-stage (1) or two-stage (2), got mode {mode}")
-        kp_moving, sp_moving = self._moving(horizon, scene, action_radius)
-        kp = torch.where((kp_moving > self.moving_threshold).unsqueeze(-1), kp, keypoints)
-        sp = torch.where((sp_moving > self.moving_threshold).unsqueeze(-1), sp, spheres)
+        kp_moving, sp_moving = self._run(True, horizon, scene)
+        threshold = self.moving_threshold if horizon == 1 else self.moving_threshold_h5
+        kp = torch.where((kp_moving > threshold).unsqueeze(-1), kp, keypoints)
+        sp = torch.where((sp_moving > threshold).unsqueeze(-1), sp, spheres)
         return kp, sp
-
-    def _positions(
-        self, horizon: int, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        return self._run(False, horizon, scene, radius)
-
-    def _moving(
-        self, horizon: int, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
-    ) -> tuple[Tensor, Tensor]:
-        return self._run(True, horizon, scene, radius)
 
     def _run(
         self,
         apm: bool,
         horizon: int,
-        scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor],
-        radius: Tensor,
+        scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor],
     ) -> tuple[Tensor, Tensor]:
         """APM (``apm``) or PPM at ``horizon`` over the scene, chunk by chunk."""
         if horizon != 1 and horizon != self.long_horizon:
             raise ValueError(f"horizon must be 1 or 5, got {horizon}")
         kps: list[Tensor] = []
         sps: list[Tensor] = []
-        for part, part_radius in self._chunks(scene, radius):
+        for part in self._chunks(scene):
             # TorchScript calls submodules by attribute only, hence one branch per module.
             if apm and horizon == 1:
-                kp, sp = self.apm1(*part, part_radius)
+                kp, sp = self.apm1(*part)
             elif apm:
-                kp, sp = self.apm5(*part, part_radius)
+                kp, sp = self.apm5(*part)
             elif horizon == 1:
-                kp, sp = self.ppm1(*part, part_radius)
+                kp, sp = self.ppm1(*part)
             else:
-                kp, sp = self.ppm5(*part, part_radius)
+                kp, sp = self.ppm5(*part)
             kps.append(kp)
             sps.append(sp)
         return torch.cat(kps), torch.cat(sps)
 
     def _chunks(
-        self, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], radius: Tensor
-    ) -> list[tuple[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], Tensor]]:
-        keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, start, end = scene
+        self, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]
+    ) -> list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]]:
+        keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, start, end, radius, prev_kp, prev_sp = (
+            scene
+        )
         b = keypoints.shape[0]
-        parts: list[tuple[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], Tensor]] = []
+        parts: list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]] = []
         for i in range(0, b, self.chunk):
             j = min(i + self.chunk, b)
-            part = (keypoints[i:j], grasped[i:j], connectivity, spheres[i:j], sphere_radii[i:j], sphere_mask[i:j],
-                    start[i:j], end[i:j])  # fmt: skip
-            parts.append((part, radius[i:j]))
+            parts.append((keypoints[i:j], grasped[i:j], connectivity, spheres[i:j], sphere_radii[i:j],
+                          sphere_mask[i:j], start[i:j], end[i:j], radius[i:j], prev_kp[i:j], prev_sp[i:j]))  # fmt: skip
         return parts
 
     @torch.jit.export
@@ -143,8 +146,12 @@ class Predictor(nn.Module):
         sphere_mask: Tensor,
         trajectory: Tensor,
         action_radius: Tensor,
+        previous_keypoints: Tensor,
+        previous_spheres: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """(keypoints (B, T, K, 3), spheres (B, T, M, 3)) after steps 1..T."""
+        if previous_keypoints.shape != keypoints.shape or previous_spheres.shape != spheres.shape:
+            raise ValueError("the previous state must have the shapes of the current one")
         if steps < 1:
             raise ValueError(f"steps must be >= 1, got {steps}")
         if trajectory.dim() != 3 or trajectory.shape[0] != keypoints.shape[0] or trajectory.shape[2] != 3:
@@ -154,30 +161,36 @@ class Predictor(nn.Module):
         kp_out: list[Tensor] = []
         sp_out: list[Tensor] = []
         if mode == self.one_stage or mode == self.two_stage:
-            kp, sp = keypoints, spheres
+            kp, sp, prev_kp, prev_sp = keypoints, spheres, previous_keypoints, previous_spheres
             for t in range(steps):
-                kp, sp = self.step(
+                next_kp, next_sp = self.step(
                     mode, 1, kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
-                    trajectory[:, t], trajectory[:, t + 1], action_radius,
+                    trajectory[:, t], trajectory[:, t + 1], action_radius, prev_kp, prev_sp,
                 )  # fmt: skip
+                prev_kp, prev_sp, kp, sp = kp, sp, next_kp, next_sp
                 kp_out.append(kp)
                 sp_out.append(sp)
         elif mode == self.mixed_horizon:
             anchor_kp, anchor_sp = keypoints, spheres
+            anchor_prev_kp, anchor_prev_sp = previous_keypoints, previous_spheres
             for a in range(0, steps, self.long_horizon):
-                kp, sp = anchor_kp, anchor_sp
+                kp, sp, prev_kp, prev_sp = anchor_kp, anchor_sp, anchor_prev_kp, anchor_prev_sp
                 for t in range(a, min(a + self.long_horizon - 1, steps)):
-                    kp, sp = self.step(
+                    next_kp, next_sp = self.step(
                         self.two_stage, 1, kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
-                        trajectory[:, t], trajectory[:, t + 1], action_radius,
+                        trajectory[:, t], trajectory[:, t + 1], action_radius, prev_kp, prev_sp,
                     )  # fmt: skip
+                    prev_kp, prev_sp, kp, sp = kp, sp, next_kp, next_sp
                     kp_out.append(kp)
                     sp_out.append(sp)
                 if a + self.long_horizon <= steps:
-                    anchor_kp, anchor_sp = self.step(
+                    next_kp, next_sp = self.step(
                         self.two_stage, self.long_horizon, anchor_kp, grasped, connectivity, anchor_sp, sphere_radii,
                         sphere_mask, trajectory[:, a], trajectory[:, a + self.long_horizon], action_radius,
+                        anchor_prev_kp, anchor_prev_sp,
                     )  # fmt: skip
+                    # The anchor's history: the h=1 chain's last frame before it.
+                    anchor_prev_kp, anchor_prev_sp, anchor_kp, anchor_sp = kp, sp, next_kp, next_sp
                     kp_out.append(anchor_kp)
                     sp_out.append(anchor_sp)
         else:
@@ -194,10 +207,13 @@ class Predictor(nn.Module):
         sphere_mask: Tensor,
         trajectory: Tensor,
         action_radius: Tensor,
+        previous_keypoints: Tensor,
+        previous_spheres: Tensor,
         steps: int,
         mode: int = 3,
     ) -> tuple[Tensor, Tensor]:
         """A rollout (see :meth:`rollout`); mixed-horizon unless told."""
         return self.rollout(
-            mode, steps, keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, trajectory, action_radius
-        )
+            mode, steps, keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, trajectory,
+            action_radius, previous_keypoints, previous_spheres,
+        )  # fmt: skip

@@ -20,39 +20,130 @@ def evaluate_bundle_on_bags(bundle_path: Path | str, splits: dict[str, list[Path
         for bag in bags:
             contents = load_episodes(bag)
             if contents.spec != bundle.spec:
-                raise DatasetError(f"{bag}: its keypoint spec is not the bundle's ({bundle.path})")
+                raise DatasetError(f"{bag}: its keypoint spec is not the bundle's ({bundle.path}): "
+                                   f"{contents.spec.difference(bundle.spec)}")  # fmt: skip
             episodes[split] += contents.episodes
     out = Path(out)
-    results = evaluate(bundle.predictor, bundle.spec, episodes, out, steps=steps,
-                       title=f"task {bundle.task_index}")  # fmt: skip
+    results = evaluate(bundle.predictor, bundle.spec, episodes, out, steps=steps, title=f"task {bundle.task_index}",
+                       damping=bundle.damping, progress=True)  # fmt: skip
     (out / "report.md").write_text(markdown(results, bundle.manifest))
     return out
 
 
+MODELS = ("zero-motion", "constant-velocity", "damped-velocity", "one-stage", "two-stage")
+LONG = ("zero-motion", "damped-velocity", "one-stage", "two-stage", "mixed-horizon")
+
+
+def _mm(value: float) -> str:
+    return f"{value * 1000:.2f}"
+
+
+def _wins(paired: dict, model: str, other: str) -> str:
+    w = paired[model][other]
+    return f"{w['wins']}/{w['episodes']}"
+
+
+def claims(results: dict) -> list[str]:
+    """The paper's three claims and this project's bar, in words, from the numbers."""
+    lines = []
+    test = "test" if "test" in results["single_step"] else next(iter(results["single_step"]))
+    single = results["single_step"][test]
+    one, two = single["one-stage"]["keypoints"]["mean"], single["two-stage"]["keypoints"]["mean"]
+    zero, damped = single["zero-motion"]["keypoints"]["mean"], single["damped-velocity"]["keypoints"]["mean"]
+    paired = results["single_step_paired"][test]
+    verdict = "holds" if two < one else "does not hold"
+    lines.append(f"1. Two-stage beats one-stage single-step: {verdict} on {test} ({_mm(two)} vs {_mm(one)} mm; "
+                 f"better on {_wins(paired, 'two-stage', 'one-stage')} episodes).")  # fmt: skip
+    stiffness = results.get("single_step_by_stiffness", {})
+    if len(stiffness) > 1:
+        parts = ", ".join(f"{k}: two-stage {_mm(v['two-stage']['mean'])} vs one-stage {_mm(v['one-stage']['mean'])}"
+                          for k, v in stiffness.items())  # fmt: skip
+        lines.append(f"2. Two-stage vs one-stage per stiffness: {parts} mm.")
+    else:
+        only = next(iter(stiffness), "one stiffness")
+        lines.append(f"2. Per stiffness: this evaluation holds only the {only} bag; the soft-vs-stiff comparison "
+                     "needs the other task of the pair.")  # fmt: skip
+    for action, models in results["long_horizon"].items():
+        mixed, twol = models["mixed-horizon"]["mean_over_steps"], models["two-stage"]["mean_over_steps"]
+        lp = results["long_horizon_paired"][action]
+        verdict = "holds" if mixed < twol else "does not hold"
+        lines.append(f"3. Mixed-horizon beats two-stage over 60 steps ({action}): {verdict} (mean over steps "
+                     f"{_mm(mixed)} vs {_mm(twol)} mm; better on {_wins(lp, 'mixed-horizon', 'two-stage')} "
+                     "episodes).")  # fmt: skip
+    best = min(("one-stage", "two-stage"), key=lambda m: single[m]["keypoints"]["mean"])
+    b = single[best]["keypoints"]["mean"]
+    ok = b <= 0.7 * zero and b < damped
+    lines.append(f"\nBar of issue 9, single step: best mode {best} {_mm(b)} mm = {b / zero:.2f} x zero-motion "
+                 f"(needs <= 0.70) and {'below' if b < damped else 'not below'} damped-velocity {_mm(damped)} mm: "
+                 f"{'met' if ok else 'not met'}; episodes where it beats zero-motion "
+                 f"{_wins(paired, best, 'zero-motion')}, damped-velocity "
+                 f"{_wins(paired, best, 'damped-velocity')}.")  # fmt: skip
+    for action, models in results["long_horizon"].items():
+        mixed, zl = models["mixed-horizon"]["mean_over_steps"], models["zero-motion"]["mean_over_steps"]
+        twol = models["two-stage"]["mean_over_steps"]
+        lp = results["long_horizon_paired"][action]
+        ok = mixed <= 0.8 * zl and mixed < twol
+        lines.append(f"Bar of issue 9, long horizon ({action}): mixed-horizon {_mm(mixed)} mm = {mixed / zl:.2f} x "
+                     f"zero-motion (needs <= 0.80), two-stage {_mm(twol)} mm: {'met' if ok else 'not met'}; "
+                     f"episodes where mixed-horizon beats zero-motion {_wins(lp, 'mixed-horizon', 'zero-motion')}, "
+                     f"two-stage {_wins(lp, 'mixed-horizon', 'two-stage')}.")  # fmt: skip
+    return lines
+
+
 def markdown(results: dict, manifest: dict) -> str:
     task = manifest["task"]
+    damping = results.get("damping", {})
     lines = [
         f"# Evaluation: task {task['index']} ({task['stem']})",
         "",
-        "Mean keypoint error per frame in millimetres (mean ± std over frames); zero-motion predicts no change.",
+        "Mean keypoint error per frame in millimetres (mean ± std over frames). Baselines: zero-motion predicts "
+        "no change; constant-velocity repeats each point's last one-step displacement; damped-velocity scales it "
+        f"by a factor per horizon fitted by least squares on {', '.join(map(str, damping.get('fitted_on', ['?'])))} "
+        f"(h=1: {damping.get('factors', [0, float('nan')])[1]:.3f}). Single step: every frame t >= 1 (frame t-1 is "
+        "the motion history). Long horizon: from frame 0 (at rest, so the velocity baselines equal zero-motion), "
+        "predictions fed back.",
+        "",
+        f"Model inputs: {manifest.get('inputs', 'single-frame')}.",
+        "",
+        "## What the numbers say",
+        "",
+        *claims(results),
         "",
         "## Single step",
         "",
-        "| split | zero-motion | one-stage | two-stage |",
-        "|---|---|---|---|",
+        "| split | frames | " + " | ".join(MODELS) + " |",
+        "|---|---|" + "---|" * len(MODELS),
     ]
     for split, models in results["single_step"].items():
-        cells = [f"{models[m]['keypoints']['mean'] * 1000:.2f} ± {models[m]['keypoints']['std'] * 1000:.2f}"
-                 for m in ("zero-motion", "one-stage", "two-stage")]  # fmt: skip
-        lines.append(f"| {split} | " + " | ".join(cells) + " |")
-    lines += ["", "## Long horizon (keypoints, mm, at steps 1 / 5 / 20 / last)", "",
-              "| action | model | 1 | 5 | 20 | last |", "|---|---|---|---|---|---|"]  # fmt: skip
+        cells = [f"{_mm(models[m]['keypoints']['mean'])} ± {_mm(models[m]['keypoints']['std'])}" for m in MODELS]
+        lines.append(f"| {split} | {models['zero-motion']['keypoints']['count']} | " + " | ".join(cells) + " |")
+    lines += ["", "Paired per episode (episodes where the model's mean single-step error is lower):", "",
+              "| split | model | vs zero-motion | vs constant-velocity | vs damped-velocity |",
+              "|---|---|---|---|---|"]  # fmt: skip
+    for split, paired in results["single_step_paired"].items():
+        for model in ("one-stage", "two-stage"):
+            cells = [_wins(paired, model, b) for b in ("zero-motion", "constant-velocity", "damped-velocity")]
+            lines.append(f"| {split} | {model} | " + " | ".join(cells) + " |")
+    stiffness = results.get("single_step_by_stiffness", {})
+    if stiffness:
+        lines += ["", "Per stiffness (all splits):", "", "| stiffness | " + " | ".join(MODELS) + " |",
+                  "|---|" + "---|" * len(MODELS)]  # fmt: skip
+        for stiff, models in stiffness.items():
+            lines.append(f"| {stiff} | " + " | ".join(_mm(models[m]["mean"]) for m in MODELS) + " |")
+    lines += ["", "## Long horizon (keypoints, mm; steps 1 / 5 / 20 / 60 and the mean over all steps)", "",
+              "| action | episodes | model | 1 | 5 | 20 | last | mean 1..T | beats zero-motion | beats two-stage |",
+              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for action, models in results["long_horizon"].items():
-        for model, r in models.items():
+        paired = results["long_horizon_paired"][action]
+        for model in LONG:
+            r = models[model]
             mean = r["keypoints_mean"]
-            picks = [mean[i] * 1000 if i < len(mean) else float("nan") for i in (0, 4, 19)] + [mean[-1] * 1000]
-            lines.append(f"| {action} | {model} | " + " | ".join(f"{v:.2f}" for v in picks) + " |")
-    training = {name: {k: v for k, v in s.items() if k not in ("bags", "content_keys")}
+            picks = [_mm(mean[i]) if i < len(mean) else "-" for i in (0, 4, 19)] + [_mm(mean[-1])]
+            beats = _wins(paired, model, "zero-motion") if model in paired else "-"
+            beats_two = _wins(paired, model, "two-stage") if model in paired and "two-stage" in paired[model] else "-"
+            lines.append(f"| {action} | {r['episodes']} | {model} | " + " | ".join(picks)
+                         + f" | {_mm(r['mean_over_steps'])} | {beats} | {beats_two} |")  # fmt: skip
+    training = {name: {k: v for k, v in s.items() if k not in ("bags", "content_keys", "normalization")}
                 for name, s in manifest.get("training", {}).items()}  # fmt: skip
     if training:
         lines += ["", "## Training", "", "```json", json.dumps(training, indent=1), "```", ""]

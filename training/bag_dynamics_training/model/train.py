@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import torch
 from torch import Tensor
 from torch.utils.data import DataLoader
@@ -59,17 +60,38 @@ def moved_labels(batch: SceneBatch, targets: SceneTargets, threshold: float) -> 
 
 
 def with_noise(batch: SceneBatch, std: float, generator: torch.Generator) -> SceneBatch:
-    """The batch with Gaussian noise added to keypoint and sphere positions."""
+    """The batch with Gaussian noise (std metres) on the positions, as a
+    random walk: the previous positions get e1, the current ones e1 + e2, so
+    the velocity seen is off by e2 alone. Targets stay clean, so the model
+    learns to correct a drifted state."""
     if std == 0:
         return batch
 
-    def noisy(x: Tensor) -> Tensor:
-        return x + std * torch.randn(x.shape, generator=generator).to(x.device)
+    def noise(x: Tensor) -> Tensor:
+        return std * torch.randn(x.shape, generator=generator).to(x.device)
 
-    return SceneBatch(
-        noisy(batch.keypoints), batch.grasped, batch.connectivity, noisy(batch.spheres),
-        batch.sphere_radii, batch.sphere_mask, batch.action_start, batch.action_end, batch.action_radius,
-    )  # fmt: skip
+    e_kp, e_sp = noise(batch.keypoints), noise(batch.spheres)
+    return batch.replace(
+        keypoints=batch.keypoints + e_kp + noise(batch.keypoints),
+        spheres=batch.spheres + e_sp + noise(batch.spheres),
+        previous_keypoints=batch.previous_keypoints + e_kp,
+        previous_spheres=batch.previous_spheres + e_sp,
+    )
+
+
+def step_std(samples: HorizonSamples) -> float:
+    """Std (m, over coordinates) of one-step keypoint and sphere displacements."""
+    values = [
+        np.concatenate(
+            [(e.keypoints[1:] - e.keypoints[:-1]).reshape(-1, 3), (e.spheres[1:] - e.spheres[:-1]).reshape(-1, 3)]
+        )
+        for e in samples.episodes
+    ]
+    return float(np.concatenate(values).std())
+
+
+def noise_metres(config: TrainConfig, samples: HorizonSamples) -> float:
+    return config.noise_std if config.noise_units == "m" else config.noise_std * step_std(samples)
 
 
 def loss_and_metric(
@@ -78,8 +100,9 @@ def loss_and_metric(
     """(loss, metric sum, metric count) for one batch; ``inputs`` is the batch
     the model sees (noisy while training), ``batch`` the clean one.
 
-    PPM: mean squared position error over valid nodes, averaged over steps;
-    the metric is the summed Euclidean error of keypoints at the last step.
+    PPM: mean squared error of the head's normalized target (displacement or
+    local position) over valid nodes, averaged over steps; the metric is the
+    summed Euclidean error of keypoints at the last step.
     APM: cross entropy over valid nodes, averaged over steps; the metric is
     the number of correctly classified valid nodes at the last step.
     """
@@ -90,10 +113,8 @@ def loss_and_metric(
     if config.module == "ppm":
         current = torch.cat([inputs.keypoints, inputs.spheres], dim=1)
         target = torch.cat([targets.keypoints, targets.spheres], dim=1)
-        losses = []
-        for output in outputs:
-            predicted = model.to_positions(output, current, inputs.action_start)
-            losses.append((((predicted - target) ** 2).sum(-1) * mask).sum() / (3 * valid))
+        normalized = model.normalized_target(target, current, inputs.action_start)
+        losses = [(((output - normalized) ** 2).sum(-1) * mask).sum() / (3 * valid) for output in outputs]
         predicted = model.to_positions(outputs[-1], current, inputs.action_start)
         metric = (predicted[:, :k] - target[:, :k]).norm(dim=-1).sum()
         return torch.stack(losses).mean(), metric.detach(), torch.tensor(float(batch.batch_size * k))
@@ -134,7 +155,8 @@ def load_data(config: TrainConfig, train_bags: Sequence[Path], valid_bags: Seque
     spec = specs[0][1]
     for bag, other in specs[1:]:
         if other != spec:
-            raise DatasetError(f"{bag}: its keypoint spec differs from {specs[0][0]}'s; train on one task's bags")
+            raise DatasetError(f"{bag}: its keypoint spec differs from {specs[0][0]}'s ({other.difference(spec)}); "
+                               "train on one task's bags")  # fmt: skip
     if len(tasks) != 1:
         raise DatasetError(f"the bags hold several tasks {sorted(tasks)}; models are task-specific")
     return TrainData(
@@ -167,6 +189,65 @@ def _check_config(run_dir: Path, config: TrainConfig) -> None:
     tmp = path.with_name(f".{path.name}.tmp")
     tmp.write_text(json.dumps(to_dict(config), indent=1))
     os.replace(tmp, path)
+
+
+def fit_normalization(model: SceneGraphModel, samples: HorizonSamples, config: TrainConfig) -> None:
+    """The model's normalizers from the whole clean training split, in order."""
+    loader = DataLoader(samples, batch_size=256, shuffle=False, collate_fn=samples.collate)
+    device = next(model.parameters()).device
+    batches = (
+        (batch.to(device).inputs(), torch.cat([targets.keypoints, targets.spheres], dim=1).to(device))
+        for batch, targets in loader
+    )
+    model.fit_normalization(batches)
+
+
+def _truncate_metrics(path: Path, epochs: int) -> None:
+    """Keep the lines of the first ``epochs`` epochs: a run killed after
+    writing an epoch's line but before its checkpoint redoes that epoch."""
+    if not path.is_file():
+        return
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    kept = [line for line in lines if json.loads(line)["epoch"] < epochs]
+    if len(kept) != len(lines):
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text("".join(line + "\n" for line in kept))
+        os.replace(tmp, path)
+
+
+THRESHOLDS = tuple(round(0.05 * i, 2) for i in range(1, 20))
+
+
+def classification_report(model: SceneGraphModel, config: TrainConfig, samples: HorizonSamples) -> dict:
+    """The APM's decision threshold tuned on ``samples`` (validation) for the
+    best balanced accuracy (the mean of the two classes' recalls: "moved" is
+    the rarer class), with precision and recall per class there and at 0.5."""
+    device = torch.device(config.device)
+    loader = DataLoader(samples, batch_size=256, shuffle=False, collate_fn=samples.collate)
+    probabilities, labels = [], []
+    model.eval()
+    with torch.no_grad():
+        for batch, targets in loader:
+            batch, targets = batch.to(device), targets.to(device)
+            kp, sp = model(*batch.inputs())
+            mask = node_mask(batch)
+            probabilities.append(torch.cat([kp, sp], dim=1)[mask].cpu())
+            labels.append(moved_labels(batch, targets, config.moved_threshold)[mask].cpu())
+    p, y = torch.cat(probabilities), torch.cat(labels).bool()
+
+    def scores(threshold: float) -> dict[str, float]:
+        predicted = p > threshold
+        out: dict[str, float] = {"threshold": threshold}
+        for name, cls_predicted, cls_true in (("moved", predicted, y), ("still", ~predicted, ~y)):
+            tp = float((cls_predicted & cls_true).sum())
+            out[f"{name}_precision"] = tp / max(float(cls_predicted.sum()), 1.0)
+            out[f"{name}_recall"] = tp / max(float(cls_true.sum()), 1.0)
+        out["balanced_accuracy"] = (out["moved_recall"] + out["still_recall"]) / 2
+        out["accuracy"] = float((predicted == y).float().mean())
+        return out
+
+    best = max((scores(t) for t in THRESHOLDS), key=lambda r: r["balanced_accuracy"])
+    return {"tuned": best, "at_0.5": scores(0.5), "moved_share": float(y.float().mean()), "nodes": int(y.numel())}
 
 
 def evaluate_loss(model: SceneGraphModel, config: TrainConfig, samples: HorizonSamples) -> tuple[float, float]:
@@ -206,7 +287,13 @@ def train(
     data = load_data(config, train_bags, valid_bags)
     if len(data.train) == 0 or len(data.valid) == 0:
         raise DatasetError(f"no samples for horizon {config.horizon}: episodes are too short")
-    (run_dir / SPEC_FILE).write_text(data.spec.to_json())
+    spec_path = run_dir / SPEC_FILE
+    if spec_path.is_file():
+        started = KeypointSpec.load(spec_path)
+        if started != data.spec:
+            raise DatasetError(f"{spec_path}: the run was started on bags with another keypoint spec "
+                               f"({data.spec.difference(started)}); use a new run folder")  # fmt: skip
+    spec_path.write_text(data.spec.to_json())
     device = torch.device(config.device)
 
     torch.manual_seed(config.seed)
@@ -221,6 +308,10 @@ def train(
         start_epoch, best, bad_epochs = checkpoint["epoch"], checkpoint["best"], checkpoint["bad_epochs"]
         if progress:
             tqdm.write(f"resuming {run_dir} at epoch {start_epoch} (best validation loss {best:.6g})")
+        _truncate_metrics(run_dir / METRICS_FILE, start_epoch)
+    else:
+        fit_normalization(model, data.train, config)
+    noise = noise_metres(config, data.train)
 
     metric_name = "keypoint_error_m" if config.module == "ppm" else "accuracy"
     epoch = start_epoch
@@ -228,7 +319,7 @@ def train(
         if bad_epochs >= config.patience:
             break
         shuffle = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
-        noise = torch.Generator().manual_seed(config.seed * 1_000_033 + epoch)
+        noise_stream = torch.Generator().manual_seed(config.seed * 1_000_033 + epoch)
         loader = DataLoader(
             data.train, batch_size=config.batch_size, shuffle=True, generator=shuffle, collate_fn=data.train.collate
         )
@@ -242,7 +333,7 @@ def train(
             if i >= total:
                 break
             batch, targets = batch.to(device), targets.to(device)
-            loss, _, _ = loss_and_metric(model, config, batch, targets, with_noise(batch, config.noise_std, noise))
+            loss, _, _ = loss_and_metric(model, config, batch, targets, with_noise(batch, noise, noise_stream))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -285,11 +376,16 @@ def train(
         "epochs": epoch + 1 if config.max_epochs > start_epoch else start_epoch,
         "best_valid_loss": best,
         "stopped_early": bad_epochs >= config.patience,
+        "noise_std_m": noise,
+        "normalization": model.normalization(),
         "train_samples": len(data.train),
         "valid_samples": len(data.valid),
         "bags": data.bags,
         "content_keys": data.content_keys,
     }
+    if config.module == "apm" and (run_dir / BEST_FILE).is_file():
+        model.load_state_dict(torch.load(run_dir / BEST_FILE, map_location=device, weights_only=True))
+        summary["classification"] = classification_report(model, config, data.valid)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
     return summary
 

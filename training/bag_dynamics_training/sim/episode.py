@@ -25,7 +25,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.errors import BagDynamicsError, ConfigError
 from bag_dynamics_training.hdf5_layout import MAX_GRASP, Trajectory
 from bag_dynamics_training.sim.bag_mesh import BagMesh, BagShape, build_bag
 from bag_dynamics_training.sim.world import MATERIALS, TABLE_CLEARANCE, BagWorld, PhysicsConfig, SceneSpec, SphereSpec
@@ -45,15 +45,51 @@ class SimSettings:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     frames: int = FRAMES_PER_TRAJECTORY
     settle_s: float = 1.0  # standing bag, both handles held: once per stiffness
-    preroll_s: float = 0.3  # spheres come to rest before recording
-    drop_s: float = 1.2  # lifting tasks: the released bag falls onto the table
+    preroll_s: float = 0.3  # at least this long after the spheres are placed, before recording
+    # Lifting tasks: seconds the released bag falls onto the table before the
+    # left handle is grasped again. 0 (the default) lifts the standing bag by
+    # its left handle with the right one released: a bag dropped in a heap
+    # with a sphere in it keeps creeping at ~5 mm/s for seconds (measured),
+    # so it never starts a recording at rest.
+    drop_s: float = 0.0
+    # Recording starts at rest: the pre-roll runs until the mean speed of the
+    # bag's vertices and spheres is under ``rest_speed`` and none is faster
+    # than ``rest_peak_speed`` (a released handle's tip creeps at a few mm/s
+    # for seconds), checked every ``rest_check_s``; the trajectory fails when
+    # that takes longer than ``max_rest_s``.
+    rest_speed: float = 0.001  # m/s
+    rest_peak_speed: float = 0.006  # m/s
+    rest_check_s: float = 0.1
+    max_rest_s: float = 6.0
+    # The sphere inside the bag takes seconds to come to rest (the bag creeps
+    # under it), so the bag with it is settled once per radius and reused.
+    inside_radii: tuple[float, ...] = (0.03, 0.035, 0.04, 0.045)
     max_attempts: int = 5
     max_speed: float = 8.0  # m/s: faster vertices mean the simulation exploded
     floor: float = -0.02  # m: a vertex or sphere below this went through the table
 
+    def __post_init__(self) -> None:
+        if not (0 < self.rest_speed <= self.rest_peak_speed and 0 < self.rest_check_s <= self.max_rest_s):
+            raise ConfigError(f"bad rest settings: speed {self.rest_speed}, check {self.rest_check_s}, "
+                              f"max {self.max_rest_s}")  # fmt: skip
+        if not self.inside_radii or min(self.inside_radii) <= 0:
+            raise ConfigError(f"inside_radii must be positive radii, got {self.inside_radii}")
+        object.__setattr__(self, "inside_radii", tuple(float(r) for r in self.inside_radii))
+
     @property
     def substeps(self) -> int:
         return round(TIME_STEP / self.physics.timestep)
+
+
+@dataclass(frozen=True)
+class RestState:
+    """A scene at rest before the action: the bag's vertex joints and the
+    inside sphere's free joint (empty without one)."""
+
+    bag_qpos: np.ndarray
+    bag_qvel: np.ndarray
+    sphere_qpos: np.ndarray
+    sphere_qvel: np.ndarray
 
 
 class Simulator:
@@ -63,6 +99,7 @@ class Simulator:
         self.settings = settings or SimSettings()
         self.mesh: BagMesh = build_bag(self.settings.shape)
         self._settled: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._rest: dict[tuple[str, float | None, bool, bool], RestState] = {}
 
     def settled(self, stiffness: str) -> tuple[np.ndarray, np.ndarray]:
         """The standing bag, both handles held, after ``settle_s``: whether it
@@ -75,6 +112,28 @@ class Simulator:
                 raise PhysicsError(f"the {stiffness} bag is unstable while settling")
             self._settled[stiffness] = world.bag_state()
         return self._settled[stiffness]
+
+    def rest_state(self, task: Task, inside_radius: float | None) -> RestState:
+        """The bag (and the sphere inside, if any) at rest with the task's
+        handles held or released as before its action; cached per
+        (stiffness, inside radius, released handles)."""
+        lifting = task.action == Action.LIFTING and self.settings.drop_s > 0
+        right_released = task.right == Handle.RELEASED
+        key = (task.stiffness, inside_radius, lifting, right_released)
+        if key not in self._rest:
+            spheres = [] if inside_radius is None else [self._inside_sphere(inside_radius)]
+            world = BagWorld(SceneSpec(self.mesh, MATERIALS[task.stiffness], spheres, physics=self.settings.physics))
+            world.set_bag_state(*self.settled(task.stiffness))
+            if lifting and self.settings.drop_s > 0:
+                world.release("left")
+                world.release("right")
+                self._advance(world, self.settings.drop_s)
+            elif right_released:
+                world.release("right")
+            self._until_rest(world, 0.0)
+            qpos, qvel = world.sphere_state(0) if spheres else (np.zeros(0), np.zeros(0))
+            self._rest[key] = RestState(*world.bag_state(), qpos, qvel)
+        return self._rest[key]
 
     def trajectory(self, task: Task, split: str, index: int, seed: int) -> tuple[Trajectory, int]:
         """A recorded trajectory and the number of failed attempts before it."""
@@ -96,8 +155,8 @@ class Simulator:
         shape = self.settings.shape
         spheres = []
         if task.sphere_inside:
-            r = float(rng.uniform(0.03, 0.045))
-            spheres.append(SphereSpec((0.0, 0.0, TABLE_CLEARANCE + r + 0.01), r))
+            radii = self.settings.inside_radii
+            spheres.append(self._inside_sphere(radii[int(rng.integers(len(radii)))]))
         outside = int(rng.integers(1, 3)) if task.action == Action.PUSHING else int(rng.integers(0, 2))
         for _ in range(outside):
             for _ in range(100):
@@ -111,6 +170,10 @@ class Simulator:
                     break
         return spheres
 
+    @staticmethod
+    def _inside_sphere(radius: float) -> SphereSpec:
+        return SphereSpec((0.0, 0.0, TABLE_CLEARANCE + radius + 0.01), radius)
+
     def _run(self, task: Task, rng: np.random.Generator) -> Trajectory:
         s = self.settings
         spheres = self._spheres(task, rng)
@@ -118,18 +181,20 @@ class Simulator:
         record = _Record(s.frames, len(spheres))
         effector_radius = float(rng.uniform(0.02, 0.04)) if task.action == Action.PUSHING else None
         world = BagWorld(SceneSpec(self.mesh, MATERIALS[task.stiffness], spheres, effector_radius, s.physics))
-        world.set_bag_state(*self.settled(task.stiffness))
+        rest = self.rest_state(task, spheres[0].radius if task.sphere_inside else None)
+        world.set_bag_state(rest.bag_qpos, rest.bag_qvel)
+        if task.sphere_inside:
+            world.set_sphere_state(0, rest.sphere_qpos, rest.sphere_qvel)
         if effector_radius is not None:
             world.set_effector(np.array([0.0, 0.0, -1.0]))  # out of the way until the push starts
-
-        if task.action == Action.LIFTING:
+        dropped = task.action == Action.LIFTING and s.drop_s > 0
+        if dropped:
             world.release("left")
+        if task.right == Handle.RELEASED:
             world.release("right")
-            self._advance(world, s.drop_s)
-            world.grasp("left")
-        elif task.right == Handle.RELEASED:
-            world.release("right")
-        self._advance(world, s.preroll_s)
+        self._until_rest(world, s.preroll_s)
+        if dropped:
+            world.grasp("left")  # where the dropped bag lies: holding it adds no motion
 
         motion = self._plan(task, world, rng, outside, effector_radius, record)
         duration = (s.frames - 1) * TIME_STEP
@@ -148,6 +213,22 @@ class Simulator:
         world.step(round(seconds / world.model.opt.timestep))
         self._check(world)
 
+    def _until_rest(self, world: BagWorld, at_least: float) -> float:
+        """Step until nothing moves faster than ``rest_speed`` (and at least
+        ``at_least`` seconds); returns the seconds it took."""
+        s = self.settings
+        step = max(1, round(s.rest_check_s / world.model.opt.timestep))
+        start = world.time
+        while True:
+            self._advance(world, step * world.model.opt.timestep)
+            elapsed = world.time - start
+            mean, peak = world.speeds()
+            if elapsed >= at_least - 1e-9 and mean < s.rest_speed and peak < s.rest_peak_speed:
+                return elapsed
+            if elapsed > s.max_rest_s:
+                raise PhysicsError(f"the scene did not come to rest within {s.max_rest_s} s "
+                                   f"(mean speed {mean * 1000:.2f} mm/s, fastest {peak * 1000:.1f} mm/s)")  # fmt: skip
+
     def _check(self, world: BagWorld) -> None:
         s = self.settings
         if world.unstable():
@@ -160,6 +241,42 @@ class Simulator:
         spheres = world.spheres()
         if len(spheres) and (spheres[:, 2].min() < s.floor or np.abs(spheres[:, :3]).max() > 3.0):
             raise PhysicsError("a sphere left the scene")
+
+    def _aim_push(
+        self, rng: np.random.Generator, outside: list[SphereSpec], radius: float, duration: float
+    ) -> tuple[np.ndarray, np.ndarray, float, bool, bool]:
+        """(start, unit direction, speed, near_bag, towards_bag) of a push that
+        reaches the bag: towards the bag from near it or from beside a sphere,
+        or towards a sphere from behind it, so that it drives the sphere into
+        the bag. The speed is high enough to get there within 70% of the
+        recording, since a push that ends short of the bag shows nothing."""
+        shape = self.settings.shape
+        centre = np.zeros(2)
+        spheres = [(np.array(sp.position[:2]), sp.radius) for sp in outside]
+        towards_bag = not spheres or bool(rng.integers(2))
+        near_bag = towards_bag and (not spheres or bool(rng.integers(2)))
+        if near_bag:
+            for _ in range(100):
+                angle = rng.uniform(0, 2 * math.pi)
+                start = centre + rng.uniform(0.22, 0.30) * np.array([math.cos(angle), math.sin(angle)])
+                if all(np.linalg.norm(start - p) > radius + r + 0.03 for p, r in spheres):
+                    break
+            heading = start - centre
+        else:
+            position, r = spheres[int(rng.integers(len(spheres)))]
+            outward = position / max(np.linalg.norm(position), 1e-9)
+            turn = rng.uniform(-0.3, 0.3)
+            c, s_ = math.cos(turn), math.sin(turn)
+            outward = np.array([c * outward[0] - s_ * outward[1], s_ * outward[0] + c * outward[1]])
+            start = position + outward * (r + radius + rng.uniform(0.02, 0.06))
+            heading = start - (centre if towards_bag else position)
+        angle = math.atan2(-heading[1], -heading[0]) + rng.uniform(-0.1, 0.1)
+        direction = np.array([math.cos(angle), math.sin(angle), 0.0])
+        # Distance to the bag's near wall along the push, roughly: its half-size is 0.06-0.15 m.
+        reach = max(float(np.linalg.norm(start)) - min(shape.depth, shape.width) / 2, 0.05) + 0.03
+        speed = float(rng.uniform(max(0.04, reach / (0.7 * duration)), 0.12))
+        origin = np.array([start[0], start[1], radius + 0.002])
+        return origin, direction, speed, near_bag, towards_bag
 
     def _plan(
         self,
@@ -175,24 +292,7 @@ class Simulator:
         duration = (self.settings.frames - 1) * TIME_STEP
         if task.action == Action.PUSHING:
             assert effector_radius is not None
-            current = [sp.position for sp in outside]
-            near_bag = not current or bool(rng.integers(2))
-            towards_bag = not current or bool(rng.integers(2))
-            bag_centre = np.array([0.0, 0.0])
-            anchor = bag_centre if near_bag else np.array(current[int(rng.integers(len(current)))][:2])
-            target = bag_centre if towards_bag else np.array(current[int(rng.integers(len(current)))][:2])
-            for _ in range(100):
-                angle = rng.uniform(0, 2 * math.pi)
-                distance = rng.uniform(0.12, 0.2) + (0.1 if near_bag else 0.0)
-                start = anchor + distance * np.array([math.cos(angle), math.sin(angle)])
-                if np.linalg.norm(target - start) > 0.05 and all(
-                    np.linalg.norm(start - np.array(p[:2])) > effector_radius + 0.06 for p in current
-                ):
-                    break
-            heading = math.atan2(*(target - start)[::-1]) + rng.uniform(-0.15, 0.15)
-            speed = float(rng.uniform(0.04, 0.1))
-            direction = np.array([math.cos(heading), math.sin(heading), 0.0])
-            origin = np.array([start[0], start[1], effector_radius + 0.002])
+            origin, direction, speed, near_bag, towards_bag = self._aim_push(rng, outside, effector_radius, duration)
             record.pushing(origin, effector_radius, speed, near_bag, towards_bag)
             world.set_effector(origin)
             return lambda t: world.set_effector(origin + direction * speed * t)

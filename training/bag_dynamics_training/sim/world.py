@@ -164,6 +164,24 @@ class BagWorld:
     def sphere_velocities(self) -> np.ndarray:
         return np.array([self.data.qvel[adr : adr + 3] for adr in self._sphere_dof]).reshape(-1, 3)
 
+    def speeds(self) -> tuple[float, float]:
+        """(mean, max) speed in m/s over the bag's vertices and the sphere centres."""
+        speeds = np.linalg.norm(self.vertex_velocities, axis=1)
+        if self._sphere_dof:
+            speeds = np.concatenate([speeds, np.linalg.norm(self.sphere_velocities(), axis=1)])
+        return float(speeds.mean()), float(speeds.max())
+
+    def sphere_state(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos (7,), qvel (6,)) of sphere i's free joint."""
+        q, v = self._sphere_qpos[i], self._sphere_dof[i]
+        return self.data.qpos[q : q + 7].copy(), self.data.qvel[v : v + 6].copy()
+
+    def set_sphere_state(self, i: int, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        q, v = self._sphere_qpos[i], self._sphere_dof[i]
+        self.data.qpos[q : q + 7] = qpos
+        self.data.qvel[v : v + 6] = qvel
+        mujoco.mj_forward(self.model, self.data)
+
     def hand(self, side: str) -> np.ndarray:
         return self.data.mocap_pos[self._hand[side]].copy()
 

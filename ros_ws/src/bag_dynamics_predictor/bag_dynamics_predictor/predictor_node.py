@@ -6,7 +6,10 @@ if the latest clouds are fresh enough, predicts the rollout over the action's
 planned positions and publishes it (``Rollout``, and the final step as plain
 ``PoseArray`` for RViz and Foxglove). The ``predict_rollout`` service does the
 same for the clouds in the request, or the latest received when the request's
-keypoint cloud is empty. Bad input is refused with a reason, never predicted
+keypoint cloud is empty. A bundle with motion history also reads the state one
+action time step earlier: the request's previous clouds, or of the clouds the
+node keeps (the last ``HISTORY`` per topic), those whose header stamps are
+nearest to one time step before the latest. Bad input is refused with a reason, never predicted
 on, and never brings the node down.
 """
 
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import sys
 import time
+from collections import deque
 
 import rclpy
 import torch
@@ -36,6 +40,13 @@ from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, RequestError, Rol
 PACKAGE = "bag_dynamics_predictor"
 DEFAULT_BUNDLE = "bundles/task1"  # in the package's share/: the committed bundle
 QOS_CHOICES = ("sensor_data", "reliable")
+HISTORY = 64  # clouds kept per topic: a few seconds of a fast sensor
+# The previous state must lie within this share of a time step of where it should.
+HISTORY_TOLERANCE = 0.5
+
+
+def stamp_seconds(msg: PointCloud2) -> float:
+    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
 def default_bundle() -> str:
@@ -67,7 +78,10 @@ class PredictorNode(Node):
         qos = (
             qos_profile_sensor_data if self.get_parameter("sensor_qos").value == "sensor_data" else QoSProfile(depth=10)
         )
-        self._latest: dict[str, tuple[PointCloud2, float]] = {}
+        self._received: dict[str, deque[tuple[PointCloud2, float]]] = {
+            "keypoints": deque(maxlen=HISTORY),
+            "spheres": deque(maxlen=HISTORY),
+        }
         self.bad_messages = 0
         self.create_subscription(PointCloud2, "/bag_dynamics/keypoints", self._on_keypoints, qos)
         self.create_subscription(PointCloud2, "/bag_dynamics/spheres", self._on_spheres, qos)
@@ -107,10 +121,10 @@ class PredictorNode(Node):
 
     # --- topics ----------------------------------------------------------------------------------
     def _on_keypoints(self, msg: PointCloud2) -> None:
-        self._latest["keypoints"] = (msg, time.monotonic())
+        self._received["keypoints"].append((msg, time.monotonic()))
 
     def _on_spheres(self, msg: PointCloud2) -> None:
-        self._latest["spheres"] = (msg, time.monotonic())
+        self._received["spheres"].append((msg, time.monotonic()))
 
     def _bad(self, what: str, error: Exception) -> None:
         self.bad_messages += 1
@@ -121,8 +135,8 @@ class PredictorNode(Node):
             steps = min(len(action.positions) - 1, self.get_parameter("max_steps").value)
             if steps < 1:
                 raise RequestError("an action needs at least 2 positions (now and one step later)")
-            keypoints, spheres = self._fresh_clouds()
-            rollout = self._predict(keypoints, spheres, action, steps, MODES[self.get_parameter("mode").value])
+            clouds = self._fresh_clouds(action.time_step)
+            rollout = self._predict(*clouds, action, steps, MODES[self.get_parameter("mode").value])
         except BagDynamicsError as error:
             self._bad("action", error)
             return
@@ -130,18 +144,40 @@ class PredictorNode(Node):
         self.final_keypoints_pub.publish(rollout.keypoints[-1])
         self.final_spheres_pub.publish(rollout.spheres[-1])
 
-    def _fresh_clouds(self) -> tuple[PointCloud2, PointCloud2]:
+    def _fresh_clouds(
+        self, time_step: float
+    ) -> tuple[PointCloud2, PointCloud2, PointCloud2 | None, PointCloud2 | None]:
+        """(keypoints, spheres, previous keypoints, previous spheres): the
+        latest clouds and, for a history bundle, those one time step before."""
         max_age = self.get_parameter("max_input_age").value
         now = time.monotonic()
-        clouds = []
+        clouds: list[PointCloud2 | None] = []
         for name in ("keypoints", "spheres"):
-            if name not in self._latest:
+            if not self._received[name]:
                 raise RequestError(f"no {name} cloud received yet on /bag_dynamics/{name}")
-            msg, received = self._latest[name]
+            msg, received = self._received[name][-1]
             if now - received > max_age:
                 raise RequestError(f"the latest {name} cloud is {now - received:.2f} s old (max_input_age {max_age})")
             clouds.append(msg)
-        return clouds[0], clouds[1]
+        for name, latest in (("keypoints", clouds[0]), ("spheres", clouds[1])):
+            clouds.append(self._previous(name, latest, time_step) if self.adapter.needs_history else None)
+        return clouds[0], clouds[1], clouds[2], clouds[3]
+
+    def _previous(self, name: str, latest: PointCloud2, time_step: float) -> PointCloud2:
+        if not (time_step > 0 and time_step < 3600):
+            raise RequestError(f"action time_step must be in (0, 3600) seconds, got {time_step}")
+        wanted = stamp_seconds(latest) - time_step
+        candidates = [msg for msg, _ in list(self._received[name])[:-1]]
+        if not candidates:
+            raise RequestError(f"this bundle uses motion history: only one {name} cloud received yet")
+        best = min(candidates, key=lambda msg: abs(stamp_seconds(msg) - wanted))
+        off = abs(stamp_seconds(best) - wanted)
+        if off > HISTORY_TOLERANCE * time_step:
+            raise RequestError(
+                f"this bundle uses motion history: no {name} cloud stamped {time_step:.3f} s before the latest "
+                f"(the nearest is {stamp_seconds(latest) - stamp_seconds(best):.3f} s before it)"
+            )
+        return best
 
     # --- service ---------------------------------------------------------------------------------
     def _on_request(
@@ -153,10 +189,12 @@ class PredictorNode(Node):
             if not 1 <= request.steps <= max_steps:
                 raise RequestError(f"steps must be 1 .. {max_steps} (max_steps), got {request.steps}")
             if request.keypoints.width * request.keypoints.height == 0:
-                keypoints, spheres = self._fresh_clouds()
+                if request.previous_keypoints.width * request.previous_keypoints.height:
+                    raise RequestError("previous clouds were given without the current ones")
+                clouds = self._fresh_clouds(request.action.time_step)
             else:
-                keypoints, spheres = request.keypoints, request.spheres
-            response.rollout = self._predict(keypoints, spheres, request.action, request.steps, mode)
+                clouds = (request.keypoints, request.spheres, request.previous_keypoints, request.previous_spheres)
+            response.rollout = self._predict(*clouds, request.action, request.steps, mode)
         except BagDynamicsError as error:
             response.success, response.message = False, str(error)
             return response
@@ -165,8 +203,17 @@ class PredictorNode(Node):
         return response
 
     # --- shared ----------------------------------------------------------------------------------
-    def _predict(self, keypoints: PointCloud2, spheres: PointCloud2, action: Action, steps: int, mode: int) -> Rollout:
-        scene = self.adapter.scene(keypoints, spheres)
+    def _predict(
+        self,
+        keypoints: PointCloud2,
+        spheres: PointCloud2,
+        previous_keypoints: PointCloud2 | None,
+        previous_spheres: PointCloud2 | None,
+        action: Action,
+        steps: int,
+        mode: int,
+    ) -> Rollout:
+        scene = self.adapter.scene(keypoints, spheres, previous_keypoints, previous_spheres)
         wanted = self.get_parameter("frame_id").value
         if wanted and scene.header.frame_id != wanted:
             raise RequestError(f"clouds are in frame '{scene.header.frame_id}', parameter frame_id is '{wanted}'")

@@ -59,17 +59,19 @@ class ServicePredictor:
 
     def step(self, mode: int, horizon: int, keypoints: Tensor, grasped: Tensor, connectivity: Tensor,
              spheres: Tensor, sphere_radii: Tensor, sphere_mask: Tensor, action_start: Tensor, action_end: Tensor,
-             action_radius: Tensor) -> tuple[Tensor, Tensor]:  # fmt: skip
+             action_radius: Tensor, previous_keypoints: Tensor, previous_spheres: Tensor,
+             ) -> tuple[Tensor, Tensor]:  # fmt: skip
         if horizon != 1:
             raise ReplayError("the node's service predicts rollouts of 1-step predictions; horizon must be 1")
         trajectory = torch.stack([action_start, action_end], dim=1)
         kp, sp = self.rollout(mode, 1, keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask,
-                              trajectory, action_radius)  # fmt: skip
+                              trajectory, action_radius, previous_keypoints, previous_spheres)  # fmt: skip
         return kp[:, 0], sp[:, 0]
 
     def rollout(self, mode: int, steps: int, keypoints: Tensor, grasped: Tensor, connectivity: Tensor,
                 spheres: Tensor, sphere_radii: Tensor, sphere_mask: Tensor, trajectory: Tensor,
-                action_radius: Tensor) -> tuple[Tensor, Tensor]:  # fmt: skip
+                action_radius: Tensor, previous_keypoints: Tensor, previous_spheres: Tensor,
+                ) -> tuple[Tensor, Tensor]:  # fmt: skip
         b = keypoints.shape[0]
         out_kp = np.zeros((b, steps, keypoints.shape[1], 3), np.float32)
         out_sp = np.repeat(spheres.numpy()[:, None], steps, axis=1)  # padding slots stay as given
@@ -79,6 +81,10 @@ class ServicePredictor:
             request = PredictRollout.Request(steps=steps, mode=mode)
             request.keypoints = keypoints_to_cloud(keypoints[i].numpy(), grasped[i].numpy(), header)
             request.spheres = spheres_to_cloud(spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], header)
+            request.previous_keypoints = keypoints_to_cloud(previous_keypoints[i].numpy(), grasped[i].numpy(), header)
+            request.previous_spheres = spheres_to_cloud(
+                previous_spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], header
+            )
             request.action = Action(header=header, controlled_object=self.controlled,
                                     radius=float(action_radius[i]), time_step=0.1)  # fmt: skip
             request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in trajectory[i, : steps + 1].tolist()]
@@ -202,6 +208,7 @@ def _scene_tensors(episode: object, steps: int) -> tuple[Tensor, ...]:
         torch.zeros(1), torch.from_numpy(episode.spheres[:1].copy()), torch.from_numpy(episode.sphere_radii[:1].copy()),
         torch.ones(1, m, dtype=torch.bool), torch.from_numpy(episode.controlled[None, : steps + 1].copy()),
         torch.tensor([episode.controlled_radius], dtype=torch.float32),
+        torch.from_numpy(episode.keypoints[:1].copy()), torch.from_numpy(episode.spheres[:1].copy()),
     )  # fmt: skip
 
 

@@ -42,6 +42,8 @@ class Scene:
     grasped: np.ndarray  # bool (K,)
     spheres: np.ndarray  # float32 (M, 3)
     radii: np.ndarray  # float32 (M,)
+    previous_keypoints: np.ndarray  # float32 (K, 3): one time step earlier
+    previous_spheres: np.ndarray  # float32 (M, 3)
 
 
 class RolloutAdapter:
@@ -53,23 +55,60 @@ class RolloutAdapter:
         self.connectivity = bundle.connectivity.to(self.device)
         self.controlled = CONTROLLED[bundle.manifest["task"]["controlled"]]
 
-    def scene(self, keypoints: PointCloud2, spheres: PointCloud2) -> Scene:
+    @property
+    def needs_history(self) -> bool:
+        return self.bundle.needs_history
+
+    def scene(
+        self,
+        keypoints: PointCloud2,
+        spheres: PointCloud2,
+        previous_keypoints: PointCloud2 | None = None,
+        previous_spheres: PointCloud2 | None = None,
+    ) -> Scene:
+        """The checked scene; the previous clouds are required by a history
+        bundle and ignored (the current state stands in) by a single-frame one."""
+        current = self._state(keypoints, spheres, "")
+        if not self.needs_history:
+            return Scene(keypoints.header, *current, current[0], current[2])
+        if previous_keypoints is None or previous_keypoints.width * previous_keypoints.height == 0:
+            raise RequestError(
+                "this bundle uses motion history: it needs the previous keypoint and sphere clouds "
+                "(the state one action time_step earlier; for a scene at rest, the current clouds again)"
+            )
+        assert previous_spheres is not None
+        previous = self._state(previous_keypoints, previous_spheres, "previous ")
+        if previous_keypoints.header.frame_id != keypoints.header.frame_id:
+            raise RequestError(f"previous keypoint cloud is in frame '{previous_keypoints.header.frame_id}', "
+                               f"the keypoints in '{keypoints.header.frame_id}'")  # fmt: skip
+        if previous[2].shape != current[2].shape:
+            raise RequestError(
+                f"previous sphere cloud has {previous[2].shape[0]} spheres, the current one {current[2].shape[0]}"
+            )
+        if not np.array_equal(previous[3], current[3]):
+            raise RequestError("previous sphere cloud's radii differ from the current one's: not the same spheres")
+        return Scene(keypoints.header, *current, previous[0], previous[2])
+
+    def _state(
+        self, keypoints: PointCloud2, spheres: PointCloud2, which: str
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         try:
             kp = cloud_to_keypoints(keypoints)
             sp = cloud_to_spheres(spheres)
         except BagDynamicsError as error:
-            raise RequestError(str(error)) from error
+            raise RequestError(f"{which}{error}") from error
         if kp.positions.shape[0] != self.num_keypoints:
             raise RequestError(
-                f"keypoint cloud has {kp.positions.shape[0]} points, the bundle's task has {self.num_keypoints}"
+                f"{which}keypoint cloud has {kp.positions.shape[0]} points, the bundle's task has {self.num_keypoints}"
             )
         if not keypoints.header.frame_id:
-            raise RequestError("keypoint cloud has an empty header.frame_id")
+            raise RequestError(f"{which}keypoint cloud has an empty header.frame_id")
         if spheres.width * spheres.height and spheres.header.frame_id != keypoints.header.frame_id:
             raise RequestError(
-                f"sphere cloud is in frame '{spheres.header.frame_id}', the keypoints in '{keypoints.header.frame_id}'"
+                f"{which}sphere cloud is in frame '{spheres.header.frame_id}', "
+                f"the keypoints in '{keypoints.header.frame_id}'"
             )
-        return Scene(keypoints.header, kp.positions, kp.grasped, sp.positions, sp.radii)
+        return kp.positions, kp.grasped, sp.positions, sp.radii
 
     def trajectory(self, action: Action, steps: int, frame_id: str) -> np.ndarray:
         """The action's first ``steps + 1`` planned positions, float32 (steps + 1, 3)."""
@@ -113,6 +152,8 @@ class RolloutAdapter:
                 torch.ones(1, m, dtype=torch.bool, device=d),
                 torch.from_numpy(trajectory[None]).to(d),
                 torch.tensor([radius], dtype=torch.float32, device=d),
+                torch.from_numpy(scene.previous_keypoints[None]).to(d),
+                torch.from_numpy(scene.previous_spheres.reshape(1, m, 3)).to(d),
             )
         return kp[0].cpu().numpy(), sp[0].cpu().numpy()
 
