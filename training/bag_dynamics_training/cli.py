@@ -69,19 +69,38 @@ def _inspect(args: argparse.Namespace) -> int:
 def _train(args: argparse.Namespace) -> int:
     import json
 
-    from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
     from bag_dynamics_training.model.train import train
 
-    text = args.config.read_text() if args.config else ""
+    names = ("module", "horizon", "seed", "device", "max_epochs", "max_batches_per_epoch", "threads", "patience")
+    config = _config_from(args.config, args, names)
+    summary = train(config, args.train, args.valid, args.run, progress=not args.quiet)
+    print(json.dumps({k: v for k, v in summary.items() if k not in ("bags", "content_keys", "normalization")}))
+    return 0
+
+
+def _config_from(path: Path | None, args: argparse.Namespace, names: tuple[str, ...]) -> object:
+    import json
+
+    from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
+
+    text = path.read_text() if path else ""
     overrides = json.loads(text) if text.strip() else {}
     model = from_dict(ModelConfig, overrides.pop("model", {}))
-    for name in ("module", "horizon", "seed", "device", "max_epochs", "max_batches_per_epoch", "threads", "patience"):
+    for name in names:
         value = getattr(args, name)
         if value is not None:
             overrides[name] = value
-    config = from_dict(TrainConfig, {**overrides, "model": model})
-    summary = train(config, args.train, args.valid, args.run, progress=not args.quiet)
-    print(json.dumps({k: v for k, v in summary.items() if k not in ("bags", "content_keys", "normalization")}))
+    return from_dict(TrainConfig, {**overrides, "model": model})
+
+
+def _ablate(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.model.ablation import VARIANTS, ablate
+
+    base = _config_from(args.config, args, ("seed", "max_epochs", "max_batches_per_epoch", "patience"))
+    result = ablate(base, args.train, args.valid, args.test, args.out, variants=args.variants or tuple(VARIANTS),
+                    workers=args.workers)  # fmt: skip
+    print((Path(args.out) / "ablation.md").read_text())
+    print(f"chosen: {result['chosen']}")
     return 0
 
 
@@ -165,6 +184,20 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--threads", type=int)
     train.add_argument("--quiet", action="store_true")
     train.set_defaults(handler=_train)
+
+    ablation = commands.add_parser("ablate", help="PPM h=1 variants (inputs, noise, sizes) at one budget, scored")
+    ablation.add_argument("--train", nargs="+", type=Path, required=True, help="training bags")
+    ablation.add_argument("--valid", nargs="+", type=Path, required=True, help="validation bags")
+    ablation.add_argument("--test", nargs="+", type=Path, required=True, help="test bags (scored)")
+    ablation.add_argument("--out", type=Path, required=True, help="folder of the runs and the table (resumed)")
+    ablation.add_argument("--config", type=Path, help="base TrainConfig JSON (default: the TrainConfig defaults)")
+    ablation.add_argument("--variants", nargs="+", help="names from bag_dynamics_training.model.ablation.VARIANTS")
+    ablation.add_argument("--max-epochs", type=int)
+    ablation.add_argument("--max-batches-per-epoch", type=int)
+    ablation.add_argument("--patience", type=int)
+    ablation.add_argument("--seed", type=int)
+    ablation.add_argument("--workers", type=int, default=1, help="runs trained at once, one torch thread each")
+    ablation.set_defaults(handler=_ablate)
 
     export = commands.add_parser("export", help="export four trained runs as a TorchScript bundle")
     export.add_argument("--runs", type=Path, required=True, help="folder holding apm_h1, ppm_h1, apm_h5, ppm_h5")

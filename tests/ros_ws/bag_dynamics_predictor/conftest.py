@@ -12,8 +12,7 @@ EXECUTABLE = (
 K = SMALL_SPEC.num_keypoints
 
 
-@pytest.fixture(scope="module")
-def bundle(tmp_path_factory):
+def make_bundle(path, history: bool = False):
     import torch
     from bag_dynamics_training.model.bundle import export_bundle
     from bag_dynamics_training.model.config import ModelConfig, TrainConfig
@@ -21,10 +20,20 @@ def bundle(tmp_path_factory):
     from bag_dynamics_training.tasks import task
 
     torch.manual_seed(0)
-    config = ModelConfig(processing_steps=2, predict_displacement=True)
+    config = ModelConfig(processing_steps=2, predict_displacement=True, motion_history=history)
     modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(config) for m in ("apm", "ppm") for h in (1, 5)}
     configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
-    return export_bundle(tmp_path_factory.mktemp("bundle") / "b", task(1), SMALL_SPEC, modules, configs)
+    return export_bundle(path, task(1), SMALL_SPEC, modules, configs)
+
+
+@pytest.fixture(scope="module")
+def bundle(tmp_path_factory):
+    return make_bundle(tmp_path_factory.mktemp("bundle") / "b")
+
+
+@pytest.fixture(scope="module")
+def history_bundle(tmp_path_factory):
+    return make_bundle(tmp_path_factory.mktemp("bundle") / "h", history=True)
 
 
 def start_node(processes, *params: str):
@@ -37,5 +46,12 @@ def start_node(processes, *params: str):
 @pytest.fixture
 def node(processes, ros_domain, bundle):
     process = start_node(processes, f"bundle_path:={bundle}", "max_steps:=20", "max_input_age:=5.0")
+    wait_for_line(process, "loaded bundle", timeout=60)
+    return process
+
+
+@pytest.fixture
+def history_node(processes, ros_domain, history_bundle):
+    process = start_node(processes, f"bundle_path:={history_bundle}", "max_steps:=20", "max_input_age:=5.0")
     wait_for_line(process, "loaded bundle", timeout=60)
     return process

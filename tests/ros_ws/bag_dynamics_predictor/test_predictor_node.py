@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 import pytest
+from support import wait_for_line
 
 from .conftest import EXECUTABLE, K, start_node
 
@@ -58,20 +59,21 @@ def client(node, rclpy_context):
     c.close()
 
 
-def clouds(frame="world", keypoints=K, nan=False):
+def clouds(frame="world", keypoints=K, nan=False, nanosec=0, shift=0.0, spheres=1):
     from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
     from std_msgs.msg import Header
 
     rng = np.random.default_rng(0)
     header = Header(frame_id=frame)
-    header.stamp.sec = 100
-    kp = rng.uniform(-0.1, 0.1, (keypoints, 3)).astype(np.float32)
+    header.stamp.sec, header.stamp.nanosec = 100, nanosec
+    kp = rng.uniform(-0.1, 0.1, (keypoints, 3)).astype(np.float32) + np.float32(shift)
     kp_cloud = keypoints_to_cloud(kp, np.zeros(keypoints, bool), header)
     if nan:
         data = bytearray(bytes(kp_cloud.data))
         data[0:4] = np.float32(np.nan).tobytes()
         kp_cloud.data = bytes(data)
-    return kp_cloud, spheres_to_cloud(np.array([[0.2, 0.0, 0.03]]), np.array([0.03]), header)
+    centres = np.array([[0.2, 0.0, 0.03], [0.0, 0.25, 0.03]])[:spheres] + shift
+    return kp_cloud, spheres_to_cloud(centres, np.full(spheres, 0.03), header)
 
 
 def action(points=11, frame="world", controlled=0, radius=0.03):
@@ -137,7 +139,7 @@ def test_every_bad_request_is_refused_with_a_reason(client):
 
 
 @pytest.mark.dds
-def test_topic_path_and_latest_clouds(client):
+def test_topic_path_and_latest_clouds(client, node):
     from bag_dynamics_msgs.srv import PredictRollout
 
     empty = PredictRollout.Request(steps=5, mode=2)
@@ -147,10 +149,14 @@ def test_topic_path_and_latest_clouds(client):
 
     kp, sp = clouds()
     bad_kp, _ = clouds(keypoints=31)
-    client.keypoints_pub.publish(bad_kp)  # a bad message first: counted, warned about, not predicted on
+    # A good sphere cloud, then a bad keypoint cloud, then an action: the keypoints are what is refused.
+    client.spheres_pub.publish(sp)
+    client.keypoints_pub.publish(bad_kp)
     client.spin_until(lambda: False, timeout=0.5)
     client.action_pub.publish(action())
-    assert not client.spin_until(lambda: bool(client.rollouts), timeout=1.5)
+    lines = wait_for_line(node, "ignored action", timeout=20)
+    assert "keypoint cloud has 31 points, the bundle's task has 6 (1 bad so far)" in lines[-1]
+    assert not client.spin_until(lambda: bool(client.rollouts or client.finals), timeout=1.5)
 
     def publish_until_received():
         client.keypoints_pub.publish(kp)
@@ -211,3 +217,67 @@ def test_the_executable_is_where_ros2_run_looks():
     assert EXECUTABLE.is_file() and EXECUTABLE.stat().st_mode & 0o111
     first = EXECUTABLE.read_text().splitlines()[0]
     assert first.startswith("#!") and "python" in first
+
+
+@pytest.fixture
+def history_client(history_node, rclpy_context):
+    c = Client(rclpy_context)
+    yield c
+    c.close()
+
+
+@pytest.mark.dds
+def test_a_history_bundle_needs_the_previous_state(history_client):
+    client = history_client
+    refused = client.call(request())
+    assert not refused.success and "this bundle uses motion history" in refused.message
+    moving = request()
+    moving.previous_keypoints, moving.previous_spheres = clouds(shift=-0.004)
+    still = request()
+    still.previous_keypoints, still.previous_spheres = still.keypoints, still.spheres
+    a, b = client.call(moving), client.call(still)
+    assert a.success and b.success, (a.message, b.message)
+    first = [p.position.x for p in a.rollout.keypoints[0].poses]
+    assert first != [p.position.x for p in b.rollout.keypoints[0].poses]  # the history is read
+    other = request()
+    other.previous_keypoints, other.previous_spheres = clouds(spheres=2)
+    response = client.call(other)
+    assert not response.success and "previous sphere cloud has 2 spheres, the current one 1" in response.message
+    lonely = request()
+    lonely.keypoints = lonely.keypoints.__class__()
+    lonely.previous_keypoints, lonely.previous_spheres = clouds()
+    response = client.call(lonely)
+    assert not response.success and "previous clouds were given without the current ones" in response.message
+
+
+@pytest.mark.dds
+def test_a_history_bundle_takes_the_previous_clouds_by_stamp(history_client, history_node):
+    client = history_client
+    now_kp, now_sp = clouds(nanosec=100_000_000)
+    client.keypoints_pub.publish(now_kp)
+    client.spheres_pub.publish(now_sp)
+    client.spin_until(lambda: False, timeout=0.5)
+    client.action_pub.publish(action())
+    lines = wait_for_line(history_node, "ignored action", timeout=20)
+    assert "only one keypoints cloud received yet" in lines[-1]
+
+    def publish_pair_until_received():
+        for nanosec, shift in ((0, -0.004), (100_000_000, 0.0)):
+            kp, sp = clouds(nanosec=nanosec, shift=shift)
+            client.keypoints_pub.publish(kp)
+            client.spheres_pub.publish(sp)
+        client.spin_until(lambda: False, timeout=0.1)
+        client.action_pub.publish(action())
+        return client.spin_until(lambda: bool(client.rollouts), timeout=1.0)
+
+    assert client.spin_until(publish_pair_until_received, timeout=30)
+    # The same scene asked of the service with the 0.1 s earlier clouds gives the same rollout.
+    asked = request()
+    asked.keypoints, asked.spheres = clouds(nanosec=100_000_000)
+    asked.previous_keypoints, asked.previous_spheres = clouds(shift=-0.004)
+    asked.steps, asked.mode = 10, 3
+    response = client.call(asked)
+    assert response.success, response.message
+    topic = client.rollouts[-1]
+    for got, expected in zip(topic.keypoints[-1].poses, response.rollout.keypoints[-1].poses, strict=True):
+        assert got.position.x == pytest.approx(expected.position.x, abs=1e-6)

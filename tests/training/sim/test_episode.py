@@ -77,3 +77,45 @@ def test_failed_attempts_are_resampled(simulator, monkeypatch):
     monkeypatch.setattr(Simulator, "_run", lambda self, t, rng: (_ for _ in ()).throw(PhysicsError("always")))
     with pytest.raises(PhysicsError, match="5 attempts all failed"):
         simulator.trajectory(task(2), "train", 1, 0)
+
+
+@pytest.mark.parametrize("index", [1, 9])
+def test_recording_starts_at_rest(simulator, index):
+    trajectory, _ = simulator.trajectory(task(index), "train", 1, 0)
+    speeds = np.linalg.norm(trajectory.cloth_velocity[0], axis=1)
+    if trajectory.rigid_velocity.shape[1]:
+        speeds = np.concatenate([speeds, np.linalg.norm(trajectory.rigid_velocity[0], axis=1)])
+    assert speeds.mean() < FAST.rest_speed and speeds.max() < FAST.rest_peak_speed
+
+
+def test_a_scene_that_does_not_come_to_rest_is_a_failure():
+    import dataclasses
+
+    restless = Simulator(dataclasses.replace(FAST, rest_speed=1e-9, rest_peak_speed=1e-9, max_rest_s=0.2))
+    with pytest.raises(PhysicsError, match=r"did not come to rest within 0.2 s \(mean speed"):
+        restless._run(task(2), np.random.default_rng(0))
+
+
+def test_pushes_are_aimed_at_the_bag_or_through_a_sphere_at_it(simulator):
+    duration = 6.0
+    shape = simulator.settings.shape
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        outside = simulator._spheres(task(2), rng)
+        radius = 0.03
+        origin, direction, speed, near_bag, towards_bag = simulator._aim_push(rng, outside, radius, duration)
+        assert abs(np.linalg.norm(direction) - 1) < 1e-9 and direction[2] == 0
+        assert near_bag <= towards_bag  # an effector near the bag always pushes towards it
+        start = origin[:2]
+        target = np.zeros(2)
+        if not towards_bag:  # towards the sphere it starts beside: the one on its line, nearest ahead
+            ahead = [np.array(sp.position[:2]) for sp in outside
+                     if np.dot(np.array(sp.position[:2]) - start, direction[:2]) > 0]  # fmt: skip
+            target = min(ahead, key=lambda p: np.linalg.norm(p - start))
+            # ... and that sphere lies between the effector and the bag.
+            assert np.linalg.norm(target) < np.linalg.norm(start)
+        along = float(np.dot(target - start, direction[:2]))
+        miss = np.linalg.norm(start + along * direction[:2] - target)
+        assert along > 0 and miss < (0.05 if not towards_bag else shape.depth / 2)
+        # Fast enough to reach the bag's far side of the footprint within the recording.
+        assert speed * duration >= np.linalg.norm(start) - max(shape.depth, shape.width) / 2

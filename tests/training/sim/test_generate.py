@@ -36,7 +36,13 @@ def test_generated_files_have_the_published_layout(tmp_path):
         assert (f["clothmaterial_bend"][()] == 0.01).all()  # stiff, in Obi's terms
         assert (f["numRigid"][()] >= 1).all() and (f["initPosEffector"][:, 0, 3] > 0).all()
         assert list(f["trajectory_index"][()]) == [0, 1]
+        # The recordings start at rest, and the file says how still frame 0 is.
+        assert f.attrs["frame0_mean_speed_mm_s"] < FAST.rest_speed * 1000
+        assert f.attrs["frame0_max_speed_mm_s"] < FAST.rest_peak_speed * 1000
+        assert 0.0 <= f.attrs["bag_moved_share"] <= 1.0 and f.attrs["first_step_keypoint_mm"] >= 0
     assert bag_faces(tmp_path / "topo_train.pkl", spec.mesh_vertices).shape[1] == 3
+    summary = report.summary()
+    assert "frame 0 mean speed" in summary and task(12).file_name("train") in summary
     with TaskFile(path) as tf:
         assert tf.generated and tf.frame == "rep103"
     # The data path takes generated files as they are.
@@ -69,3 +75,14 @@ def test_a_killed_run_resumes_to_the_same_data(tmp_path):
     with h5py.File(final) as a, h5py.File(straight / final.name) as b:
         np.testing.assert_array_equal(a["posCloth"][()], b["posCloth"][()])
         np.testing.assert_array_equal(a["posRigid"][()], b["posRigid"][()])
+
+
+def test_one_worker_and_two_workers_write_identical_files(tmp_path):
+    generate([3], ["train"], {"train": 2}, tmp_path / "one", settings=FAST, workers=1, progress=False)
+    generate([3], ["train"], {"train": 2}, tmp_path / "two", settings=FAST, workers=2, progress=False)
+    name = task(3).file_name("train")
+    with h5py.File(tmp_path / "one" / name) as a, h5py.File(tmp_path / "two" / name) as b:
+        assert set(a) == set(b)
+        for key in a:
+            np.testing.assert_array_equal(a[key][()], b[key][()], err_msg=key)
+        assert dict(a.attrs) == dict(b.attrs)

@@ -274,7 +274,8 @@ class Simulator:
         direction = np.array([math.cos(angle), math.sin(angle), 0.0])
         # Distance to the bag's near wall along the push, roughly: its half-size is 0.06-0.15 m.
         reach = max(float(np.linalg.norm(start)) - min(shape.depth, shape.width) / 2, 0.05) + 0.03
-        speed = float(rng.uniform(max(0.04, reach / (0.7 * duration)), 0.12))
+        low = max(0.04, reach / (0.7 * duration))
+        speed = float(rng.uniform(low, max(low, 0.12)))
         origin = np.array([start[0], start[1], radius + 0.002])
         return origin, direction, speed, near_bag, towards_bag
 

@@ -27,7 +27,8 @@ from tqdm import tqdm
 
 from bag_dynamics_training.bags.convert import KEYPOINT_SPEC_FILE
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.hdf5_layout import Trajectory, write_task_file
+from bag_dynamics_training.hdf5_layout import TaskFile, Trajectory, write_task_file
+from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.sim.bag_mesh import build_bag
 from bag_dynamics_training.sim.episode import SimSettings, Simulator
 from bag_dynamics_training.tasks import SPLITS, Task, check_split, task
@@ -51,12 +52,20 @@ class Report:
     files: list[Path]
     trajectories: int
     failures: Counter  # task file stem -> re-sampled attempts
+    statistics: dict[str, dict[str, float]] = dataclasses.field(default_factory=dict)  # file name -> attributes
 
     def summary(self) -> str:
         failed = sum(self.failures.values())
         rate = failed / max(self.trajectories + failed, 1)
-        return (f"{len(self.files)} task files, {self.trajectories} trajectories simulated now, "
-                f"{failed} physics failures re-sampled ({100 * rate:.1f}% of attempts)")  # fmt: skip
+        lines = [f"{len(self.files)} task files, {self.trajectories} trajectories simulated now, "
+                 f"{failed} physics failures re-sampled ({100 * rate:.1f}% of attempts)"]  # fmt: skip
+        for name, stats in self.statistics.items():
+            mean, peak = stats["frame0_mean_speed_mm_s"], stats["frame0_max_speed_mm_s"]
+            median, first = stats["frame0_median_max_speed_mm_s"], stats["first_step_keypoint_mm"]
+            lines.append(f"  {name}: frame 0 mean speed {mean:.2f} mm/s, fastest point {peak:.2f} mm/s (median "
+                         f"over trajectories {median:.2f}), first step {first:.3f} mm; bag moved "
+                         f"(> {MOVED * 1000:.0f} mm) in {100 * stats['bag_moved_share']:.0f}%")  # fmt: skip
+        return "\n".join(lines)
 
 
 _SIMULATOR: Simulator | None = None
@@ -159,6 +168,7 @@ def generate(
     bar.close()
 
     files = []
+    statistics: dict[str, dict[str, float]] = {}
     for _, split, final, shard_dir in targets:
         if not final.exists():
             loaded = [_load_shard(shard_dir / f"{i:05d}.npz") for i in range(counts[split])]
@@ -168,13 +178,67 @@ def generate(
                 "vertices": mesh.num_vertices,
                 "resampled_failures": sum(f for _, f in loaded),
                 "seed": seed,
+                **data_statistics([tr for tr, _ in loaded], mesh.spec),
             }
             write_task_file(final, [tr for tr, _ in loaded], attrs=attrs)
             shutil.rmtree(shard_dir)
+        else:
+            with TaskFile(final) as f:
+                stamped = "bag_moved_share" in f.file.attrs
+            if not stamped:
+                stamp_statistics(final, mesh.spec)
         files.append(final)
+        with TaskFile(final) as f:
+            statistics[final.name] = {k: float(v) for k, v in f.file.attrs.items() if k in STATISTICS}
     if not any(p for p in shards.iterdir() if p.name != SETTINGS_FILE):
         shutil.rmtree(shards)
-    return Report(files=files, trajectories=len(jobs), failures=failures)
+    return Report(files=files, trajectories=len(jobs), failures=failures, statistics=statistics)
+
+
+MOVED = 0.005  # m: a trajectory whose bag moved less than this (net, away from the handles) showed nothing
+
+
+def data_statistics(trajectories: Sequence[Trajectory], spec: KeypointSpec) -> dict[str, float]:
+    """What the recordings start from and whether the action acted, as task
+    file attributes: frame-0 speeds (mm/s) of the bag's vertices and spheres,
+    the keypoints' mean displacement over the first step (mm), and the share
+    of trajectories whose bag moved (some keypoint off the handles moved more
+    than ``MOVED`` net, frame 0 to the last)."""
+    off_handle = [i for i in spec.keypoint_indices if i not in set(spec.handle_keypoint_indices)]
+    means, peaks, first_steps, moved = [], [], [], []
+    for t in trajectories:
+        speeds = np.linalg.norm(t.cloth_velocity[0], axis=1)
+        if t.rigid_velocity.shape[1]:
+            speeds = np.concatenate([speeds, np.linalg.norm(t.rigid_velocity[0], axis=1)])
+        means.append(speeds.mean())
+        peaks.append(speeds.max())
+        keypoints = t.cloth[:, list(spec.keypoint_indices)]
+        first_steps.append(np.linalg.norm(keypoints[1] - keypoints[0], axis=1).mean())
+        net = np.linalg.norm(t.cloth[-1, off_handle] - t.cloth[0, off_handle], axis=1)
+        moved.append(net.max() > MOVED)
+    return {
+        "frame0_mean_speed_mm_s": float(np.mean(means) * 1000),
+        "frame0_max_speed_mm_s": float(np.max(peaks) * 1000),
+        "frame0_median_max_speed_mm_s": float(np.median(peaks) * 1000),
+        "first_step_keypoint_mm": float(np.mean(first_steps) * 1000),
+        "bag_moved_share": float(np.mean(moved)),
+    }
+
+
+STATISTICS = ("frame0_mean_speed_mm_s", "frame0_max_speed_mm_s", "frame0_median_max_speed_mm_s",
+              "first_step_keypoint_mm", "bag_moved_share")  # fmt: skip
+
+
+def stamp_statistics(path: Path, spec: KeypointSpec) -> dict[str, float]:
+    """Add :func:`data_statistics` to a task file written without them (in place, attributes only)."""
+    import h5py
+
+    with TaskFile(path) as f:
+        stats = data_statistics([f.trajectory(i) for i in range(len(f))], spec)
+    with h5py.File(path, "a") as out:
+        for key, value in stats.items():
+            out.attrs[key] = value
+    return stats
 
 
 def _consume(results: object, failures: Counter, bar: tqdm) -> None:
