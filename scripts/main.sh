@@ -25,5 +25,5 @@ for _ in $(seq 120); do
   kill -0 $node 2>/dev/null || { cat "$OUT/predictor_node.log"; exit 1; }
   sleep 0.5
 done
-"$lib/replay" "$BAG" --out "$OUT" "$@"
+"$lib/replay" "$BAG" --out "$OUT" --bundle "${BUNDLE:-models/task1/bundle}" "$@"
 echo "report, plots and the replay bag: $OUT"

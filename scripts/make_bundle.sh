@@ -4,11 +4,13 @@
 # h=5, export a TorchScript bundle and evaluate it (report.md, CSV, PNG).
 # Every step resumes or skips what is done, so running it again continues.
 #
-#   TASK=1 OUT=runs/task1 COUNTS="64 8 8" EPOCHS=14 BATCHES=60 bash scripts/make_bundle.sh
+#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" EPOCHS=20 BATCHES=60 bash scripts/make_bundle.sh
 #
-# The defaults are a budget this 2-core machine affords in well under an hour;
-# the paper's scale is COUNTS="800 100 100" with no epoch or batch cap
-# (EPOCHS=1000 BATCHES=0, early stopping decides) and DEVICE=cuda on a GPU.
+# The defaults are the budget of the committed bundles on this 2-core machine
+# (see models/task*/report/report.md for the wall time); the paper's scale is
+# COUNTS="800 100 100" with no epoch or batch cap (EPOCHS=1000 BATCHES=0,
+# early stopping decides) and DEVICE=cuda on a GPU. ABLATE=1 first runs the
+# PPM h=1 ablation (inputs, noise, sizes) on the same bags into $OUT/ablation.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup.sh"
@@ -18,22 +20,29 @@ cd "$ROOT"
 
 TASK="${TASK:-1}"
 OUT="${OUT:-runs/task$TASK}"
-read -r -a COUNTS <<< "${COUNTS:-64 8 8}"
-EPOCHS="${EPOCHS:-14}"
+read -r -a COUNTS <<< "${COUNTS:-64 8 16}"
+EPOCHS="${EPOCHS:-20}"
 BATCHES="${BATCHES:-60}"
 DEVICE="${DEVICE:-cpu}"
 SEED="${SEED:-0}"
 WORKERS="${WORKERS:-$(nproc)}"
-# At this small budget PPM predicts displacements (the reference: positions)
-# and Adam runs at 1e-3 (the reference: 1e-4); both are recorded in the
-# bundle's manifest. CONFIG=/dev/null gives the reference's defaults.
-CONFIG="${CONFIG:-$ROOT/training/configs/small_budget.json}"
+# The default model (training/configs/default.json): motion history, PPM
+# predicting normalized displacements, Adam at 1e-3, input noise in units of
+# the training data's per-step displacement std; all recorded in the bundle.
+# CONFIG=/dev/null gives the paper's reference settings.
+CONFIG="${CONFIG:-$ROOT/training/configs/default.json}"
 
 bagdyn simulate --tasks "$TASK" --splits train valid test --counts "${COUNTS[@]}" --seed "$SEED" \
   --out "$OUT/data" --workers "$WORKERS"
 bagdyn convert "$OUT/data" --out "$OUT/bags"
 stem="$(basename "$(ls "$OUT"/data/s"${TASK}"_*_train.h5)" _train.h5)"
 bags="$OUT/bags/$stem"
+
+if [[ "${ABLATE:-0}" == 1 ]]; then
+  bagdyn ablate --train "${bags}_train" --valid "${bags}_valid" --test "${bags}_test" --out "$OUT/ablation" \
+    --config "$CONFIG" --max-epochs "${ABLATE_EPOCHS:-8}" --max-batches-per-epoch "${ABLATE_BATCHES:-50}" \
+    --seed "$SEED" --workers 2
+fi
 
 train() {  # module horizon
   bagdyn train --train "${bags}_train" --valid "${bags}_valid" --module "$1" --horizon "$2" \

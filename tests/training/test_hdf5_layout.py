@@ -113,3 +113,29 @@ def test_truncated_file_is_refused(published_file):
 def test_missing_file(tmp_path):
     with pytest.raises(DatasetError, match="nope.h5: no such file"):
         TaskFile(tmp_path / "nope.h5").__enter__()
+
+
+def test_published_pushing_file_converts_the_effector_start(tmp_path):
+    """A published pushing file (Unity frame) with a known effector start: it
+    reads back in REP 103, like every other position, and is stored in Unity."""
+    from bag_dynamics_training.hdf5_layout import write_task_file
+    from bag_dynamics_training.keypoints import published_spec
+    from bag_dynamics_training.synthetic import random_trajectory
+    from bag_dynamics_training.tasks import task
+
+    rng = np.random.default_rng(4)
+    trajectory = random_trajectory(rng, task(1), published_spec(), frames=6, num_spheres=1)
+    trajectory.effector_start = np.array([0.25, -0.1, 0.03, 0.02], np.float32)  # REP 103: x forward, z up
+    trajectory.effector[0] = trajectory.effector_start
+    path = write_task_file(tmp_path / task(1).file_name("test"), [trajectory], frame=UNITY, mark_frame=False,
+                           generated=False)  # fmt: skip
+    with h5py.File(path) as f:
+        stored = f["initPosEffector"][0, 0]
+        first = f["posEffector"][0, 0, 0]
+    # Unity (x, y, z) = REP 103 (-y, z, x): the start is stored like the effector's positions.
+    np.testing.assert_allclose(stored, [0.1, 0.03, 0.25, 0.02], atol=1e-7)
+    np.testing.assert_allclose(stored, first, atol=1e-7)
+    with TaskFile(path) as tf:
+        back = tf.trajectory(0)
+    np.testing.assert_allclose(back.effector_start, [0.25, -0.1, 0.03, 0.02], atol=1e-7)
+    np.testing.assert_allclose(back.effector_start, back.effector[0], atol=1e-7)

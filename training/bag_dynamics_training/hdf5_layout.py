@@ -247,7 +247,7 @@ class TaskFile:
             ball_inside=int(get("ballinside")),
             circle_type=int(get("circletype")),
             effector_speed=float(get("initSpeedEffector")),
-            effector_start=get("initPosEffector")[0].astype(np.float32),
+            effector_start=_point_to_rep103(get("initPosEffector")[0].astype(np.float32), self.frame),
             sample_flag=int(get("sampleflag")),
             towards_flag=int(get("towardsflag")),
             seed=int(get("seed")) if self.generated else 0,
@@ -267,6 +267,15 @@ def _dims(path: Path, dataset: h5py.Dataset, ndim: int) -> tuple[int, ...]:
     if dataset.ndim != ndim or dataset.shape[-1] != 3:
         raise DatasetError(f"{path}: key 'posCloth' has shape {dataset.shape}, expected (S, F, V, 3)")
     return dataset.shape[:3]
+
+
+def _point_to_rep103(point: np.ndarray, frame: str) -> np.ndarray:
+    """xyz + radius (4,) from ``frame`` to REP 103 (the radius stays)."""
+    return np.concatenate([to_rep103(point[None, :3], frame)[0], point[3:]]).astype(np.float32)
+
+
+def _point_from_rep103(point: np.ndarray, frame: str) -> np.ndarray:
+    return np.concatenate([from_rep103(point[None, :3], frame)[0], point[3:]]).astype(np.float32)
 
 
 def write_task_file(
@@ -326,7 +335,7 @@ def write_task_file(
         "graspind_r": stack(lambda t: t.grasp_right, np.int64),
         "circletype": stack(lambda t: t.circle_type, np.int64),
         "initSpeedEffector": stack(lambda t: t.effector_speed, np.float64),
-        "initPosEffector": stack(lambda t: t.effector_start[None], np.float32),
+        "initPosEffector": stack(lambda t: _point_from_rep103(t.effector_start, frame)[None], np.float32),
         "sampleflag": stack(lambda t: t.sample_flag, np.int64),
         "towardsflag": stack(lambda t: t.towards_flag, np.int64),
     }

@@ -128,6 +128,11 @@ def ablate(
     chosen = choose(rows, tolerance)
     result = {"rows": rows, "chosen": chosen, "tolerance": tolerance}
     (out / "ablation.json").write_text(json.dumps(result, indent=1))
+    # The chosen variant as a --config for `bagdyn train`: what it learns, not the budget or the run.
+    config = next(r["config"] for r in rows if r["variant"] == chosen)
+    run_only = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch", "patience")
+    keep = {k: v for k, v in config.items() if k not in run_only}
+    (out / "chosen_config.json").write_text(json.dumps(keep, indent=1))
     (out / "ablation.md").write_text(markdown(result))
     _plot(result, out / "ablation.png")
     return result

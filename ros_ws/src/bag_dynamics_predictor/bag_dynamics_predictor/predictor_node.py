@@ -105,7 +105,9 @@ class PredictorNode(Node):
         declare("frame_id", "", "frame the clouds and actions must be in; empty: any, outputs in the input frame")
         declare("sensor_qos", "sensor_data", f"QoS of the cloud subscriptions: {', '.join(QOS_CHOICES)}",
                 read_only=True)  # fmt: skip
-        declare("torch_threads", 0, "torch intra-op threads; 0: torch's default", read_only=True,
+        # One thread: torch's pool stalls when another process holds a core (a 10-step rollout took 18 s
+        # with 2 threads and 0.2-0.6 s with 1 on a busy 2-core machine); 0 leaves torch's default.
+        declare("torch_threads", 1, "torch intra-op threads; 0: torch's default (all cores)", read_only=True,
                 integer_range=[IntegerRange(from_value=0, to_value=256, step=1)])  # fmt: skip
         declare("device", "cpu", "torch device: cpu or cuda", read_only=True)
         for name, allowed in (("mode", tuple(MODES)), ("sensor_qos", QOS_CHOICES), ("device", ("cpu", "cuda"))):

@@ -176,6 +176,12 @@ def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, f
     action = Action(header=header, controlled_object=int(episode.controlled_object),
                     radius=float(episode.controlled_radius), time_step=0.1)  # fmt: skip
     action.positions = [Point(x=x, y=y, z=z) for x, y, z in episode.controlled[: steps + 1].tolist()]
+    # Frame 0 is at rest: it is its own previous state, sent 0.1 s earlier for a history bundle.
+    earlier = Header(frame_id=schema.DATA_FRAME)
+    earlier.stamp.sec, earlier.stamp.nanosec = 99, 900_000_000
+    header.stamp.sec = 100
+    previous = (keypoints_to_cloud(episode.keypoints[0], episode.grasped[0], earlier),
+                spheres_to_cloud(episode.spheres[0], episode.sphere_radii[0], earlier))  # fmt: skip
     clouds = (keypoints_to_cloud(episode.keypoints[0], episode.grasped[0], header),
               spheres_to_cloud(episode.spheres[0], episode.sphere_radii[0], header))  # fmt: skip
     deadline = time.monotonic() + 30
@@ -185,6 +191,8 @@ def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, f
         rclpy.spin_once(node, timeout_sec=0.1)
     times = []
     for _ in range(repeats + 1):  # the first one warms up discovery and is not counted
+        keypoints.publish(previous[0])
+        spheres.publish(previous[1])
         keypoints.publish(clouds[0])
         spheres.publish(clouds[1])
         rclpy.spin_once(node, timeout_sec=0.05)
@@ -212,6 +220,13 @@ def _scene_tensors(episode: object, steps: int) -> tuple[Tensor, ...]:
     )  # fmt: skip
 
 
+def read_damping(bundle: Path) -> tuple[list[float], str] | None:
+    from bag_dynamics_training.model.bundle import read_manifest
+
+    baselines = read_manifest(bundle).get("baselines") or {}
+    return (baselines["damping"], f"training data of bundle {bundle.name}") if "damping" in baselines else None
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="replay", description=__doc__.split("\n\n")[0])
     parser.add_argument("bag", type=Path, help="a dataset bag folder (e.g. a test split)")
@@ -221,15 +236,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rate", choices=["fast", "recorded"], default="fast",
                         help="fast: as fast as the node answers; recorded: one request per 0.1 s frame")  # fmt: skip
     parser.add_argument("--latency-repeats", type=int, default=20)
-    parser.add_argument("--timeout", type=float, default=60.0)
+    parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for each answer")
+    parser.add_argument("--bundle", type=Path,
+                        help="the node's bundle: its training data's damped-velocity factors are the baseline "
+                             "(default: fitted on the replayed bag)")  # fmt: skip
     args, ros_args = parser.parse_known_args(argv)
     rclpy.init(args=ros_args)
     node = Node("bag_dynamics_replay")
     try:
         contents = load_episodes(args.bag)
         predictor = ServicePredictor(node, contents.episodes[0].controlled_object, args.timeout, args.rate)
+        damping = read_damping(args.bundle) if args.bundle else None
         results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
-                           title="replay through predictor_node")  # fmt: skip
+                           title="replay through predictor_node", damping=damping, progress=True)  # fmt: skip
         write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded)
         results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
         results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)

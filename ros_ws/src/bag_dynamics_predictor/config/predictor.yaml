@@ -8,5 +8,5 @@ bag_dynamics_predictor:
     max_input_age: 1.0         # s a received cloud stays usable for an action
     frame_id: ""               # frame clouds and actions must be in; empty: any
     sensor_qos: sensor_data    # sensor_data (best effort) | reliable
-    torch_threads: 0           # 0: torch's default
+    torch_threads: 1           # 1: torch stalls with more when another process holds a core; 0: all cores
     device: cpu                # cpu | cuda
