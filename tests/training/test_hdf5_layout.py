@@ -139,3 +139,16 @@ def test_published_pushing_file_converts_the_effector_start(tmp_path):
         back = tf.trajectory(0)
     np.testing.assert_allclose(back.effector_start, [0.25, -0.1, 0.03, 0.02], atol=1e-7)
     np.testing.assert_allclose(back.effector_start, back.effector[0], atol=1e-7)
+
+
+def test_hand_position_is_the_sixth_grasped_vertex_or_the_last_of_fewer(generated_file):
+    _, trajectories = generated_file
+    t = trajectories[0]
+    t.grasp_left[0, :8] = np.arange(10, 18)
+    t.grasp_left_count[0] = 8
+    np.testing.assert_array_equal(t.hand_position(0), t.cloth[0, 15])  # graspind[5]
+    t.grasp_left_count[0] = 3
+    np.testing.assert_array_equal(t.hand_position(0), t.cloth[0, 12])  # the last of three
+    t.grasp_right_count[0] = 0
+    with pytest.raises(DatasetError, match="the right handle holds no vertex at frame 0"):
+        t.hand_position(0, left=False)

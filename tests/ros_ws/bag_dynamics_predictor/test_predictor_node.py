@@ -91,8 +91,16 @@ def request(steps=10, mode=3, **kw):
 
     r = PredictRollout.Request(steps=steps, mode=mode)
     r.keypoints, r.spheres = clouds(**{k: v for k, v in kw.items() if k in ("frame", "keypoints", "nan")})
-    r.action = action(**{k: v for k, v in kw.items() if k in ("points", "controlled")},
+    if "sphere_frame" in kw:  # a header of its own: the two clouds share one
+        from std_msgs.msg import Header
+
+        r.spheres.header = Header(stamp=r.keypoints.header.stamp, frame_id=kw["sphere_frame"])
+    r.action = action(**{k: v for k, v in kw.items() if k in ("points", "controlled", "radius")},
                       frame=kw.get("action_frame", "world"))  # fmt: skip
+    if "time_step" in kw:
+        r.action.time_step = kw["time_step"]
+    if kw.get("nan_action"):
+        r.action.positions[3].y = math.nan
     return r
 
 
@@ -122,6 +130,12 @@ BAD_REQUESTS = {
     "nan": (dict(nan=True), "point 0 has a NaN or infinite coordinate"),
     "frames": (dict(action_frame="base_link"), "action is in frame 'base_link', the clouds in 'world'"),
     "controlled object": (dict(controlled=1), "action controls object 1, the bundle's task controls 0"),
+    "empty frame": (dict(frame="", action_frame=""), "keypoint cloud has an empty header.frame_id"),
+    "cloud frames": (dict(sphere_frame="camera"), "sphere cloud is in frame 'camera', the keypoints in 'world'"),
+    "zero time step": (dict(time_step=0.0), "action time_step must be > 0 seconds, got 0.0"),
+    "negative time step": (dict(time_step=-0.1), "action time_step must be > 0 seconds, got -0.1"),
+    "negative radius": (dict(radius=-0.01), "action radius must be >= 0 metres, got -0.01"),
+    "nan action": (dict(nan_action=True), "action positions contain NaN or infinite values"),
 }
 
 
@@ -281,3 +295,52 @@ def test_a_history_bundle_takes_the_previous_clouds_by_stamp(history_client, his
     topic = client.rollouts[-1]
     for got, expected in zip(topic.keypoints[-1].poses, response.rollout.keypoints[-1].poses, strict=True):
         assert got.position.x == pytest.approx(expected.position.x, abs=1e-6)
+
+
+@pytest.mark.dds
+def test_topic_refusals_are_counted_and_name_the_reason(processes, ros_domain, bundle, rclpy_context):
+    from .conftest import start_node
+
+    node = start_node(processes, f"bundle_path:={bundle}", "max_input_age:=0.5", "frame_id:=world")
+    wait_for_line(node, "loaded bundle", timeout=60)
+    client = Client(rclpy_context)
+    try:
+        kp, sp = clouds()
+        client.keypoints_pub.publish(kp)
+        client.spheres_pub.publish(sp)
+        client.spin_until(lambda: False, timeout=0.3)
+        client.action_pub.publish(action(points=1))
+        assert "an action needs at least 2 positions" in wait_for_line(node, "ignored action", timeout=20)[-1]
+        # Warnings are throttled to one per 5 s; the clouds are older than max_input_age by then.
+        client.spin_until(lambda: False, timeout=5.2)
+        client.action_pub.publish(action())
+        line = wait_for_line(node, "ignored action", timeout=20)[-1]
+        assert "the latest keypoints cloud is" in line and "s old (max_input_age 0.5)" in line
+        assert "(2 bad so far)" in line
+        client.spin_until(lambda: False, timeout=5.0)
+        other_kp, other_sp = clouds(frame="camera")
+        client.keypoints_pub.publish(other_kp)
+        client.spheres_pub.publish(other_sp)
+        client.spin_until(lambda: False, timeout=0.2)
+        camera = action(frame="camera")
+        client.action_pub.publish(camera)
+        line = wait_for_line(node, "ignored action", timeout=20)[-1]
+        assert "clouds are in frame 'camera', parameter frame_id is 'world'" in line
+        assert not client.rollouts
+    finally:
+        client.close()
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize(
+    ("param", "message"),
+    [
+        ("mode:=sideways", "parameter mode is 'sideways'; allowed: one-stage, two-stage, mixed-horizon"),
+        ("sensor_qos:=loud", "parameter sensor_qos is 'loud'; allowed: sensor_data, reliable"),
+        ("device:=tpu", "parameter device is 'tpu'; allowed: cpu, cuda"),
+    ],
+)
+def test_refuses_to_start_with_a_bad_parameter(processes, ros_domain, bundle, param, message):
+    process = start_node(processes, f"bundle_path:={bundle}", param)
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 1 and "cannot start" in output and message in output
