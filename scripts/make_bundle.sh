@@ -10,7 +10,8 @@
 # (see models/task*/report/report.md for the wall time); the paper's scale is
 # COUNTS="800 100 100" with no epoch or batch cap (EPOCHS=1000 BATCHES=0,
 # early stopping decides) and DEVICE=cuda on a GPU. ABLATE=1 first runs the
-# PPM h=1 ablation (inputs, noise, sizes) on the same bags into $OUT/ablation.
+# PPM h=1 ablation (inputs, noise, sizes) on the same bags into $OUT/ablation
+# and then trains the variant it chose (the cheapest within 5% of the best).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup.sh"
@@ -42,6 +43,7 @@ if [[ "${ABLATE:-0}" == 1 ]]; then
   bagdyn ablate --train "${bags}_train" --valid "${bags}_valid" --test "${bags}_test" --out "$OUT/ablation" \
     --config "$CONFIG" --max-epochs "${ABLATE_EPOCHS:-8}" --max-batches-per-epoch "${ABLATE_BATCHES:-50}" \
     --seed "$SEED" --workers 2
+  CONFIG="$OUT/ablation/chosen_config.json"
 fi
 
 train() {  # module horizon

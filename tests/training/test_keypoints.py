@@ -19,10 +19,44 @@ def test_published_spec_matches_the_reference_file():
     }
     assert len(spec.edges) == 52 and len(spec.handle_keypoint_indices) == 6
     shared = ROOT.parent / "shared" / "reference" / "original-keypoints.json"
-    if shared.is_file():  # the copy in the package must stay the reference's
-        reference = json.loads(shared.read_text())
-        assert list(spec.keypoint_indices) == reference["keypoint_indices"]
-        assert [list(e) for e in spec.edges] == reference["edges"]
+    if not shared.is_file():  # a clone without the project's shared/ folder beside it
+        pytest.skip(f"{shared} is not here to compare the packaged copy with")
+    # The copy in the package must stay the reference's, field by field.
+    assert spec == KeypointSpec.from_json(shared.read_text(), str(shared))
+    reference = json.loads(shared.read_text())
+    assert spec.mesh_vertices == reference["mesh_vertices"]
+    assert {g: list(v) for g, v in spec.groups.items()} == reference["groups"]
+    assert list(spec.handle_keypoint_indices) == reference["handle_keypoint_indices"]
+
+
+def test_the_simulator_keypoints_are_those_of_the_committed_bundles():
+    """One keypoint spec per mesh resolution, stable across code changes: a
+    bundle trained on generated data must see the keypoints it was trained on."""
+    from bag_dynamics_training.sim.bag_mesh import BagShape, build_bag
+
+    manifests = sorted((ROOT / "models").glob("*/bundle/manifest.json"))
+    assert manifests, "no committed bundle"
+    meshes: dict[int, KeypointSpec] = {}
+    for path in manifests:
+        bundle_spec = KeypointSpec.from_dict(json.loads(path.read_text())["keypoint_spec"], str(path))
+        if bundle_spec.mesh_vertices == published_spec().mesh_vertices:
+            continue  # trained on the published files
+        if not meshes:
+            for spacing in (0.03, 0.02, 0.0145):
+                mesh = build_bag(BagShape(spacing=spacing))
+                meshes[mesh.num_vertices] = mesh.spec
+        assert bundle_spec.mesh_vertices in meshes, f"{path}: no mesh resolution of the simulator has its vertices"
+        difference = meshes[bundle_spec.mesh_vertices].difference(bundle_spec)
+        assert difference is None, f"{path}: the simulator's {difference}"
+
+
+def test_spec_difference_names_the_first_differing_keypoint():
+    spec = published_spec()
+    indices = list(spec.keypoint_indices)
+    indices[4], indices[9] = 1, 2
+    other = KeypointSpec(mesh_vertices=1277, keypoint_indices=tuple(indices), edges=())
+    assert spec.difference(spec) is None
+    assert spec.difference(other) == f"keypoint 4 is mesh vertex {spec.keypoint_indices[4]}, the other's vertex 1"
 
 
 def test_connectivity_is_symmetric_and_matches_edges():

@@ -23,7 +23,21 @@ def make_bundle(path, history: bool = False):
     config = ModelConfig(processing_steps=2, predict_displacement=True, motion_history=history)
     modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(config) for m in ("apm", "ppm") for h in (1, 5)}
     configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
-    return export_bundle(path, task(1), SMALL_SPEC, modules, configs)
+    # An untrained APM says about the same for every node: a threshold at the
+    # median of its answers on scenes like the tests' splits the nodes, so
+    # one-stage, two-stage and mixed-horizon outputs differ.
+    g = torch.Generator().manual_seed(5)
+    b, k, m = 16, SMALL_SPEC.num_keypoints, 2
+    kp, sp = 0.1 * torch.randn(b, k, 3, generator=g), 0.2 * torch.randn(b, m, 3, generator=g)
+    scene = (kp, torch.zeros(b, k, dtype=torch.bool), torch.from_numpy(SMALL_SPEC.connectivity()), sp,
+             torch.full((b, m), 0.03), torch.ones(b, m, dtype=torch.bool), 0.1 * torch.randn(b, 3, generator=g),
+             0.1 * torch.randn(b, 3, generator=g), torch.full((b,), 0.03), kp, sp)  # fmt: skip
+    thresholds = {}
+    with torch.no_grad():
+        for h in (1, 5):
+            p_kp, p_sp = modules[("apm", h)].eval()(*scene)
+            thresholds[h] = float(torch.cat([p_kp, p_sp], dim=1).median())
+    return export_bundle(path, task(1), SMALL_SPEC, modules, configs, thresholds=thresholds)
 
 
 @pytest.fixture(scope="module")

@@ -8,7 +8,7 @@ import time
 
 import numpy as np
 import pytest
-from support import wait_for_line
+from support import SMALL_SPEC, wait_for_line
 
 from .conftest import EXECUTABLE, K, start_node
 
@@ -119,6 +119,32 @@ def test_service_predicts_in_each_mode(client, mode, name):
     assert all(len(p.poses) == K for p in rollout.keypoints) and len(rollout.spheres[0].poses) == 1
     assert rollout.keypoints[2].header.stamp.sec == 100 and rollout.keypoints[2].header.stamp.nanosec == 300_000_000
     assert all(math.isfinite(p.position.x) and abs(p.position.x) < 10 for p in rollout.keypoints[-1].poses)
+
+
+@pytest.mark.dds
+def test_each_mode_is_the_bundles_own_rollout(client, bundle):
+    """The node's answer in each mode equals the bundle's predictor run offline on
+    the same scene, and the three modes differ (the fixture's APM splits the nodes)."""
+    import torch
+    from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
+    from bag_dynamics_training.model.bundle import load_bundle
+
+    predictor = load_bundle(bundle).predictor
+    kp_cloud, sp_cloud = clouds()
+    kp, sp = cloud_to_keypoints(kp_cloud), cloud_to_spheres(sp_cloud)
+    trajectory = torch.tensor([[[p.x, p.y, p.z] for p in action().positions]], dtype=torch.float32)
+    scene = (torch.from_numpy(kp.positions[None]), torch.from_numpy(kp.grasped[None]),
+             torch.from_numpy(SMALL_SPEC.connectivity()), torch.from_numpy(sp.positions[None]),
+             torch.from_numpy(sp.radii[None]), torch.ones(1, 1, dtype=torch.bool))  # fmt: skip
+    finals = {}
+    for mode in (1, 2, 3):
+        response = client.call(request(steps=10, mode=mode))
+        got = np.array([[p.position.x, p.position.y, p.position.z] for p in response.rollout.keypoints[-1].poses])
+        with torch.inference_mode():
+            expected, _ = predictor.rollout(mode, 10, *scene, trajectory, torch.tensor([0.03]), scene[0], scene[3])
+        np.testing.assert_allclose(got, expected[0, -1].numpy(), atol=1e-5, err_msg=f"mode {mode}")
+        finals[mode] = got
+    assert not np.allclose(finals[1], finals[2]) and not np.allclose(finals[2], finals[3])
 
 
 BAD_REQUESTS = {

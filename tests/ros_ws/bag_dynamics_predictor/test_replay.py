@@ -50,6 +50,12 @@ def test_replay_through_the_node_equals_offline_evaluation(node, bundle, test_ba
     for model, figures in offline["long_horizon"]["pushing"].items():
         np.testing.assert_allclose(replayed["long_horizon"]["pushing"][model]["keypoints_mean"],
                                    figures["keypoints_mean"], atol=1e-5, err_msg=model)  # fmt: skip
+    # The fixture's APM splits the nodes: the modes differ, so a node that ran one mode for another would fail.
+    single = replayed["single_step"]["test"]
+    assert single["one-stage"]["keypoints"]["mean"] != pytest.approx(single["two-stage"]["keypoints"]["mean"])
+    long = replayed["long_horizon"]["pushing"]
+    assert long["two-stage"]["keypoints_mean"] != pytest.approx(long["mixed-horizon"]["keypoints_mean"])
+    assert long["one-stage"]["keypoints_mean"] != pytest.approx(long["two-stage"]["keypoints_mean"])
     latency = replayed["latency_60_step_rollout"]
     assert latency["steps"] == 6 and 0 < latency["p50_ms"] <= latency["p99_ms"]
     assert replayed["latency_topic_to_rollout"]["p50_ms"] > 0
