@@ -3,9 +3,11 @@ committed sample test bag replayed through it, the report written."""
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 
+import numpy as np
 import pytest
 from support import ROOT
 
@@ -29,3 +31,13 @@ def test_main_job_runs(ros_domain, tmp_path):
         assert (out / name).is_file(), name
     log = (out / "predictor_node.log").read_text()
     assert "loaded bundle" in log and "bundles/task1" in log
+    # Through the node, the committed bundle on its committed test bag gives the committed report's figures.
+    replayed = json.loads((out / "results.json").read_text())
+    committed = json.loads((ROOT / "models" / "task1" / "report" / "results.json").read_text())
+    for model, parts in committed["single_step"]["test"].items():
+        got = replayed["single_step"]["test"][model]["keypoints"]
+        assert got["count"] == parts["keypoints"]["count"], model
+        assert got["mean"] == pytest.approx(parts["keypoints"]["mean"], abs=1e-5), model
+    for model, figures in committed["long_horizon"]["pushing"].items():
+        np.testing.assert_allclose(replayed["long_horizon"]["pushing"][model]["keypoints_mean"],
+                                   figures["keypoints_mean"][:10], atol=1e-5, err_msg=model)  # fmt: skip

@@ -86,3 +86,20 @@ def test_one_worker_and_two_workers_write_identical_files(tmp_path):
         for key in a:
             np.testing.assert_array_equal(a[key][()], b[key][()], err_msg=key)
         assert dict(a.attrs) == dict(b.attrs)
+
+
+def test_resuming_with_other_settings_or_seed_is_refused(tmp_path):
+    import dataclasses
+    import json
+
+    import pytest
+    from bag_dynamics_training.errors import ConfigError
+    from bag_dynamics_training.sim.generate import SETTINGS_FILE, settings_record
+
+    shards = tmp_path / SHARDS
+    shards.mkdir(parents=True)
+    (shards / SETTINGS_FILE).write_text(json.dumps({"seed": 3, "settings": settings_record(FAST)}))
+    for seed, settings in ((4, FAST), (3, dataclasses.replace(FAST, rest_speed=0.0005))):
+        with pytest.raises(ConfigError, match="unfinished shards were made with other settings or seed"):
+            generate([1], ["train"], {"train": 1}, tmp_path, seed=seed, settings=settings, progress=False)
+    assert not list(shards.glob("*/*.npz"))  # nothing was simulated
