@@ -26,11 +26,17 @@ def test_second_setup_run_has_nothing_to_do():
 def test_wheel_cmake_exports_name_existing_include_dirs():
     exports = sorted((VENV / "share").glob("*/cmake/*__rosidl_generator_pyExport.cmake"))
     assert exports, "no rosidl_generator_py exports found in the venv"
+    import re
+    import sysconfig
+
     for path in exports:
         text = path.read_text()
         assert "/opt/python/cp311-cp311" not in text, path
-    import sysconfig
-
+        found = re.findall(r'INTERFACE_INCLUDE_DIRECTORIES "([^"]*)"', text)
+        assert found, f"{path}: no INTERFACE_INCLUDE_DIRECTORIES"
+        for directory in (d for entry in found for d in entry.split(";") if d):
+            assert Path(directory).is_dir(), f"{path} names {directory}, which does not exist"
+            assert (Path(directory) / "Python.h").is_file() or "numpy" in directory, directory
     assert sysconfig.get_paths()["include"] in exports[0].read_text()
 
 

@@ -80,22 +80,25 @@ def model(args: argparse.Namespace) -> None:
     """Model speed with 1 and 2 threads: forward of 1 and 32 scenes, a training
     step of 32, a 60-step mixed-horizon rollout, batched planner throughput,
     and achieved GFLOP/s against this machine's measured fp32 GEMM peak."""
+    import json
+
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
     from bag_dynamics_training.keypoints import published_spec
     from bag_dynamics_training.model.bundle import export_bundle, load_bundle
-    from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+    from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
     from bag_dynamics_training.model.modules import ActivityModel, PositionModel
     from bag_dynamics_training.scene import SceneBatch
     from bag_dynamics_training.tasks import task
 
     spec = published_spec()
     connectivity = torch.from_numpy(spec.connectivity())
-    torch.manual_seed(0)
-    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(ModelConfig()) for m in ("apm", "ppm")
-               for h in (1, 5)}  # fmt: skip
-    configs = {key: TrainConfig(module=key[0], horizon=key[1]) for key in modules}
+    default_path = Path(__file__).resolve().parents[1] / "configs" / "default.json"
+    default = ModelConfig()  # an installed package has no configs/ beside it: the paper's sizes
+    if default_path.is_file():
+        default = from_dict(ModelConfig, json.loads(default_path.read_text()).get("model", {}))
+    models = {"paper-size model (reference sizes)": ModelConfig(), f"default model ({default_path.name})": default}
 
     def scene(b: int, m: int = 5) -> SceneBatch:
         g = torch.Generator().manual_seed(b)
@@ -115,16 +118,21 @@ def model(args: argparse.Namespace) -> None:
             previous_spheres=spheres,
         )
 
-    with tempfile.TemporaryDirectory() as tmp:
-        bundle = load_bundle(export_bundle(Path(tmp) / "bundle", task(1), spec, modules, configs))
-    predictor = bundle.predictor
-    ppm = modules[("ppm", 1)]
-    with FlopCounterMode(display=False) as counter, torch.inference_mode():
-        ppm(*scene(1).inputs())
-    pass_flops = counter.get_total_flops()
-    print(f"one pass (36 nodes, 1,296 edges): {pass_flops / 1e9:.3f} GFLOP (matmuls)")
-    for threads in (1, 2):
-        _model_figures(threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops)
+    for title, model_config in models.items():
+        torch.manual_seed(0)
+        modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(model_config) for m in ("apm", "ppm")
+                   for h in (1, 5)}  # fmt: skip
+        configs = {key: TrainConfig(module=key[0], horizon=key[1], model=model_config) for key in modules}
+        with tempfile.TemporaryDirectory() as tmp:
+            bundle = load_bundle(export_bundle(Path(tmp) / "bundle", task(1), spec, modules, configs))
+        predictor = bundle.predictor
+        ppm = modules[("ppm", 1)]
+        with FlopCounterMode(display=False) as counter, torch.inference_mode():
+            ppm(*scene(1).inputs())
+        pass_flops = counter.get_total_flops()
+        print(f"\n== {title}: one pass (36 nodes, 1,296 edges) {pass_flops / 1e9:.3f} GFLOP (matmuls)")
+        for threads in (1, 2):
+            _model_figures(threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops)
 
 
 def _model_figures(

@@ -182,3 +182,104 @@ def test_killed_conversion_leaves_no_bag_and_reruns(tmp_path):
     bag = convert_task_file(path, out, progress=False)
     assert len(read_bag(bag).episodes) == 150
     assert [p.name for p in out.iterdir()] == [bag.name]  # the killed run's staging folder is gone
+
+
+def read_custom_data_of(bag):
+    from bag_dynamics_training.bags.read import read_custom_data
+
+    return read_custom_data(bag)
+
+
+def _odd_bag(path, topics):
+    """A bag with the given (topic, type, message) writes and no custom data."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    store = schema.typestore()
+    with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        for topic, msgtype, message in topics:
+            connection = writer.add_connection(topic, msgtype, typestore=store)
+            writer.write(connection, 1, store.serialize_cdr(message(store), msgtype))
+    return path
+
+
+def test_bag_with_a_topic_of_the_wrong_type_is_refused(tmp_path):
+    bag = _odd_bag(tmp_path / "typed", [(schema.KEYPOINTS_TOPIC, "std_msgs/msg/String",
+                                         lambda store: store.types["std_msgs/msg/String"](data="hi"))])  # fmt: skip
+    with pytest.raises(DatasetError, match=rf"typed: topic {schema.KEYPOINTS_TOPIC} has type std_msgs/msg/String"):
+        read_bag(bag)
+
+
+def _edit_custom_data(bag, change):
+    import yaml
+
+    path = bag / "metadata.yaml"
+    data = yaml.safe_load(path.read_text())
+    change(data["rosbag2_bagfile_information"]["custom_data"])
+    path.write_text(yaml.safe_dump(data))
+
+
+def test_bag_without_a_keypoint_spec_is_refused(generated_file, tmp_path):
+    bag = convert_task_file(generated_file[0], tmp_path / "bags", progress=False)
+    _edit_custom_data(bag, lambda custom: custom.pop(schema.META_KEYPOINT_SPEC))
+    with pytest.raises(DatasetError, match=f"metadata has no {schema.META_KEYPOINT_SPEC}; not a bag_dynamics"):
+        read_bag(bag)
+
+
+def test_bag_whose_clouds_disagree_with_its_spec_is_refused(generated_file, tmp_path):
+    import dataclasses
+
+    bag = convert_task_file(generated_file[0], tmp_path / "bags", progress=False)
+    fewer = dataclasses.replace(SMALL_SPEC, keypoint_indices=SMALL_SPEC.keypoint_indices[:5], edges=(),
+                                groups={}, handle_keypoint_indices=(3, 11))  # fmt: skip
+    _edit_custom_data(bag, lambda custom: custom.update({schema.META_KEYPOINT_SPEC: fewer.to_json(indent=None)}))
+    with pytest.raises(DatasetError, match=r"keypoint clouds hold \[6\] points, the spec 5"):
+        read_bag(bag)
+
+
+def test_bag_with_a_changing_sphere_count_is_refused(tmp_path):
+    rng = np.random.default_rng(3)
+    trajectory = random_trajectory(rng, task(1), SMALL_SPEC, frames=5, num_spheres=2)
+    folder = tmp_path / "gen"
+    path = write_task_file(folder / task(1).file_name("train"), [trajectory])
+    (folder / "keypoint_spec.json").write_text(SMALL_SPEC.to_json())
+    bag = convert_task_file(path, tmp_path / "bags", progress=False)
+    contents = read_bag(bag)
+    assert contents.episodes[0].spheres.shape[1] == 2
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+    store = schema.typestore()
+    odd = tmp_path / "odd"
+    with Reader(bag) as reader, Writer(odd, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        connections = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=store) for c in reader.connections}
+        for key, value in read_custom_data_of(bag).items():
+            writer.set_custom_data(key, value)
+        frames = 0
+        for connection, timestamp, raw in reader.messages():
+            if connection.topic == schema.SPHERES_TOPIC:
+                frames += 1
+                if frames == 4:  # one point fewer in one frame's sphere cloud
+                    message = store.deserialize_cdr(raw, connection.msgtype)
+                    message.width -= 1
+                    message.row_step = message.point_step * message.width
+                    message.data = message.data[: message.row_step]
+                    raw = store.serialize_cdr(message, connection.msgtype)
+            writer.write(connections[connection.id], timestamp, raw)
+    with pytest.raises(DatasetError, match="the number of spheres changes within the episode"):
+        read_bag(odd)
+
+
+def test_bag_without_episodes_is_refused(generated_file, tmp_path):
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+
+    bag = convert_task_file(generated_file[0], tmp_path / "bags", progress=False)
+    store = schema.typestore()
+    bare = tmp_path / "bare"
+    with Reader(bag) as reader, Writer(bare, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        kept = [c for c in reader.connections if c.topic != schema.EPISODE_TOPIC]
+        connections = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=store) for c in kept}
+        for key, value in read_custom_data_of(bag).items():
+            writer.set_custom_data(key, value)
+        for connection, timestamp, raw in reader.messages(connections=kept):
+            writer.write(connections[connection.id], timestamp, raw)
+    with pytest.raises(DatasetError, match=f"bare: no episodes \\(no {schema.EPISODE_TOPIC} messages\\)"):
+        read_bag(bare)
