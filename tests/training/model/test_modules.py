@@ -147,8 +147,32 @@ def test_normalization_is_fitted_from_data_and_applied_inside():
     assert model.target_norm.mean.tolist() == pytest.approx([0.003] * 3, abs=1e-6)
     assert model.target_norm.std.tolist() == [1.0, 1.0, 1.0]  # a constant target is centred, not scaled
     assert bool(model.node_norm.fitted) and not torch.allclose(before[0], after[0])
-    normalized = model.normalized_target(target, torch.cat([scene.keypoints, scene.spheres], dim=1), scene.action_start)
+    current = torch.cat([scene.keypoints, scene.spheres], dim=1)
+    previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
+    normalized = model.normalized_target(target, current, previous, scene.action_start)
     torch.testing.assert_close(normalized, torch.zeros_like(normalized), atol=1e-5, rtol=0)
     # The statistics are buffers: they travel in the state dict (checkpoints, bundles).
     state = model.state_dict()
     assert {"node_norm.mean", "node_norm.std", "target_norm.mean", "edge_norm.std"} <= set(state)
+
+
+def test_velocity_residual_starts_from_the_damped_velocity_baseline():
+    torch.manual_seed(3)
+    scene = make_scene(8, 2)
+    current = torch.cat([scene.keypoints, scene.spheres], dim=1)
+    previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
+    target = current + 0.6 * (current - previous)  # every node keeps 60% of its last step
+    config = dataclasses.replace(SMALL_HISTORY, predict_displacement=True, velocity_residual=True)
+    model = PositionModel(config).eval()
+    with torch.no_grad():
+        model.fit_normalization([(scene.inputs(), target)])
+    assert float(model.velocity_factor) == pytest.approx(0.6, abs=1e-5)
+    zero = torch.zeros_like(current)
+    with torch.no_grad():
+        # A zero residual (after un-normalizing) is the fitted damped-velocity prediction.
+        positions = model.to_positions(model.target_norm(zero), current, previous, scene.action_start)
+    torch.testing.assert_close(positions, target, atol=1e-5, rtol=0)
+    from bag_dynamics_training.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="velocity_residual needs motion_history and predict_displacement"):
+        dataclasses.replace(SMALL, velocity_residual=True)

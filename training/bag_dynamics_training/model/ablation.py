@@ -35,6 +35,8 @@ HALF = {"encoder_node": (32, 32), "encoder_edge": (32, 32), "encoder_global": (6
 VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "reference-inputs": ({}, {"motion_history": False}),
     "history": ({}, {}),
+    "history-velocity-residual": ({}, {"velocity_residual": True}),
+    "history-velocity-residual-noise-0": ({"noise_std": 0.0}, {"velocity_residual": True}),
     "history-noise-0": ({"noise_std": 0.0}, {}),
     "history-noise-1": ({"noise_std": 1.0}, {}),
     "history-half-latent": ({}, HALF),

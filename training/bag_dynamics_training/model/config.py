@@ -43,6 +43,11 @@ class ModelConfig:
     # Beyond the paper: each node's displacement over the previous step as a
     # node feature (the reference variant sees one frame of positions only).
     motion_history: bool = False
+    # With history and displacements: the PPM predicts the displacement minus
+    # c times the previous step's displacement, c fitted by least squares on
+    # the training data (as GNS predicts an acceleration): an output of zero
+    # is the damped-velocity baseline, and the network learns the correction.
+    velocity_residual: bool = False
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -52,6 +57,8 @@ class ModelConfig:
             raise ConfigError(f"processing_steps must be >= 1, got {self.processing_steps}")
         if not self.keypoint_radius > 0:
             raise ConfigError(f"keypoint_radius must be > 0, got {self.keypoint_radius}")
+        if self.velocity_residual and not (self.motion_history and self.predict_displacement):
+            raise ConfigError("velocity_residual needs motion_history and predict_displacement")
 
     @property
     def decoder_node(self) -> tuple[int, ...]:

@@ -179,24 +179,24 @@ class SceneGraphModel(nn.Module):
     def fit_normalization(self, batches: Iterable[tuple[tuple[Tensor, ...], Tensor]]) -> None:
         """Fit every normalizer on (scene inputs, target positions (B, N, 3))
         batches of the training data, clean (without noise)."""
-        moments = {"node": _Moments(), "edge": _Moments(), "global": _Moments(), "target": _Moments()}
+        moments = {"node": _Moments(), "edge": _Moments(), "global": _Moments()}
+        target_sums: dict[str, Tensor] = {}
         with torch.no_grad():
             for inputs, target in batches:
                 nodes, edges, globals_, mask = self.graph(*inputs)
                 moments["node"].add(nodes, mask)
                 moments["edge"].add(edges, mask.unsqueeze(2) & mask.unsqueeze(1))
                 moments["global"].add(globals_, torch.ones_like(globals_[:, 0], dtype=torch.bool))
-                moments["target"].add(self.target_quantity(target, inputs), mask)
+                self._add_target(target, inputs, mask, target_sums)
         moments["node"].into(self.node_norm)
         moments["edge"].into(self.edge_norm)
         moments["global"].into(self.global_norm)
-        self._fit_target(moments["target"])
+        self._fit_target(target_sums)
 
-    def target_quantity(self, target: Tensor, inputs: tuple[Tensor, ...]) -> Tensor:
-        """What the head predicts, in metres, for target positions (B, N, 3)."""
-        return target
+    def _add_target(self, target: Tensor, inputs: tuple[Tensor, ...], mask: Tensor, sums: dict[str, Tensor]) -> None:
+        pass
 
-    def _fit_target(self, moments: _Moments) -> None:
+    def _fit_target(self, sums: dict[str, Tensor]) -> None:
         pass
 
     def normalization(self) -> dict[str, dict[str, list[float]]]:
@@ -213,32 +213,50 @@ class PositionModel(SceneGraphModel):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config, node_out=3)
         self.predict_displacement = bool(config.predict_displacement)
+        self.velocity_residual = bool(config.velocity_residual)
         self.target_norm = Normalizer(3)
+        # c of the damped-velocity base (fitted with the normalizers; 0 without velocity_residual).
+        self.register_buffer("velocity_factor", torch.zeros(()))
 
     @torch.jit.export
-    def to_positions(self, output: Tensor, current: Tensor, action_start: Tensor) -> Tensor:
+    def to_positions(self, output: Tensor, current: Tensor, previous: Tensor, action_start: Tensor) -> Tensor:
         """A normalized node output (B, N, 3) -> positions (B, N, 3) in the input frame."""
         value = self.target_norm.inverse(output)
         if self.predict_displacement:
-            return current + value
+            return current + self.velocity_factor * (current - previous) + value
         return action_start.unsqueeze(1) + value
 
     @torch.jit.export
-    def normalized_target(self, target: Tensor, current: Tensor, action_start: Tensor) -> Tensor:
+    def normalized_target(self, target: Tensor, current: Tensor, previous: Tensor, action_start: Tensor) -> Tensor:
         """Target positions (B, N, 3) -> the head's normalized target."""
         if self.predict_displacement:
-            return self.target_norm(target - current)
+            return self.target_norm(target - current - self.velocity_factor * (current - previous))
         return self.target_norm(target - action_start.unsqueeze(1))
 
-    def target_quantity(self, target: Tensor, inputs: tuple[Tensor, ...]) -> Tensor:
+    def _add_target(self, target: Tensor, inputs: tuple[Tensor, ...], mask: Tensor, sums: dict[str, Tensor]) -> None:
         current = torch.cat([inputs[0], inputs[3]], dim=1)
-        return target - current if self.predict_displacement else target - inputs[6].unsqueeze(1)
+        previous = torch.cat([inputs[9], inputs[10]], dim=1)
+        change = target - current if self.predict_displacement else target - inputs[6].unsqueeze(1)
+        w = mask.double().unsqueeze(-1)
+        d, v = change.double() * w, (current - previous).double() * w
+        batch = {"n": w.sum(), "d": d.sum((0, 1)), "dd": (d * d).sum((0, 1)), "v": v.sum((0, 1)),
+                 "vv": (v * v).sum((0, 1)), "dv": (d * v).sum((0, 1))}  # fmt: skip
+        for key, value in batch.items():
+            sums[key] = sums[key] + value if key in sums else value
 
-    def _fit_target(self, moments: _Moments) -> None:
-        moments.into(self.target_norm)
+    def _fit_target(self, sums: dict[str, Tensor]) -> None:
+        if not sums:
+            raise ValueError("no samples to fit the target statistics on")
+        s = sums
+        c = float(s["dv"].sum() / s["vv"].sum().clamp(min=1e-30)) if self.velocity_residual else 0.0
+        self.velocity_factor.fill_(c)
+        # Moments of the residual r = d - c v, per component, from the sums.
+        self.target_norm.set_statistics(s["d"] - c * s["v"], s["dd"] - 2 * c * s["dv"] + c * c * s["vv"], float(s["n"]))
 
     def normalization(self) -> dict[str, dict[str, list[float]]]:
-        return {**super().normalization(), "target": self.target_norm.statistics()}
+        stats = {**super().normalization(), "target": self.target_norm.statistics()}
+        stats["target"]["velocity_factor"] = [float(self.velocity_factor)]
+        return stats
 
     def forward(
         self,
@@ -269,7 +287,8 @@ class PositionModel(SceneGraphModel):
             previous_spheres,
         )
         current = torch.cat([keypoints, spheres], dim=1)
-        positions = self.to_positions(outputs[-1], current, action_start)
+        previous = torch.cat([previous_keypoints, previous_spheres], dim=1)
+        positions = self.to_positions(outputs[-1], current, previous, action_start)
         k = keypoints.shape[1]
         return positions[:, :k], positions[:, k:]
 

@@ -143,6 +143,20 @@ def markdown(results: dict, manifest: dict) -> str:
             beats_two = _wins(paired, model, "two-stage") if model in paired and "two-stage" in paired[model] else "-"
             lines.append(f"| {action} | {r['episodes']} | {model} | " + " | ".join(picks)
                          + f" | {_mm(r['mean_over_steps'])} | {beats} | {beats_two} |")  # fmt: skip
+    apm = {name: s["classification"] for name, s in manifest.get("training", {}).items() if "classification" in s}
+    if apm:
+        lines += ["", "## APM on balanced terms (validation split)", "",
+                  "The decision threshold is tuned on validation for the best balanced accuracy (mean of the "
+                  "two classes' recalls); the classes are not weighted in the loss.", "",
+                  "| module | moved share | threshold | moved precision | moved recall | still precision | "
+                  "still recall | balanced accuracy | at 0.5: moved recall / still recall |",
+                  "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for name, c in sorted(apm.items()):
+            t, half = c["tuned"], c["at_0.5"]
+            lines.append(f"| {name} | {c['moved_share']:.2f} | {t['threshold']:.2f} | {t['moved_precision']:.2f} | "
+                         f"{t['moved_recall']:.2f} | {t['still_precision']:.2f} | {t['still_recall']:.2f} | "
+                         f"{t['balanced_accuracy']:.2f} | {half['moved_recall']:.2f} / "
+                         f"{half['still_recall']:.2f} |")  # fmt: skip
     training = {name: {k: v for k, v in s.items() if k not in ("bags", "content_keys", "normalization")}
                 for name, s in manifest.get("training", {}).items()}  # fmt: skip
     if training:

@@ -112,10 +112,11 @@ def loss_and_metric(
     k = batch.num_keypoints
     if config.module == "ppm":
         current = torch.cat([inputs.keypoints, inputs.spheres], dim=1)
+        previous = torch.cat([inputs.previous_keypoints, inputs.previous_spheres], dim=1)
         target = torch.cat([targets.keypoints, targets.spheres], dim=1)
-        normalized = model.normalized_target(target, current, inputs.action_start)
+        normalized = model.normalized_target(target, current, previous, inputs.action_start)
         losses = [(((output - normalized) ** 2).sum(-1) * mask).sum() / (3 * valid) for output in outputs]
-        predicted = model.to_positions(outputs[-1], current, inputs.action_start)
+        predicted = model.to_positions(outputs[-1], current, previous, inputs.action_start)
         metric = (predicted[:, :k] - target[:, :k]).norm(dim=-1).sum()
         return torch.stack(losses).mean(), metric.detach(), torch.tensor(float(batch.batch_size * k))
     labels = moved_labels(batch, targets, config.moved_threshold)
