@@ -68,10 +68,10 @@ def test_known_errors_and_outputs(tmp_path):
 
 class ShiftPredictor(torch.nn.Module):
     """A predictor with a known answer: every keypoint moves 0.4 mm along x
-    per step, the spheres stay."""
+    per step (0.3 mm two-stage), the spheres stay."""
 
     def step(self, mode, horizon, keypoints, grasped, connectivity, spheres, *rest):
-        return keypoints + torch.tensor([0.0004 * horizon, 0.0, 0.0]), spheres
+        return keypoints + torch.tensor([(0.0004 if mode == 1 else 0.0003) * horizon, 0.0, 0.0]), spheres
 
     def rollout(self, mode, steps, keypoints, grasped, connectivity, spheres, radii, mask, trajectory, radius, *prev):
         t = torch.arange(1, steps + 1, dtype=torch.float32)[None, :, None, None]
@@ -83,11 +83,12 @@ def test_model_errors_and_paired_counts_are_computed_from_the_predictions(tmp_pa
     splits = {"train": [_episode(8, "a", 0)], "test": [_episode(8, "c", 0), _episode(8, "d", 0)]}
     results = evaluate(ShiftPredictor(), SMALL_SPEC, splits, tmp_path / "report", steps=6)
     single = results["single_step"]["test"]
-    # Truth moves 1 mm per step, the model 0.4 mm: 0.6 mm off every frame, zero-motion 1 mm.
-    assert single["two-stage"]["keypoints"]["mean"] == pytest.approx(0.0006, abs=1e-7)
+    # Truth moves 1 mm per step, the model 0.4 mm (0.3 two-stage): 0.6 (0.7) mm off every frame, zero-motion 1 mm.
+    assert single["two-stage"]["keypoints"]["mean"] == pytest.approx(0.0007, abs=1e-7)
     assert single["one-stage"]["keypoints"]["mean"] == pytest.approx(0.0006, abs=1e-7)
     assert results["single_step_paired"]["test"]["two-stage"]["zero-motion"] == {"wins": 2, "episodes": 2}
     assert results["single_step_paired"]["test"]["two-stage"]["damped-velocity"] == {"wins": 0, "episodes": 2}
+    assert results["single_step_paired"]["test"]["two-stage"]["one-stage"] == {"wins": 0, "episodes": 2}
     long = results["long_horizon"]["circle"]
     np.testing.assert_allclose(long["one-stage"]["keypoints_mean"], 0.0006 * np.arange(1, 7), atol=1e-7)
     np.testing.assert_allclose(long["mixed-horizon"]["keypoints_mean"], 0.0008 * np.arange(1, 7), atol=1e-7)

@@ -159,3 +159,38 @@ def test_bad_rollout_requests(mode, steps, points, message):
         predictor.rollout(
             mode, steps, *scene.inputs()[:6], torch.zeros(1, points, 3), scene.action_radius, *scene.inputs()[9:]
         )
+
+
+class DampedPosition(torch.nn.Module):
+    """A PPM with a known answer: each node keeps ``factor`` times its last step."""
+
+    def __init__(self, factor: float) -> None:
+        super().__init__()
+        self.factor = factor
+
+    def forward(self, kp, grasped, connectivity, sp, radii, mask, start, end, radius, prev_kp, prev_sp):
+        return kp + self.factor * (kp - prev_kp), sp + self.factor * (sp - prev_sp)
+
+
+def test_rollouts_carry_their_own_history_forward():
+    predictor, _ = _predictor(config=SMALL_HISTORY)
+    predictor.ppm1, predictor.ppm5 = DampedPosition(0.5), DampedPosition(1.5)
+    predictor.apm1 = predictor.apm5 = FixedActivity(torch.ones(1, 4), torch.ones(1, 1))
+    scene = make_scene(1, 1)
+    x0, p0 = scene.keypoints, scene.previous_keypoints
+    v0 = x0 - p0
+    trajectory = torch.cumsum(torch.full((1, 8, 3), 0.01), dim=1)
+    with torch.no_grad():
+        one, _ = predictor.rollout(ONE_STAGE, 7, *scene.inputs()[:6], trajectory, scene.action_radius,
+                                   *scene.inputs()[9:])  # fmt: skip
+        mixed, _ = predictor.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius,
+                                     *scene.inputs()[9:])  # fmt: skip
+    chain = [x0 + v0 * sum(0.5**k for k in range(1, t + 1)) for t in range(1, 8)]  # x1 .. x7, one-stage
+    for t in range(7):
+        torch.testing.assert_close(one[:, t], chain[t])
+    # Mixed: x1..x4 from the h=1 chain, x5 = x0 + 1.5 v0 (h=5 anchor), then h=1 from x5 with x4 as its history.
+    x5 = x0 + 1.5 * v0
+    x6 = x5 + 0.5 * (x5 - chain[3])
+    x7 = x6 + 0.5 * (x6 - x5)
+    for t, expected in enumerate([*chain[:4], x5, x6, x7]):
+        torch.testing.assert_close(mixed[:, t], expected)
