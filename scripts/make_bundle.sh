@@ -4,7 +4,7 @@
 # h=5, export a TorchScript bundle and evaluate it (report.md, CSV, PNG).
 # Every step resumes or skips what is done, so running it again continues.
 #
-#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" EPOCHS=20 BATCHES=60 bash scripts/make_bundle.sh
+#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" EPOCHS=12 BATCHES=60 bash scripts/make_bundle.sh
 #
 # The defaults are the budget of the committed bundles on this 2-core machine
 # (see models/task*/report/report.md for the wall time); the paper's scale is
@@ -22,16 +22,17 @@ cd "$ROOT"
 TASK="${TASK:-1}"
 OUT="${OUT:-runs/task$TASK}"
 read -r -a COUNTS <<< "${COUNTS:-64 8 16}"
-EPOCHS="${EPOCHS:-20}"
+EPOCHS="${EPOCHS:-12}"
 BATCHES="${BATCHES:-60}"
 DEVICE="${DEVICE:-cpu}"
 SEED="${SEED:-0}"
 WORKERS="${WORKERS:-$(nproc)}"
-# The default model (training/configs/default.json): motion history, PPM
-# predicting normalized displacements, Adam at 1e-3, input noise in units of
-# the training data's per-step displacement std; all recorded in the bundle.
-# CONFIG=/dev/null gives the paper's reference settings.
-CONFIG="${CONFIG:-$ROOT/training/configs/default.json}"
+# The default models: PPM_CONFIG (training/configs/default.json, the variant
+# the task-1 ablation chose) and APM_CONFIG (training/configs/apm.json): motion
+# history, normalized inputs and targets, Adam at 1e-3; all recorded in the
+# bundle. CONFIG=/dev/null (for both) gives the paper's reference settings.
+PPM_CONFIG="${CONFIG:-${PPM_CONFIG:-$ROOT/training/configs/default.json}}"
+APM_CONFIG="${CONFIG:-${APM_CONFIG:-$ROOT/training/configs/apm.json}}"
 
 bagdyn simulate --tasks "$TASK" --splits train valid test --counts "${COUNTS[@]}" --seed "$SEED" \
   --out "$OUT/data" --workers "$WORKERS"
@@ -41,19 +42,19 @@ bags="$OUT/bags/$stem"
 
 if [[ "${ABLATE:-0}" == 1 ]]; then
   bagdyn ablate --train "${bags}_train" --valid "${bags}_valid" --test "${bags}_test" --out "$OUT/ablation" \
-    --config "$CONFIG" --max-epochs "${ABLATE_EPOCHS:-8}" --max-batches-per-epoch "${ABLATE_BATCHES:-50}" \
+    --config "$ROOT/training/configs/ablation_base.json" --max-epochs "${ABLATE_EPOCHS:-6}" --max-batches-per-epoch "${ABLATE_BATCHES:-50}" \
     --seed "$SEED" --workers 2
-  CONFIG="$OUT/ablation/chosen_config.json"
+  PPM_CONFIG="$OUT/ablation/chosen_config.json"
 fi
 
-train() {  # module horizon
+train() {  # module horizon config
   bagdyn train --train "${bags}_train" --valid "${bags}_valid" --module "$1" --horizon "$2" \
-    --run "$OUT/runs/$1_h$2" --config "$CONFIG" --max-epochs "$EPOCHS" --max-batches-per-epoch "$BATCHES" \
+    --run "$OUT/runs/$1_h$2" --config "$3" --max-epochs "$EPOCHS" --max-batches-per-epoch "$BATCHES" \
     --device "$DEVICE" --seed "$SEED" --threads 1 --quiet
 }
 for horizon in 1 5; do  # two runs at a time, one thread each: both cores busy
-  train apm "$horizon" & apm=$!
-  train ppm "$horizon" & ppm=$!
+  train apm "$horizon" "$APM_CONFIG" & apm=$!
+  train ppm "$horizon" "$PPM_CONFIG" & ppm=$!
   wait "$apm"
   wait "$ppm"
 done

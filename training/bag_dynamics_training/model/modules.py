@@ -218,6 +218,11 @@ class PositionModel(SceneGraphModel):
         # c of the damped-velocity base (fitted with the normalizers; 0 without velocity_residual).
         self.register_buffer("velocity_factor", torch.zeros(()))
 
+    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: object, **kwargs: object) -> None:
+        # Checkpoints from before velocity_residual existed have no factor: theirs is 0.
+        state_dict.setdefault(prefix + "velocity_factor", torch.zeros(()))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     @torch.jit.export
     def to_positions(self, output: Tensor, current: Tensor, previous: Tensor, action_start: Tensor) -> Tensor:
         """A normalized node output (B, N, 3) -> positions (B, N, 3) in the input frame."""
