@@ -102,3 +102,20 @@ def kill_once(args: list[str], ready: object, what: str, timeout: float = 120.0)
     finally:
         if process.poll() is None:
             os.killpg(process.pid, signal.SIGKILL)
+
+
+def synthetic_bags(folder: Path, counts: dict[str, int], frames: int, seed: int) -> list[Path]:
+    """Small random-walk bags of task 1 on SMALL_SPEC, one per split, in ``counts`` order."""
+    import numpy as np
+    from bag_dynamics_training.bags.convert import convert_task_file
+    from bag_dynamics_training.hdf5_layout import write_task_file
+    from bag_dynamics_training.synthetic import random_trajectory
+    from bag_dynamics_training.tasks import task
+
+    rng = np.random.default_rng(seed)
+    generated = folder / "gen"
+    for split, n in counts.items():
+        trajectories = [random_trajectory(rng, task(1), SMALL_SPEC, index=i, frames=frames) for i in range(n)]
+        write_task_file(generated / task(1).file_name(split), trajectories)
+    (generated / "keypoint_spec.json").write_text(SMALL_SPEC.to_json())
+    return [convert_task_file(generated / task(1).file_name(s), folder / "bags", progress=False) for s in counts]

@@ -52,6 +52,15 @@ class Client:
         self.node.destroy_node()
 
 
+def refused_action(client, node, keypoints, spheres):
+    """Publish the clouds, then an action; the node's warning line about it."""
+    client.spheres_pub.publish(spheres)
+    client.keypoints_pub.publish(keypoints)
+    client.spin_until(lambda: False, timeout=0.5)
+    client.action_pub.publish(action())
+    return wait_for_line(node, "ignored action", timeout=20)[-1]
+
+
 @pytest.fixture
 def client(node, rclpy_context):
     c = Client(rclpy_context)
@@ -190,12 +199,8 @@ def test_topic_path_and_latest_clouds(client, node):
     kp, sp = clouds()
     bad_kp, _ = clouds(keypoints=31)
     # A good sphere cloud, then a bad keypoint cloud, then an action: the keypoints are what is refused.
-    client.spheres_pub.publish(sp)
-    client.keypoints_pub.publish(bad_kp)
-    client.spin_until(lambda: False, timeout=0.5)
-    client.action_pub.publish(action())
-    lines = wait_for_line(node, "ignored action", timeout=20)
-    assert "keypoint cloud has 31 points, the bundle's task has 6 (1 bad so far)" in lines[-1]
+    warning = refused_action(client, node, bad_kp, sp)
+    assert "keypoint cloud has 31 points, the bundle's task has 6 (1 bad so far)" in warning
     assert not client.spin_until(lambda: bool(client.rollouts or client.finals), timeout=1.5)
 
     def publish_until_received():
@@ -293,13 +298,7 @@ def test_a_history_bundle_needs_the_previous_state(history_client):
 @pytest.mark.dds
 def test_a_history_bundle_takes_the_previous_clouds_by_stamp(history_client, history_node):
     client = history_client
-    now_kp, now_sp = clouds(nanosec=100_000_000)
-    client.keypoints_pub.publish(now_kp)
-    client.spheres_pub.publish(now_sp)
-    client.spin_until(lambda: False, timeout=0.5)
-    client.action_pub.publish(action())
-    lines = wait_for_line(history_node, "ignored action", timeout=20)
-    assert "only one keypoints cloud received yet" in lines[-1]
+    assert "only one keypoints cloud received yet" in refused_action(client, history_node, *clouds(nanosec=100_000_000))
 
     def publish_pair_until_received():
         for nanosec, shift in ((0, -0.004), (100_000_000, 0.0)):

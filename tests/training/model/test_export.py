@@ -6,18 +6,13 @@ import dataclasses
 import json
 import shutil
 
-import numpy as np
 import pytest
-from bag_dynamics_training.bags.convert import convert_task_file
 from bag_dynamics_training.cli import main
-from bag_dynamics_training.hdf5_layout import write_task_file
 from bag_dynamics_training.model.bundle import BundleError, load_bundle
 from bag_dynamics_training.model.config import TrainConfig
 from bag_dynamics_training.model.export import export_runs
 from bag_dynamics_training.model.train import SPEC_FILE, SUMMARY_FILE, train
-from bag_dynamics_training.synthetic import random_trajectory
-from bag_dynamics_training.tasks import task
-from support import SMALL_SPEC
+from support import SMALL_SPEC, synthetic_bags
 
 from .conftest import SMALL_HISTORY
 
@@ -25,13 +20,7 @@ from .conftest import SMALL_HISTORY
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("export")
-    rng = np.random.default_rng(9)
-    folder = tmp / "gen"
-    for split, n in (("train", 2), ("valid", 1)):
-        trajectories = [random_trajectory(rng, task(1), SMALL_SPEC, index=i, frames=9) for i in range(n)]
-        write_task_file(folder / task(1).file_name(split), trajectories)
-    (folder / "keypoint_spec.json").write_text(SMALL_SPEC.to_json())
-    bags = [convert_task_file(folder / task(1).file_name(s), tmp / "bags", progress=False) for s in ("train", "valid")]
+    bags = synthetic_bags(tmp, {"train": 2, "valid": 1}, frames=9, seed=9)
     for module in ("apm", "ppm"):
         for horizon in (1, 5):
             config = TrainConfig(module=module, horizon=horizon, batch_size=8, max_epochs=1, model=SMALL_HISTORY)

@@ -4,19 +4,14 @@ checkpointed and resume to exactly what an uninterrupted run computes."""
 import dataclasses
 import json
 
-import numpy as np
 import pytest
 import torch
-from bag_dynamics_training.bags.convert import convert_task_file
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.hdf5_layout import write_task_file
 from bag_dynamics_training.model import train as train_module
 from bag_dynamics_training.model.config import TrainConfig
 from bag_dynamics_training.model.train import loss_and_metric, make_model, train
 from bag_dynamics_training.scene import SceneTargets
-from bag_dynamics_training.synthetic import random_trajectory
-from bag_dynamics_training.tasks import task
-from support import SMALL_SPEC
+from support import SMALL_SPEC, synthetic_bags
 
 from .conftest import SMALL, make_scene
 
@@ -44,14 +39,7 @@ def test_overfits_a_small_batch(module):
 
 @pytest.fixture
 def bags(tmp_path):
-    rng = np.random.default_rng(8)
-    folder = tmp_path / "gen"
-    for split, n in (("train", 3), ("valid", 1)):
-        trajectories = [random_trajectory(rng, task(1), SMALL_SPEC, index=i, frames=9) for i in range(n)]
-        write_task_file(folder / task(1).file_name(split), trajectories)
-    (folder / "keypoint_spec.json").write_text(SMALL_SPEC.to_json())
-    out = tmp_path / "bags"
-    return [convert_task_file(folder / task(1).file_name(s), out, progress=False) for s in ("train", "valid")]
+    return synthetic_bags(tmp_path, {"train": 3, "valid": 1}, frames=9, seed=8)
 
 
 def _config(**kw):
