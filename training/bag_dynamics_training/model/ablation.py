@@ -178,6 +178,8 @@ def _plot(result: dict, path: Path) -> None:
                     xytext=(3, 3), textcoords="offset points")  # fmt: skip
     ax.axhline(rows[0]["zero_motion_m"] * 1000, color="0.55", ls="--", label="zero-motion")
     ax.axhline(rows[0]["damped_velocity_m"] * 1000, color="tab:purple", ls="--", label="damped-velocity")
+    ax.set_xlim(0, 1.3 * max(r["gflop_per_pass"] for r in rows))
+    ax.ticklabel_format(axis="x", useOffset=False)
     ax.set_xlabel("GFLOP per pass (31 keypoints, 5 spheres)")
     ax.set_ylabel("test single-step keypoint error (mm)")
     ax.set_ylim(bottom=0)
