@@ -4,7 +4,7 @@
 # h=5, export a TorchScript bundle and evaluate it (report.md, CSV, PNG).
 # Every step resumes or skips what is done, so running it again continues.
 #
-#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" EPOCHS=12 BATCHES=60 bash scripts/make_bundle.sh
+#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" PPM_EPOCHS=12 APM_EPOCHS=5 BATCHES=60 bash scripts/make_bundle.sh
 #
 # The defaults are the budget of the committed bundles on this 2-core machine
 # (see models/task*/report/report.md for the wall time); the paper's scale is
@@ -22,7 +22,10 @@ cd "$ROOT"
 TASK="${TASK:-1}"
 OUT="${OUT:-runs/task$TASK}"
 read -r -a COUNTS <<< "${COUNTS:-64 8 16}"
-EPOCHS="${EPOCHS:-12}"
+# The committed task-1 bundle: PPMs 12 epochs, APMs 5 (their validation
+# accuracy stopped improving after 3); EPOCHS sets both.
+PPM_EPOCHS="${EPOCHS:-${PPM_EPOCHS:-12}}"
+APM_EPOCHS="${EPOCHS:-${APM_EPOCHS:-5}}"
 BATCHES="${BATCHES:-60}"
 DEVICE="${DEVICE:-cpu}"
 SEED="${SEED:-0}"
@@ -47,14 +50,14 @@ if [[ "${ABLATE:-0}" == 1 ]]; then
   PPM_CONFIG="$OUT/ablation/chosen_config.json"
 fi
 
-train() {  # module horizon config
+train() {  # module horizon config epochs
   bagdyn train --train "${bags}_train" --valid "${bags}_valid" --module "$1" --horizon "$2" \
-    --run "$OUT/runs/$1_h$2" --config "$3" --max-epochs "$EPOCHS" --max-batches-per-epoch "$BATCHES" \
+    --run "$OUT/runs/$1_h$2" --config "$3" --max-epochs "$4" --max-batches-per-epoch "$BATCHES" \
     --device "$DEVICE" --seed "$SEED" --threads 1 --quiet
 }
 for horizon in 1 5; do  # two runs at a time, one thread each: both cores busy
-  train apm "$horizon" "$APM_CONFIG" & apm=$!
-  train ppm "$horizon" "$PPM_CONFIG" & ppm=$!
+  train apm "$horizon" "$APM_CONFIG" "$APM_EPOCHS" & apm=$!
+  train ppm "$horizon" "$PPM_CONFIG" "$PPM_EPOCHS" & ppm=$!
   wait "$apm"
   wait "$ppm"
 done
