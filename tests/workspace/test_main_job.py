@@ -11,13 +11,16 @@ import numpy as np
 import pytest
 from support import ROOT
 
+EPISODES = 2  # of the committed test bag's 16: the whole bag takes minutes through the service
+
 
 @pytest.mark.dds
 @pytest.mark.slow
+@pytest.mark.timeout(900)
 def test_main_job_runs(ros_domain, tmp_path):
     out = tmp_path / "main_job"
     result = subprocess.run(
-        ["bash", str(ROOT / "scripts" / "main.sh"), "--steps", "10", "--latency-repeats", "2"],
+        ["bash", str(ROOT / "scripts" / "main.sh"), "--episodes", str(EPISODES), "--latency-repeats", "2"],
         env={**os.environ, "OUT": str(out)},
         capture_output=True,
         text=True,
@@ -31,13 +34,13 @@ def test_main_job_runs(ros_domain, tmp_path):
         assert (out / name).is_file(), name
     log = (out / "predictor_node.log").read_text()
     assert "loaded bundle" in log and "bundles/task1" in log
-    # Through the node, the committed bundle on its committed test bag gives the committed report's figures.
+    # Through the node, the committed bundle on its committed test bag gives the committed report's
+    # figures, episode by episode (the baselines too: replay takes the bundle's damping factors).
     replayed = json.loads((out / "results.json").read_text())
     committed = json.loads((ROOT / "models" / "task1" / "report" / "results.json").read_text())
-    for model, parts in committed["single_step"]["test"].items():
-        got = replayed["single_step"]["test"][model]["keypoints"]
-        assert got["count"] == parts["keypoints"]["count"], model
-        assert got["mean"] == pytest.approx(parts["keypoints"]["mean"], abs=1e-5), model
+    for model, values in committed["single_step_episodes"]["test"].items():
+        got = replayed["single_step_episodes"]["test"][model]
+        np.testing.assert_allclose(got, values[:EPISODES], atol=1e-5, err_msg=model)
     for model, figures in committed["long_horizon"]["pushing"].items():
-        np.testing.assert_allclose(replayed["long_horizon"]["pushing"][model]["keypoints_mean"],
-                                   figures["keypoints_mean"][:10], atol=1e-5, err_msg=model)  # fmt: skip
+        got = replayed["long_horizon"]["pushing"][model]["episode_means"]
+        np.testing.assert_allclose(got, figures["episode_means"][:EPISODES], atol=1e-5, err_msg=model)

@@ -232,7 +232,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("bag", type=Path, help="a dataset bag folder (e.g. a test split)")
     parser.add_argument("--out", type=Path, required=True, help="report folder")
     parser.add_argument("--split", default="test", help="name of the bag's split in the report")
-    parser.add_argument("--steps", type=int, default=60)
+    parser.add_argument("--steps", type=int, default=60, help="long-horizon rollout length (default 60)")
+    parser.add_argument("--episodes", type=int, default=0,
+                        help="replay only the bag's first N episodes (default 0: all)")  # fmt: skip
     parser.add_argument("--rate", choices=["fast", "recorded"], default="fast",
                         help="fast: as fast as the node answers; recorded: one request per 0.1 s frame")  # fmt: skip
     parser.add_argument("--latency-repeats", type=int, default=20)
@@ -245,6 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     node = Node("bag_dynamics_replay")
     try:
         contents = load_episodes(args.bag)
+        if args.episodes > 0:
+            contents.episodes = contents.episodes[: args.episodes]
         predictor = ServicePredictor(node, contents.episodes[0].controlled_object, args.timeout, args.rate)
         damping = read_damping(args.bundle) if args.bundle else None
         results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
