@@ -155,10 +155,11 @@ def long_horizon(
             # so the velocity baselines start from zero velocity.
             rollouts: dict[str, tuple[np.ndarray, np.ndarray]] = {}
             previous_k, previous_s = keypoints[:, 0], spheres[:, 0]
+            kp_base = [_baselines(keypoints[:, 0], previous_k, h, damping) for h in range(1, steps + 1)]
+            sp_base = [_baselines(spheres[:, 0], previous_s, h, damping) for h in range(1, steps + 1)]
             for name in BASELINES:
-                kp = [_baselines(keypoints[:, 0], previous_k, h, damping)[name] for h in range(1, steps + 1)]
-                sp = [_baselines(spheres[:, 0], previous_s, h, damping)[name] for h in range(1, steps + 1)]
-                rollouts[name] = (np.stack(kp, axis=1), np.stack(sp, axis=1))
+                rollouts[name] = (np.stack([b[name] for b in kp_base], axis=1),
+                                  np.stack([b[name] for b in sp_base], axis=1))  # fmt: skip
             for name, mode in ROLLOUT_MODES.items():
                 kp, sp = predictor.rollout(
                     mode, steps, kp0, grasped, connectivity, sp0, torch.from_numpy(radii), torch.from_numpy(mask),

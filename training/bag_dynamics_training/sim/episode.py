@@ -9,8 +9,13 @@ The actions, randomised as the paper describes:
   in the x-z, x-y or z-y plane (``circletype``);
 * opening: the left hand moves horizontally away from the fixed right hand,
   turned by a small random deflection angle;
-* lifting: the bag is dropped on the table first (both handles released),
-  then the left handle is grasped and lifted, the right one left loose.
+* lifting: the right handle is released and the left one lifted (with
+  ``drop_s`` > 0 the bag is first dropped on the table and grasped again
+  where it lies; a dropped bag with a sphere in it does not come to rest).
+
+Every recording starts at rest: the pre-roll runs until the bag and the
+spheres stand still (``SimSettings.rest_speed``), so the motion recorded is
+what the action causes.
 
 Every (task, split, trajectory index, seed) has its own random stream, and
 attempt k after k physics failures another, so results do not depend on
@@ -124,7 +129,7 @@ class Simulator:
             spheres = [] if inside_radius is None else [self._inside_sphere(inside_radius)]
             world = BagWorld(SceneSpec(self.mesh, MATERIALS[task.stiffness], spheres, physics=self.settings.physics))
             world.set_bag_state(*self.settled(task.stiffness))
-            if lifting and self.settings.drop_s > 0:
+            if lifting:
                 world.release("left")
                 world.release("right")
                 self._advance(world, self.settings.drop_s)
