@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 
 import numpy as np
 import pytest
@@ -17,19 +16,17 @@ EPISODES = 2  # of the committed test bag's 16: the whole bag takes minutes thro
 @pytest.mark.dds
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_main_job_runs(ros_domain, tmp_path):
+def test_main_job_runs(ros_domain, processes, tmp_path):
     out = tmp_path / "main_job"
-    result = subprocess.run(
+    # In the pool: its whole process group (main.sh, the node, replay) is killed however the test ends.
+    process = processes.start(
         ["bash", str(ROOT / "scripts" / "main.sh"), "--episodes", str(EPISODES), "--latency-repeats", "2"],
         env={**os.environ, "OUT": str(out)},
-        capture_output=True,
-        text=True,
-        timeout=900,
-        start_new_session=True,
     )
-    assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    assert "## Single step" in result.stdout and "| test | " in result.stdout
-    assert "Service round trip of a 60-step mixed-horizon rollout" in result.stdout
+    stdout, _ = process.communicate(timeout=850)
+    assert process.returncode == 0, stdout[-6000:]
+    assert "## Single step" in stdout and "| test | " in stdout
+    assert "Service round trip of a 60-step mixed-horizon rollout" in stdout
     for name in ("report.md", "results.json", "single_step_per_split.png", "replay/metadata.yaml"):
         assert (out / name).is_file(), name
     log = (out / "predictor_node.log").read_text()
