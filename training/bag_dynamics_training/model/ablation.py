@@ -69,11 +69,9 @@ def pass_gflop(config: ModelConfig, keypoints: int = 31, spheres: int = 5) -> fl
     return counter.get_total_flops() / 1e9
 
 
-def test_error(run: Path, test_bags: Sequence[Path], damping: np.ndarray) -> dict[str, float]:
-    """Single-step keypoint errors (m) of the run's best PPM and the baselines on the test bags."""
+def test_error(run: Path, samples: HorizonSamples, damping: np.ndarray) -> dict[str, float]:
+    """Single-step keypoint errors (m) of the run's best PPM and the baselines on the test samples."""
     model, _ = load_best(run)
-    episodes = [e for bag in test_bags for e in load_episodes(bag).episodes]
-    samples = HorizonSamples(episodes, load_episodes(test_bags[0]).spec, 1)
     errors: dict[str, list[np.ndarray]] = {"ppm": [], BASELINE: [], DAMPED_VELOCITY: []}
     with torch.inference_mode():
         for start in range(0, len(samples), 256):
@@ -116,9 +114,12 @@ def ablate(
         for job in jobs:
             _train_one(job)
     damping = fit_damping([e for bag in train_bags for e in load_episodes(bag).episodes], 1)
+    # The test bags are read once for every variant.
+    tests = [load_episodes(bag) for bag in test_bags]
+    samples = HorizonSamples([e for contents in tests for e in contents.episodes], tests[0].spec, 1)
     rows = []
     for name, (config, *_, run) in zip(variants, jobs, strict=True):
-        errors = test_error(run, test_bags, damping)
+        errors = test_error(run, samples, damping)
         summary = json.loads((run / "summary.json").read_text())
         rows.append({"variant": name, "test_error_m": errors["ppm"], "zero_motion_m": errors[BASELINE],
                      "damped_velocity_m": errors[DAMPED_VELOCITY], "gflop_per_pass": pass_gflop(config.model),
