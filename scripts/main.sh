@@ -17,7 +17,10 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE="${ROS_AUTOMATIC_DISCOVERY_RANGE:-LOCALHOST
 mkdir -p "$OUT"
 lib="ros_ws/install/bag_dynamics_predictor/lib/bag_dynamics_predictor"
 
-"$lib/predictor_node" > "$OUT/predictor_node.log" 2>&1 &
+# What the launch file does (launch has no wheel here): the namespace and the parameters file.
+"$lib/predictor_node" --ros-args -r __ns:=/bag_dynamics \
+  --params-file ros_ws/install/bag_dynamics_predictor/share/bag_dynamics_predictor/config/predictor.yaml \
+  > "$OUT/predictor_node.log" 2>&1 &
 node=$!
 trap 'kill -INT $node 2>/dev/null; wait $node 2>/dev/null || true' EXIT
 for _ in $(seq 120); do

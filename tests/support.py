@@ -68,23 +68,33 @@ class ProcessPool:
 
 
 def wait_for_line(process: subprocess.Popen, text: str, timeout: float = 30.0) -> list[str]:
-    """Read the process's output until a line contains ``text``; return the lines."""
+    """Read the process's output until a line contains ``text``; return the lines.
+
+    Reads the pipe's file descriptor itself (the rest of a read stays on the
+    process for the next call): a buffered ``readline`` may pull several
+    lines into Python's buffer, where ``select`` no longer sees them."""
+    pending: bytearray = process.__dict__.setdefault("_pending_output", bytearray())
     lines: list[str] = []
     deadline = time.monotonic() + timeout
-    selector = selectors.DefaultSelector()
-    selector.register(process.stdout, selectors.EVENT_READ)
-    try:
-        while time.monotonic() < deadline:
-            if not selector.select(timeout=max(0.0, deadline - time.monotonic())):
+    fd = process.stdout.fileno()
+    with selectors.DefaultSelector() as selector:
+        selector.register(fd, selectors.EVENT_READ)
+        while True:
+            while b"\n" in pending:
+                raw, _, rest = bytes(pending).partition(b"\n")
+                pending[:] = rest
+                lines.append(raw.decode(errors="replace") + "\n")
+                if text in lines[-1]:
+                    return lines
+            left = deadline - time.monotonic()
+            if left <= 0:
+                break
+            if not selector.select(timeout=left):
                 continue
-            line = process.stdout.readline()
-            if not line:
+            chunk = os.read(fd, 65536)
+            if not chunk:
                 raise AssertionError(f"process exited ({process.wait()}) before printing {text!r}:\n" + "".join(lines))
-            lines.append(line)
-            if text in line:
-                return lines
-    finally:
-        selector.close()
+            pending += chunk
     raise AssertionError(f"no line with {text!r} within {timeout} s:\n" + "".join(lines))
 
 

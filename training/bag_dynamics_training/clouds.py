@@ -200,6 +200,8 @@ def _read(layout: CloudLayout, cloud: Any) -> np.ndarray:
     count = height * width
     point_step, row_step = int(cloud.point_step), int(cloud.row_step)
     data = memoryview(cloud.data).cast("B")
+    if not (count or point_step or row_step or data.nbytes or cloud.fields):
+        return np.zeros(0, dtype=layout.dtype)  # a default-constructed PointCloud2(): no points
     if count and point_step <= 0:
         raise PointCloudError(f"{kind}: point_step is {point_step} for {count} points")
     if row_step != width * point_step:

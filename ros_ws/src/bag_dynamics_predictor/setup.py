@@ -17,6 +17,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", ["config/predictor.yaml"]),
+        (f"share/{PACKAGE}/launch", ["launch/predictor.launch.py"]),
         *([(f"share/{PACKAGE}/bundles/task1", bundle_files)] if bundle_files else []),
     ],
     install_requires=["setuptools"],

@@ -50,8 +50,8 @@ def history_bundle(tmp_path_factory):
     return make_bundle(tmp_path_factory.mktemp("bundle") / "h", history=True)
 
 
-def start_node(processes, *params: str):
-    args = [str(EXECUTABLE), "--ros-args"]
+def start_node(processes, *params: str, namespace: str = "/bag_dynamics"):
+    args = [str(EXECUTABLE), "--ros-args", "-r", f"__ns:={namespace}"]
     for p in params:
         args += ["-p", p]
     return processes.start(args)

@@ -58,6 +58,11 @@ def test_spheres_round_trip_including_none():
     assert num_points(empty) == 0
     back = cloud_to_spheres(empty)
     assert back.positions.shape == (0, 3) and back.radii.shape == (0,)
+    # A default-constructed message (no fields at all) means no spheres too, as the .srv says.
+    default = cloud_to_spheres(PointCloud2())
+    assert default.positions.shape == (0, 3) and default.radii.shape == (0,)
+    with pytest.raises(PointCloudError, match="field 'x' is missing"):
+        cloud_to_spheres(PointCloud2(width=0, height=1, point_step=16))  # a layout is given, and it is wrong
 
 
 def test_round_trip_survives_serialization():

@@ -32,9 +32,16 @@ class Client:
         self.spheres_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/spheres", 10)
         self.action_pub = self.node.create_publisher(Action, "/bag_dynamics/action", 10)
         self.rollouts, self.finals = [], []
-        self.node.create_subscription(Rollout, "/bag_dynamics/rollout", self.rollouts.append, 10)
-        self.node.create_subscription(PoseArray, "/bag_dynamics/predicted_keypoints", self.finals.append, 10)
+        subs = [
+            self.node.create_subscription(Rollout, "/bag_dynamics/rollout", self.rollouts.append, 10),
+            self.node.create_subscription(PoseArray, "/bag_dynamics/predicted_keypoints", self.finals.append, 10),
+        ]
         assert self.client.wait_for_service(timeout_sec=30), "predict_rollout is not offered"
+        # Matched both ways before a test publishes once: on a loaded machine discovery takes seconds.
+        pubs = [self.keypoints_pub, self.spheres_pub, self.action_pub]
+        assert self.spin_until(
+            lambda: all(p.get_subscription_count() for p in pubs) and all(s.get_publisher_count() for s in subs)
+        ), "the node's topics did not match"
 
     def spin_until(self, done, timeout=30.0):
         deadline = time.monotonic() + timeout
@@ -99,7 +106,7 @@ def request(steps=10, mode=3, **kw):
     from bag_dynamics_msgs.srv import PredictRollout
 
     r = PredictRollout.Request(steps=steps, mode=mode)
-    r.keypoints, r.spheres = clouds(**{k: v for k, v in kw.items() if k in ("frame", "keypoints", "nan")})
+    r.keypoints, r.spheres = clouds(**{k: v for k, v in kw.items() if k in ("frame", "keypoints", "nan", "shift")})
     if "sphere_frame" in kw:  # a header of its own: the two clouds share one
         from std_msgs.msg import Header
 
@@ -110,6 +117,8 @@ def request(steps=10, mode=3, **kw):
         r.action.time_step = kw["time_step"]
     if kw.get("nan_action"):
         r.action.positions[3].y = math.nan
+    if kw.get("far_action"):
+        r.action.positions[3].y = 1e30
     return r
 
 
@@ -167,9 +176,13 @@ BAD_REQUESTS = {
     "controlled object": (dict(controlled=1), "action controls object 1, the bundle's task controls 0"),
     "empty frame": (dict(frame="", action_frame=""), "keypoint cloud has an empty header.frame_id"),
     "cloud frames": (dict(sphere_frame="camera"), "sphere cloud is in frame 'camera', the keypoints in 'world'"),
-    "zero time step": (dict(time_step=0.0), "action time_step must be > 0 seconds, got 0.0"),
-    "negative time step": (dict(time_step=-0.1), "action time_step must be > 0 seconds, got -0.1"),
-    "negative radius": (dict(radius=-0.01), "action radius must be >= 0 metres, got -0.01"),
+    "zero time step": (dict(time_step=0.0), "action time_step must be in [0.001, 10.0] seconds, got 0.0"),
+    "negative time step": (dict(time_step=-0.1), "action time_step must be in [0.001, 10.0] seconds, got -0.1"),
+    "huge time step": (dict(time_step=1e300), "action time_step must be in [0.001, 10.0] seconds, got 1e+300"),
+    "negative radius": (dict(radius=-0.01), "action radius must be in [0, 1.0] metres, got -0.01"),
+    "huge radius": (dict(radius=1e30), "action radius must be in [0, 1.0] metres, got 1e+30"),
+    "far keypoints": (dict(shift=1e30), "beyond the workspace limit of 10.0 m per coordinate"),
+    "far action": (dict(far_action=True), "action positions[3] is [0.27"),
     "nan action": (dict(nan_action=True), "action positions contain NaN or infinite values"),
 }
 
@@ -223,7 +236,7 @@ def test_parameter_changes_are_checked(client):
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    setter = client.node.create_client(SetParameters, "/bag_dynamics_predictor/set_parameters")
+    setter = client.node.create_client(SetParameters, "/bag_dynamics/bag_dynamics_predictor/set_parameters")
     assert setter.wait_for_service(timeout_sec=20)
 
     def set_string(name, value):

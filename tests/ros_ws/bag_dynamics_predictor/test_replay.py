@@ -64,14 +64,22 @@ def test_replay_through_the_node_equals_offline_evaluation(node, bundle, test_ba
 
     from rosbags.highlevel import AnyReader
 
+    assert sorted(p.name for p in (out / "replay").iterdir()) == ["metadata.yaml", "replay_0.mcap"]  # rosbag2's names
     with AnyReader([out / "replay"]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
+        markers = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()
+                   if c.topic == "/predicted/markers"]  # fmt: skip
     assert counts["/truth/keypoints"] == 3 * 6 and counts["/predicted/keypoints"] == 3 * 5
+    assert counts["/truth/markers"] == 3 * 6 and counts["/predicted/markers"] == 3 * 5
+    lines = [m for m in markers[0].markers if m.ns == "keypoints"]
+    assert len(lines) == 1 and len(lines[0].points) == 2 * int(SMALL_SPEC.connectivity().sum()) // 2
 
 
 @pytest.mark.dds
 def test_replay_without_a_node_fails_clearly(ros_domain, test_bag, tmp_path):
-    result = subprocess.run([str(REPLAY), str(test_bag), "--out", str(tmp_path / "r"), "--timeout", "2"],
+    # ROS arguments anywhere on the line are the node's, not replay's (stripped with rclpy's helper).
+    result = subprocess.run([str(REPLAY), "--ros-args", "-r", "__ns:=/nowhere", "--", str(test_bag),
+                             "--out", str(tmp_path / "r"), "--timeout", "2"],
                             capture_output=True, text=True, timeout=120)  # fmt: skip
-    assert result.returncode == 2
-    assert "is not offered: is predictor_node running" in result.stderr
+    assert result.returncode == 2, result.stderr
+    assert "/nowhere/predict_rollout is not offered: is predictor_node running" in result.stderr

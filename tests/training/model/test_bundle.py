@@ -17,7 +17,7 @@ from bag_dynamics_training.model.predictor import MIXED_HORIZON, Predictor
 from bag_dynamics_training.tasks import task
 from support import SMALL_SPEC
 
-from .conftest import SMALL, make_scene
+from .conftest import SMALL, SMALL_HISTORY, make_scene
 
 GOLDEN = Path(__file__).with_name("golden") / "small_bundle_rollouts.npz"
 
@@ -167,3 +167,25 @@ def test_missing_bundle_and_incomplete_export(tmp_path):
     with pytest.raises(BundleError, match=r"modules \[\('apm', 5\)\] are missing"):
         export_bundle(tmp_path / "b", task(1), SMALL_SPEC, modules, {})
     assert not any(tmp_path.iterdir())
+
+
+def test_single_frame_apm_beside_history_ppms_makes_a_history_bundle(tmp_path):
+    torch.manual_seed(0)
+    models = {"apm": SMALL, "ppm": SMALL_HISTORY}
+    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(models[m]).eval() for m in models
+               for h in (1, 5)}  # fmt: skip
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=models[k[0]]) for k in modules}
+    bundle = load_bundle(export_bundle(tmp_path / "bundle", task(1), SMALL_SPEC, modules, configs))
+    assert bundle.needs_history and bundle.manifest["inputs"] == "history"
+    scene_inputs, trajectory, radius, previous = _inputs()
+    args = [*map(torch.from_numpy, scene_inputs), torch.from_numpy(trajectory), torch.from_numpy(radius)]
+    prev = [torch.from_numpy(p) for p in previous]
+    at_rest = [torch.from_numpy(scene_inputs[0]), torch.from_numpy(scene_inputs[3])]
+    scene = make_scene(3, 2)
+    still = scene.replace(previous_keypoints=scene.keypoints, previous_spheres=scene.spheres)
+    with torch.no_grad():
+        one_stage = [bundle.predictor.rollout(1, 3, *args, *p)[0] for p in (prev, at_rest)]
+        apm = [modules[("apm", 1)](*s.inputs())[0] for s in (scene, still)]
+    # The PPMs read the previous state, the APM does not.
+    assert not torch.allclose(one_stage[0], one_stage[1])
+    assert torch.equal(apm[0], apm[1])

@@ -105,10 +105,9 @@ def export_bundle(
         raise BundleError(f"{out}: modules {missing} are missing; a bundle needs APM and PPM at h=1 and h=5")
     if out.exists():
         raise BundleError(f"{out}: already exists")
-    histories = {key: bool(config.model.motion_history) for key, config in configs.items()}
-    if len(set(histories.values())) != 1:
-        raise BundleError(f"{out}: modules disagree on motion_history ({histories}); train all four alike")
-    motion_history = histories[("ppm", 1)]
+    # Modules may differ (a single-frame APM beside history PPMs: from a scene at rest a history APM sees
+    # no motion anywhere and never lets a rollout start); callers pass the previous state if any uses it.
+    motion_history = any(bool(config.model.motion_history) for config in configs.values())
     thresholds = {1: 0.5, 5: 0.5, **(thresholds or {})}
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"

@@ -53,7 +53,7 @@ class Predictor(nn.Module):
         # APM decision thresholds per horizon (tuned on validation when exported).
         self.moving_threshold = float(moving_threshold)
         self.moving_threshold_h5 = float(moving_threshold if moving_threshold_h5 is None else moving_threshold_h5)
-        self.motion_history = bool(ppm1.motion_history)
+        self.motion_history = any(bool(m.motion_history) for m in (apm1, ppm1, apm5, ppm5))
         # Scenes are run in chunks of this many: a chunk's edge tensors stay in
         # cache, which made a batch of 32 about 1.7x cheaper per scene here.
         self.chunk = int(chunk)

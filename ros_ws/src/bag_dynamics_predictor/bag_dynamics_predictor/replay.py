@@ -30,12 +30,16 @@ from bag_dynamics_training.model.report import markdown
 from geometry_msgs.msg import Point
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
+from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Header
 from torch import Tensor
 
+from bag_dynamics_predictor.markers import edges
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
 
-SERVICE = "/bag_dynamics/predict_rollout"
+PROG = "replay"
+SERVICE = "predict_rollout"  # relative, like every name here: -r __ns:=... moves them all
+DISCOVERY_TIMEOUT = 60.0  # s: the first match and the warm-up rollout on a loaded machine
 
 
 class ReplayError(BagDynamicsError):
@@ -52,8 +56,9 @@ class ServicePredictor:
         self.timeout = timeout
         self.rate = rate
         self.client = node.create_client(PredictRollout, SERVICE)
+        self.name = node.resolve_service_name(SERVICE)
         if not self.client.wait_for_service(timeout_sec=timeout):
-            raise ReplayError(f"{SERVICE} is not offered: is predictor_node running on this ROS_DOMAIN_ID?")
+            raise ReplayError(f"{self.name} is not offered: is predictor_node running on this ROS_DOMAIN_ID?")
         self.round_trips: list[float] = []
         self.recorded: list[tuple[np.ndarray, np.ndarray]] = []  # mixed-horizon rollouts, for the bag
 
@@ -105,7 +110,7 @@ class ServicePredictor:
         future = self.client.call_async(request)
         rclpy.spin_until_future_complete(self.node, future, timeout_sec=self.timeout)
         if not future.done():
-            raise ReplayError(f"{SERVICE} did not answer within {self.timeout} s")
+            raise ReplayError(f"{self.name} did not answer within {self.timeout} s")
         response = future.result()
         elapsed = time.perf_counter() - start
         self.round_trips.append(elapsed)
@@ -116,38 +121,72 @@ class ServicePredictor:
         return response
 
 
-def write_replay_bag(path: Path, episodes: list, recorded: list[tuple[np.ndarray, np.ndarray]]) -> Path:
-    """Ground truth (clouds) and the node's mixed-horizon predictions (PoseArray) per frame."""
+def write_replay_bag(
+    path: Path, episodes: list, recorded: list[tuple[np.ndarray, np.ndarray]], pairs: np.ndarray
+) -> Path:
+    """Ground truth (clouds, grey markers) and the node's mixed-horizon
+    predictions (PoseArray, coloured markers) per frame, as a rosbag2 folder
+    whose MCAP file is named as rosbag2 names it (``<folder>_0.mcap``)."""
+    import shutil
+    import uuid
+
+    import yaml
     from rosbags.rosbag2 import StoragePlugin, Writer
 
+    from bag_dynamics_predictor.markers import rollout_markers
     from bag_dynamics_predictor.rollout_adapter import pose_array
 
     store = schema.typestore()
-    tmp = path.with_name(f".{path.name}.partial")
-    if tmp.exists():
-        import shutil
-
-        shutil.rmtree(tmp)
-    with Writer(tmp, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        truth_kp = writer.add_connection("/truth/keypoints", schema.POINT_CLOUD, typestore=store)
-        truth_sp = writer.add_connection("/truth/spheres", schema.POINT_CLOUD, typestore=store)
-        pred_kp = writer.add_connection("/predicted/keypoints", "geometry_msgs/msg/PoseArray", typestore=store)
-        pred_sp = writer.add_connection("/predicted/spheres", "geometry_msgs/msg/PoseArray", typestore=store)
-        t0 = 1_000_000_000
-        for e, (episode, (kp, sp)) in enumerate(zip(episodes, recorded, strict=False)):
-            for k in range(kp.shape[0] + 1):
-                stamp = t0 + round((e * (episode.num_frames + 10) + k) * 0.1 * 1e9)
-                header = Header(frame_id=schema.DATA_FRAME)
-                header.stamp.sec, header.stamp.nanosec = divmod(stamp, 1_000_000_000)
-                clouds = (keypoints_to_cloud(episode.keypoints[k], episode.grasped[k], header),
-                          spheres_to_cloud(episode.spheres[k], episode.sphere_radii[k], header))  # fmt: skip
-                writer.write(truth_kp, stamp, serialize_message(clouds[0]))
-                writer.write(truth_sp, stamp, serialize_message(clouds[1]))
-                if k:
-                    writer.write(pred_kp, stamp, serialize_message(pose_array(kp[k - 1], header)))
-                    writer.write(pred_sp, stamp, serialize_message(pose_array(sp[k - 1], header)))
-    tmp.replace(path)
+    staging = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
+    staging.mkdir(parents=True)
+    bag = staging / path.name
+    try:
+        with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+            truth_kp = writer.add_connection("/truth/keypoints", schema.POINT_CLOUD, typestore=store)
+            truth_sp = writer.add_connection("/truth/spheres", schema.POINT_CLOUD, typestore=store)
+            pred_kp = writer.add_connection("/predicted/keypoints", "geometry_msgs/msg/PoseArray", typestore=store)
+            pred_sp = writer.add_connection("/predicted/spheres", "geometry_msgs/msg/PoseArray", typestore=store)
+            marker_type = "visualization_msgs/msg/MarkerArray"
+            truth_markers = writer.add_connection("/truth/markers", marker_type, typestore=store)
+            pred_markers = writer.add_connection("/predicted/markers", marker_type, typestore=store)
+            t0 = 1_000_000_000
+            for e, (episode, (kp, sp)) in enumerate(zip(episodes, recorded, strict=False)):
+                for k in range(kp.shape[0] + 1):
+                    stamp = t0 + round((e * (episode.num_frames + 10) + k) * 0.1 * 1e9)
+                    header = Header(frame_id=schema.DATA_FRAME)
+                    header.stamp.sec, header.stamp.nanosec = divmod(stamp, 1_000_000_000)
+                    radii = episode.sphere_radii[k]
+                    clouds = (keypoints_to_cloud(episode.keypoints[k], episode.grasped[k], header),
+                              spheres_to_cloud(episode.spheres[k], radii, header))  # fmt: skip
+                    writer.write(truth_kp, stamp, serialize_message(clouds[0]))
+                    writer.write(truth_sp, stamp, serialize_message(clouds[1]))
+                    truth = rollout_markers(header, episode.keypoints[k : k + 1], episode.spheres[k : k + 1], radii,
+                                            pairs, colour=TRUTH_COLOUR)  # fmt: skip
+                    writer.write(truth_markers, stamp, serialize_message(truth))
+                    if k:
+                        writer.write(pred_kp, stamp, serialize_message(pose_array(kp[k - 1], header)))
+                        writer.write(pred_sp, stamp, serialize_message(pose_array(sp[k - 1], header)))
+                        predicted = rollout_markers(header, kp[k - 1 : k], sp[k - 1 : k], radii[: sp.shape[1]], pairs)
+                        writer.write(pred_markers, stamp, serialize_message(predicted))
+        # rosbags names the file <folder>.mcap, rosbag2 <folder>_0.mcap: rename it and say so in the metadata.
+        named = bag / f"{path.name}_0.mcap"
+        (bag / f"{path.name}.mcap").rename(named)
+        meta_path = bag / "metadata.yaml"
+        meta = yaml.safe_load(meta_path.read_text())
+        info = meta["rosbag2_bagfile_information"]
+        info["relative_file_paths"] = [named.name]
+        for entry in info.get("files", []):
+            entry["path"] = named.name
+        meta_path.write_text(yaml.safe_dump(meta, sort_keys=False))
+        if path.exists():
+            shutil.rmtree(path)
+        bag.replace(path)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
     return path
+
+
+TRUTH_COLOUR = (0.6, 0.6, 0.6)
 
 
 def latency(predictor: ServicePredictor, episode: object, repeats: int = 20) -> dict[str, float]:
@@ -166,11 +205,11 @@ def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, f
     from bag_dynamics_msgs.msg import Rollout
     from sensor_msgs.msg import PointCloud2
 
-    keypoints = node.create_publisher(PointCloud2, "/bag_dynamics/keypoints", 10)
-    spheres = node.create_publisher(PointCloud2, "/bag_dynamics/spheres", 10)
-    actions = node.create_publisher(Action, "/bag_dynamics/action", 10)
+    keypoints = node.create_publisher(PointCloud2, "keypoints", 10)
+    spheres = node.create_publisher(PointCloud2, "spheres", 10)
+    actions = node.create_publisher(Action, "action", 10)
     arrived: list[float] = []
-    node.create_subscription(Rollout, "/bag_dynamics/rollout", lambda _: arrived.append(time.perf_counter()), 10)
+    rollouts = node.create_subscription(Rollout, "rollout", lambda _: arrived.append(time.perf_counter()), 10)
     header = Header(frame_id=schema.DATA_FRAME)
     steps = min(60, episode.num_frames - 1)
     action = Action(header=header, controlled_object=int(episode.controlled_object),
@@ -184,13 +223,16 @@ def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, f
                 spheres_to_cloud(episode.spheres[0], episode.sphere_radii[0], earlier))  # fmt: skip
     clouds = (keypoints_to_cloud(episode.keypoints[0], episode.grasped[0], header),
               spheres_to_cloud(episode.spheres[0], episode.sphere_radii[0], header))  # fmt: skip
-    deadline = time.monotonic() + 30
-    while (keypoints.get_subscription_count() == 0 or actions.get_subscription_count() == 0) and (
-        time.monotonic() < deadline
+    # Discovery both ways: the node's subscriptions must match our publishers, and its rollout
+    # publisher our new subscription, or the first rollout is published to nobody.
+    deadline = time.monotonic() + DISCOVERY_TIMEOUT
+    while time.monotonic() < deadline and not (
+        min(keypoints.get_subscription_count(), spheres.get_subscription_count(), actions.get_subscription_count())
+        and rollouts.get_publisher_count()
     ):
         rclpy.spin_once(node, timeout_sec=0.1)
-    times = []
-    for _ in range(repeats + 1):  # the first one warms up discovery and is not counted
+
+    def round_trip(wait: float) -> float | None:
         keypoints.publish(previous[0])
         spheres.publish(previous[1])
         keypoints.publish(clouds[0])
@@ -199,13 +241,24 @@ def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, f
         arrived.clear()
         sent = time.perf_counter()
         actions.publish(action)
-        end = time.monotonic() + 30
+        end = time.monotonic() + wait
         while not arrived and time.monotonic() < end:
             rclpy.spin_once(node, timeout_sec=0.01)
-        if not arrived:
+        return (arrived[0] - sent) * 1000 if arrived else None
+
+    # The warm-up is not counted and is retried: the clouds go best-effort (sensor QoS), so one can be
+    # lost while the matching settles.
+    deadline = time.monotonic() + DISCOVERY_TIMEOUT
+    while round_trip(5.0) is None:
+        if time.monotonic() > deadline:
+            raise ReplayError(f"the node published no rollout for an action within {DISCOVERY_TIMEOUT:.0f} s")
+    times = []
+    for _ in range(repeats):
+        took = round_trip(30.0)
+        if took is None:
             raise ReplayError("the node published no rollout for an action within 30 s")
-        times.append((arrived[0] - sent) * 1000)
-    times = np.array(times[1:])
+        times.append(took)
+    times = np.array(times)
     return {"steps": steps, "p50_ms": float(np.percentile(times, 50)), "p99_ms": float(np.percentile(times, 99))}
 
 
@@ -228,7 +281,7 @@ def read_damping(bundle: Path) -> tuple[list[float], str] | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="replay", description=__doc__.split("\n\n")[0])
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("bag", type=Path, help="a dataset bag folder (e.g. a test split)")
     parser.add_argument("--out", type=Path, required=True, help="report folder")
     parser.add_argument("--split", default="test", help="name of the bag's split in the report")
@@ -239,12 +292,16 @@ def main(argv: list[str] | None = None) -> int:
                         help="fast: as fast as the node answers; recorded: one request per 0.1 s frame")  # fmt: skip
     parser.add_argument("--latency-repeats", type=int, default=20)
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for each answer")
+    parser.add_argument("--namespace", default="/bag_dynamics",
+                        help="the node's namespace (default /bag_dynamics, the launch file's); "
+                             "--ros-args -r __ns:=... overrides it")  # fmt: skip
     parser.add_argument("--bundle", type=Path,
                         help="the node's bundle: its training data's damped-velocity factors are the baseline "
                              "(default: fitted on the replayed bag)")  # fmt: skip
-    args, ros_args = parser.parse_known_args(argv)
-    rclpy.init(args=ros_args)
-    node = Node("bag_dynamics_replay")
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser.parse_args(remove_ros_args([PROG, *argv])[1:])
+    rclpy.init(args=[PROG, *argv])
+    node = Node("bag_dynamics_replay", namespace=args.namespace)
     try:
         contents = load_episodes(args.bag)
         if args.episodes > 0:
@@ -253,7 +310,8 @@ def main(argv: list[str] | None = None) -> int:
         damping = read_damping(args.bundle) if args.bundle else None
         results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
                            title="replay through predictor_node", damping=damping, progress=True)  # fmt: skip
-        write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded)
+        pairs = edges(contents.spec.connectivity())
+        write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded, pairs)
         results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
         results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)
         import json

@@ -8,7 +8,6 @@ whose message says what is wrong; nothing here keeps state between calls.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,15 +21,14 @@ from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
+from bag_dynamics_predictor.limits import Limits, RequestError
+from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres, num_points
+
+__all__ = ["RequestError", "RolloutAdapter", "Scene", "pose_array"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
 CONTROLLED = {"sphere_effector": Action.CONTROLLED_SPHERE_EFFECTOR, "left_handle": Action.CONTROLLED_LEFT_HANDLE,
               "right_handle": Action.CONTROLLED_RIGHT_HANDLE}  # fmt: skip
-
-
-class RequestError(BagDynamicsError, ValueError):
-    """A request, cloud or action the predictor cannot take; the message says why."""
 
 
 @dataclass(frozen=True)
@@ -47,8 +45,9 @@ class Scene:
 
 
 class RolloutAdapter:
-    def __init__(self, bundle: Bundle, device: str = "cpu") -> None:
+    def __init__(self, bundle: Bundle, device: str = "cpu", limits: Limits | None = None) -> None:
         self.bundle = bundle
+        self.limits = limits or Limits()
         self.device = torch.device(device)
         self.predictor = bundle.predictor
         self.num_keypoints = bundle.spec.num_keypoints
@@ -92,11 +91,15 @@ class RolloutAdapter:
     def _state(
         self, keypoints: PointCloud2, spheres: PointCloud2, which: str
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        self.limits.sphere_count(num_points(spheres), f"{which}sphere cloud")
         try:
             kp = cloud_to_keypoints(keypoints)
             sp = cloud_to_spheres(spheres)
         except BagDynamicsError as error:
             raise RequestError(f"{which}{error}") from error
+        self.limits.positions(kp.positions, f"{which}keypoint cloud's points")
+        self.limits.positions(sp.positions, f"{which}sphere cloud's points")
+        self.limits.radii(sp.radii, f"{which}sphere cloud's radius")
         if kp.positions.shape[0] != self.num_keypoints:
             raise RequestError(
                 f"{which}keypoint cloud has {kp.positions.shape[0]} points, the bundle's task has {self.num_keypoints}"
@@ -122,14 +125,12 @@ class RolloutAdapter:
             raise RequestError(
                 f"a {steps}-step rollout needs {steps + 1} action positions, got {len(action.positions)}"
             )
-        if not (math.isfinite(action.time_step) and action.time_step > 0):
-            raise RequestError(f"action time_step must be > 0 seconds, got {action.time_step}")
-        if not (math.isfinite(action.radius) and action.radius >= 0):
-            raise RequestError(f"action radius must be >= 0 metres, got {action.radius}")
-        points = np.array([[p.x, p.y, p.z] for p in action.positions[: steps + 1]], dtype=np.float32)
-        if not np.isfinite(points).all():
-            raise RequestError("action positions contain NaN or infinite values")
-        return points
+        self.limits.time_step(action.time_step)
+        self.limits.radius(action.radius)
+        # float64 first: a float32 cast would turn 1e300 into inf and hide the value from the message.
+        points = np.array([[p.x, p.y, p.z] for p in action.positions[: steps + 1]], dtype=np.float64)
+        self.limits.positions(points, "action positions")
+        return points.astype(np.float32)
 
     def predict(
         self, scene: Scene, trajectory: np.ndarray, radius: float, steps: int, mode: int

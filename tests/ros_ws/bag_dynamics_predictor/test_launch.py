@@ -1,0 +1,52 @@
+"""The launch file and the parameters file, read without `launch` (it has no
+wheel here): the names they use are the node's, and both are installed."""
+
+from __future__ import annotations
+
+import ast
+
+import yaml
+from support import ROOT
+
+PACKAGE = ROOT / "ros_ws" / "src" / "bag_dynamics_predictor"
+INSTALLED = ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "share" / "bag_dynamics_predictor"
+LAUNCH = PACKAGE / "launch" / "predictor.launch.py"
+
+
+def _calls(tree: ast.AST, name: str) -> list[ast.Call]:
+    return [n for n in ast.walk(tree) if isinstance(n, ast.Call) and getattr(n.func, "id", None) == name]
+
+
+def _keywords(call: ast.Call) -> dict[str, ast.expr]:
+    return {k.arg: k.value for k in call.keywords}
+
+
+def test_launch_file_starts_the_node_under_its_namespace_with_the_params_file():
+    tree = ast.parse(LAUNCH.read_text())
+    assert any(isinstance(n, ast.FunctionDef) and n.name == "generate_launch_description" for n in tree.body)
+    arguments = {ast.literal_eval(c.args[0]): c for c in _calls(tree, "DeclareLaunchArgument") if c.args
+                 and isinstance(c.args[0], ast.Constant)}  # fmt: skip
+    assert ast.literal_eval(_keywords(arguments["namespace"])["default_value"]) == "bag_dynamics"
+    assert {"params_file", "bundle_path", "use_sim_time"} <= set(arguments)
+    assert "predictor.yaml" in ast.unparse(_keywords(arguments["params_file"])["default_value"])
+    (node,) = _calls(tree, "Node")
+    kw = _keywords(node)
+    assert ast.literal_eval(kw["executable"]) == "predictor_node"
+    assert "namespace" in ast.unparse(kw["namespace"]) and "params_file" in ast.unparse(kw["parameters"])
+    inputs = ast.literal_eval(next(n.value for n in tree.body if isinstance(n, ast.Assign)
+                                   and getattr(n.targets[0], "id", "") == "INPUTS"))  # fmt: skip
+    source = (PACKAGE / "bag_dynamics_predictor" / "predictor_node.py").read_text()
+    for name in inputs:  # every remapped input is a relative name the node subscribes to
+        assert f'"{name}"' in source, name
+    assert (INSTALLED / "launch" / "predictor.launch.py").is_file()
+
+
+def test_params_file_sets_only_declared_parameters_for_any_node_name():
+    params = yaml.safe_load((PACKAGE / "config" / "predictor.yaml").read_text())
+    assert list(params) == ["/**"], "a wildcard key applies the file under any namespace and node name"
+    declared = (PACKAGE / "bag_dynamics_predictor" / "predictor_node.py").read_text()
+    names = params["/**"]["ros__parameters"]
+    for name in names:
+        assert f'"{name}"' in declared, f"predictor.yaml sets {name}, which the node does not declare"
+    assert names["workers"] >= 1 and names["torch_threads"] == 1 and names["autostart"] is True
+    assert (INSTALLED / "config" / "predictor.yaml").read_text() == (PACKAGE / "config" / "predictor.yaml").read_text()

@@ -1,0 +1,123 @@
+"""predictor_node as a managed node and under a namespace, over real DDS: the
+installed executable with ``autostart:=false`` walks configure / activate /
+deactivate / cleanup on a lifecycle manager's requests, and every name moves
+with ``-r __ns:=...``."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from support import wait_for_line
+
+from .conftest import start_node
+from .test_predictor_node import request
+
+
+class LifecycleClient:
+    def __init__(self, context, namespace: str) -> None:
+        import rclpy
+        from bag_dynamics_msgs.srv import PredictRollout
+        from lifecycle_msgs.srv import ChangeState, GetState
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = rclpy.create_node("lifecycle_test_client", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.namespace = namespace
+        prefix = f"{namespace}/bag_dynamics_predictor"
+        self.change = self.node.create_client(ChangeState, f"{prefix}/change_state")
+        self.get = self.node.create_client(GetState, f"{prefix}/get_state")
+        self.predict = self.node.create_client(PredictRollout, f"{namespace}/predict_rollout")
+        assert self.change.wait_for_service(timeout_sec=30) and self.get.wait_for_service(timeout_sec=30)
+
+    def call(self, client, req):
+        future = client.call_async(req)
+        deadline = time.monotonic() + 60
+        while not future.done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        assert future.done(), f"no answer from {client.srv_name}"
+        return future.result()
+
+    def state(self) -> str:
+        from lifecycle_msgs.srv import GetState
+
+        return self.call(self.get, GetState.Request()).current_state.label
+
+    def transition(self, transition_id: int) -> bool:
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        return self.call(self.change, ChangeState.Request(transition=Transition(id=transition_id))).success
+
+    def services(self) -> set[str]:
+        """Names with a server (a client alone also puts a name in the graph)."""
+        return {name for name, _ in self.node.get_service_names_and_types() if self.node.count_services(name)}
+
+    def wait_services(self, present: bool, name: str, timeout: float = 30.0) -> bool:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if bool(self.node.count_services(name)) == present:
+                return True
+            self.executor.spin_once(timeout_sec=0.1)
+        return False
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.mark.dds
+@pytest.mark.slow
+def test_lifecycle_transitions_under_a_namespace(processes, ros_domain, bundle, rclpy_context):
+    from lifecycle_msgs.msg import Transition
+
+    node = start_node(processes, f"bundle_path:={bundle}", "autostart:=false", namespace="/robot1")
+    client = LifecycleClient(rclpy_context, "/robot1")
+    try:
+        assert client.state() == "unconfigured"
+        assert not client.node.count_services("/robot1/predict_rollout")  # no model, no service yet
+
+        assert client.transition(Transition.TRANSITION_CONFIGURE)
+        wait_for_line(node, "loaded bundle", timeout=60)
+        assert client.state() == "inactive" and client.predict.wait_for_service(timeout_sec=30)
+        refused = client.call(client.predict, request())
+        assert not refused.success and "the node is not active" in refused.message
+
+        assert client.transition(Transition.TRANSITION_ACTIVATE) and client.state() == "active"
+        answered = client.call(client.predict, request(steps=3))
+        assert answered.success and len(answered.rollout.keypoints) == 3
+
+        assert client.transition(Transition.TRANSITION_DEACTIVATE) and client.state() == "inactive"
+        assert not client.call(client.predict, request()).success
+
+        assert client.transition(Transition.TRANSITION_CLEANUP) and client.state() == "unconfigured"
+        assert client.wait_services(False, "/robot1/predict_rollout"), "cleanup left the service up"
+        wait_for_line(node, "cleaned up: bundle released", timeout=20)
+        # And it can be configured again.
+        assert client.transition(Transition.TRANSITION_CONFIGURE) and client.state() == "inactive"
+        assert not any(name.startswith("/bag_dynamics/") for name in client.services())
+    finally:
+        client.close()
+    assert node.poll() is None
+
+
+@pytest.mark.dds
+def test_every_name_moves_with_the_namespace(processes, ros_domain, bundle, rclpy_context):
+    node = start_node(processes, f"bundle_path:={bundle}", namespace="/robot2")
+    wait_for_line(node, "active: predicting", timeout=60)
+    client = LifecycleClient(rclpy_context, "/robot2")
+    try:
+        assert client.predict.wait_for_service(timeout_sec=30)
+        assert client.call(client.predict, request(steps=2)).success
+        topics: set[str] = set()
+        wanted = {f"/robot2/{t}" for t in ("keypoints", "spheres", "action", "rollout", "predicted_keypoints",
+                                           "predicted_spheres", "rollout_markers")}  # fmt: skip
+        deadline = time.monotonic() + 30
+        while not wanted <= topics and time.monotonic() < deadline:
+            client.executor.spin_once(timeout_sec=0.1)
+            topics = {name for name, _ in client.node.get_topic_names_and_types()}
+        assert wanted <= topics, wanted - topics
+        assert not any(name.startswith("/bag_dynamics/") for name in topics | client.services())
+    finally:
+        client.close()
