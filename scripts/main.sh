@@ -28,5 +28,5 @@ for _ in $(seq 120); do
   kill -0 $node 2>/dev/null || { cat "$OUT/predictor_node.log"; exit 1; }
   sleep 0.5
 done
-"$lib/replay" "$BAG" --out "$OUT" --bundle "${BUNDLE:-models/task1/bundle}" "$@"
+"$lib/replay" "$BAG" --out "$OUT" --bundle "${BUNDLE:-ros_ws/src/bag_dynamics_predictor/bundles/task1}" "$@"
 echo "report, plots and the replay bag: $OUT"

@@ -34,7 +34,7 @@ def test_the_simulator_keypoints_are_those_of_the_committed_bundles():
     bundle trained on generated data must see the keypoints it was trained on."""
     from bag_dynamics_training.sim.bag_mesh import BagShape, build_bag
 
-    manifests = sorted((ROOT / "models").glob("*/bundle/manifest.json"))
+    manifests = sorted((ROOT / "ros_ws" / "src" / "bag_dynamics_predictor" / "bundles").glob("*/manifest.json"))
     assert manifests, "no committed bundle"
     meshes: dict[int, KeypointSpec] = {}
     for path in manifests:

@@ -28,6 +28,7 @@
   <!-- Also needs the pip package bag-dynamics-training (../../../training):
        the shared point-cloud and scene conventions, and the model bundles. -->
 
+  <test_depend>ament_flake8</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

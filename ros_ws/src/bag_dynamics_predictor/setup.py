@@ -4,10 +4,12 @@ import os
 from setuptools import find_packages, setup
 
 PACKAGE = "bag_dynamics_predictor"
-HERE = os.path.dirname(os.path.abspath(__file__))
-# The committed model bundle (repository root models/), installed as the default.
-BUNDLE = os.path.relpath(os.path.join(HERE, "..", "..", "..", "models", "task1", "bundle"), HERE)
-bundle_files = sorted(f for f in glob.glob(os.path.join(BUNDLE, "*")) if os.path.isfile(f))
+# The committed model bundles live in the package (bundles/task<N>/), so an
+# out-of-tree build installs them too; bundles/task1 is the node's default.
+BUNDLES = sorted(d for d in glob.glob("bundles/task*") if os.path.isdir(d))
+if "bundles/task1" not in BUNDLES:
+    raise SystemExit("bag_dynamics_predictor: bundles/task1 (the default model bundle) is missing")
+bundle_files = [(f"share/{PACKAGE}/{d}", sorted(f for f in glob.glob(f"{d}/*") if os.path.isfile(f))) for d in BUNDLES]
 
 setup(
     name=PACKAGE,
@@ -18,15 +20,21 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", ["config/predictor.yaml"]),
         (f"share/{PACKAGE}/launch", ["launch/predictor.launch.py"]),
-        *([(f"share/{PACKAGE}/bundles/task1", bundle_files)] if bundle_files else []),
+        (f"share/{PACKAGE}", ["LICENSE"]),
+        *bundle_files,
     ],
     install_requires=["setuptools"],
+    extras_require={"test": ["pytest"]},
     zip_safe=True,
     maintainer="bag_dynamics maintainers",
     maintainer_email="bag-dynamics@example.org",
     description="Graph-network prediction of a deformable bag and rigid spheres under planned actions.",
     license="Apache-2.0",
     entry_points={
-        "console_scripts": [f"predictor_node = {PACKAGE}.predictor_node:main", f"replay = {PACKAGE}.replay:main"]
+        "console_scripts": [
+            f"predictor_node = {PACKAGE}.predictor_node:main",
+            f"replay = {PACKAGE}.replay:main",
+            f"example_client = {PACKAGE}.example_client:main",
+        ]
     },
 )

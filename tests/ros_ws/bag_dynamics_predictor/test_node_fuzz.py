@@ -88,6 +88,7 @@ def mutate_cloud(data: st.DataObject, cloud: object) -> bool:
 def mutate_request(data: st.DataObject, r: object) -> bool:
     """Several random changes to a valid request; True when its clouds are surely bad."""
     bad_cloud = False
+    mutated: set[str] = set()
     for kind in data.draw(st.lists(st.sampled_from(
             ["steps", "mode", "time_step", "radius", "controlled", "position", "positions", "frame", "cloud",
              "spheres", "previous", "stamp"]), min_size=1, max_size=4)):  # fmt: skip
@@ -109,7 +110,9 @@ def mutate_request(data: st.DataObject, r: object) -> bool:
         elif kind == "frame":
             which = data.draw(st.sampled_from(["action", "keypoints", "spheres"]))
             (r.action if which == "action" else getattr(r, which)).header.frame_id = data.draw(st.text(max_size=12))
-        elif kind in ("cloud", "spheres"):
+        elif kind in ("cloud", "spheres") and kind not in mutated:
+            # One change per cloud: a second one could undo the first (width 6 -> 0 -> 6).
+            mutated.add(kind)
             bad_cloud |= mutate_cloud(data, r.keypoints if kind == "cloud" else r.spheres)
         elif kind == "previous":
             r.previous_keypoints, r.previous_spheres = clouds(shift=data.draw(st.floats(-0.01, 0.01)))

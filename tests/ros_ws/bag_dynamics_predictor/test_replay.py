@@ -83,3 +83,15 @@ def test_replay_without_a_node_fails_clearly(ros_domain, test_bag, tmp_path):
                             capture_output=True, text=True, timeout=120)  # fmt: skip
     assert result.returncode == 2, result.stderr
     assert "/nowhere/predict_rollout is not offered: is predictor_node running" in result.stderr
+
+
+@pytest.mark.dds
+def test_example_client_prints_the_nodes_prediction(node, test_bag):
+    client = REPLAY.with_name("example_client")
+    result = subprocess.run([str(client), str(test_bag), "--episode", "1", "--steps", "4"],
+                            capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "predicted 4 steps (mixed-horizon): keypoints move" in result.stdout and "mean error" in result.stdout
+    missing = subprocess.run([str(client), str(test_bag), "--episode", "7"], capture_output=True, text=True,
+                             timeout=120)  # fmt: skip
+    assert missing.returncode == 2 and "--episode 7, the bag has 3 episodes" in missing.stderr

@@ -239,9 +239,9 @@ class PredictorNode(LifecycleNode):
             (self.destroy_timer, self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, intake)),
             (self.destroy_guard_condition, self._action_ready),
             (self.destroy_publisher, self.diagnostics_pub),
-            *((self.destroy_lifecycle_publisher, p) for p in (self.rollout_pub, self.final_keypoints_pub,
-                                                             self.final_spheres_pub, self.markers_pub)),
         ]  # fmt: skip
+        managed = (self.rollout_pub, self.final_keypoints_pub, self.final_spheres_pub, self.markers_pub)
+        self._entities += [(self.destroy_lifecycle_publisher, p) for p in managed]
 
     def _destroy_entities(self) -> None:
         for destroy, entity in self._entities:

@@ -1,0 +1,92 @@
+"""``ros2 run bag_dynamics_predictor example_client BAG``: ask a running
+predictor_node for a rollout of a dataset scene and print what it predicts.
+
+The smallest complete use of the service: frame 0 of an episode of a dataset
+bag (a scene at rest, so it is its own previous state), the episode's planned
+motion of the controlled object as the action, a ``--steps`` rollout in the
+node's default mode; it prints how far the bag's keypoints are predicted to
+move, next to how far they moved in the recording.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from bag_dynamics_msgs.msg import Action
+from bag_dynamics_msgs.srv import PredictRollout
+from bag_dynamics_training.bags import schema
+from bag_dynamics_training.dataset.cache import load_episodes
+from bag_dynamics_training.errors import BagDynamicsError
+from geometry_msgs.msg import Point
+from rclpy.node import Node
+from rclpy.utilities import remove_ros_args
+from std_msgs.msg import Header
+
+from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
+
+PROG = "example_client"
+
+
+def build_request(episode: object, steps: int) -> PredictRollout.Request:
+    """Frame 0 of ``episode`` and its planned trajectory as a service request."""
+    header = Header(frame_id=schema.DATA_FRAME)
+    request = PredictRollout.Request(steps=steps, mode=PredictRollout.Request.MODE_NODE_DEFAULT)
+    request.keypoints = keypoints_to_cloud(episode.keypoints[0], episode.grasped[0], header)
+    request.spheres = spheres_to_cloud(episode.spheres[0], episode.sphere_radii[0], header)
+    # At rest: the state one step earlier is the current one.
+    request.previous_keypoints, request.previous_spheres = request.keypoints, request.spheres
+    request.action = Action(header=header, controlled_object=int(episode.controlled_object),
+                            radius=float(episode.controlled_radius), time_step=0.1)  # fmt: skip
+    request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in episode.controlled[: steps + 1].tolist()]
+    return request
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
+    parser.add_argument("bag", type=Path, help="a dataset bag folder (e.g. models/task1/test_bag)")
+    parser.add_argument("--episode", type=int, default=0, help="which episode of the bag (default 0)")
+    parser.add_argument("--steps", type=int, default=30, help="rollout length in 0.1 s steps (default 30)")
+    parser.add_argument("--namespace", default="/bag_dynamics", help="the node's namespace (default /bag_dynamics)")
+    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the service (default 30)")
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser.parse_args(remove_ros_args([PROG, *argv])[1:])
+    rclpy.init(args=[PROG, *argv])
+    node = Node("bag_dynamics_example_client", namespace=args.namespace)
+    try:
+        episodes = load_episodes(args.bag).episodes
+        if not 0 <= args.episode < len(episodes):
+            raise BagDynamicsError(f"{args.bag}: --episode {args.episode}, the bag has {len(episodes)} episodes")
+        episode = episodes[args.episode]
+        steps = min(args.steps, episode.num_frames - 1)
+        client = node.create_client(PredictRollout, "predict_rollout")
+        if not client.wait_for_service(timeout_sec=args.timeout):
+            raise BagDynamicsError(f"{node.resolve_service_name('predict_rollout')} is not offered")
+        future = client.call_async(build_request(episode, steps))
+        rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
+        response = future.result()
+        if response is None:
+            raise BagDynamicsError(f"no answer within {args.timeout} s")
+        if not response.success:
+            raise BagDynamicsError(f"the node refused: {response.message}")
+        final = np.array([[p.position.x, p.position.y, p.position.z] for p in response.rollout.keypoints[-1].poses])
+        predicted = 1000 * np.linalg.norm(final - episode.keypoints[0], axis=1)
+        recorded = 1000 * np.linalg.norm(episode.keypoints[steps] - episode.keypoints[0], axis=1)
+        error = 1000 * np.linalg.norm(final - episode.keypoints[steps], axis=1)
+        print(f"{response.message}: keypoints move {predicted.mean():.1f} mm on average (at most "
+              f"{predicted.max():.1f} mm) after {steps * 0.1:.1f} s; recorded {recorded.mean():.1f} mm; "
+              f"mean error {error.mean():.1f} mm")  # fmt: skip
+        return 0
+    except BagDynamicsError as error:
+        print(f"{PROG}: {error}", file=sys.stderr)
+        return 2
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
