@@ -21,6 +21,7 @@ setup(
         (f"share/{PACKAGE}/config", ["config/predictor.yaml"]),
         (f"share/{PACKAGE}/launch", ["launch/predictor.launch.py"]),
         (f"share/{PACKAGE}", ["LICENSE"]),
+        (f"share/{PACKAGE}/viz", ["viz/predictor.rviz", "viz/foxglove_layout.json"]),
         *bundle_files,
     ],
     install_requires=["setuptools"],

@@ -50,3 +50,18 @@ def test_params_file_sets_only_declared_parameters_for_any_node_name():
         assert f'"{name}"' in declared, f"predictor.yaml sets {name}, which the node does not declare"
     assert names["workers"] >= 1 and names["torch_threads"] == 1 and names["autostart"] is True
     assert (INSTALLED / "config" / "predictor.yaml").read_text() == (PACKAGE / "config" / "predictor.yaml").read_text()
+
+
+def test_rviz_config_and_foxglove_layout_show_the_nodes_topics():
+    import json
+
+    rviz = yaml.safe_load((PACKAGE / "viz" / "predictor.rviz").read_text())
+    displays = {d["Class"]: d for d in rviz["Visualization Manager"]["Displays"]}
+    assert displays["rviz_default_plugins/MarkerArray"]["Topic"]["Value"] == "/bag_dynamics/rollout_markers"
+    assert rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == "world"
+    layout = json.loads((PACKAGE / "viz" / "foxglove_layout.json").read_text())
+    topics = layout["configById"]["3D!predictor"]["topics"]
+    # The node's live topic and the replay bag's two marker topics.
+    assert {"/bag_dynamics/rollout_markers", "/truth/markers", "/predicted/markers"} <= set(topics)
+    for name in ("predictor.rviz", "foxglove_layout.json"):
+        assert (INSTALLED / "viz" / name).is_file(), name
