@@ -98,6 +98,7 @@ def test_bag_opens_with_rosbags_and_mcap(generated_file, tmp_path):
     assert seen[schema.EPISODE_TOPIC][0] == "bag_dynamics_msgs/msg/Episode"
     assert seen[schema.EPISODE_TOPIC][1].task_index == 1
     assert seen[schema.ACTION_TOPIC][1].controlled_object == 0
+    assert len(seen[schema.ACTION_TOPIC][1].positions) == 10  # frame 0 of a 10-frame episode: the whole plan
     cloud = seen[schema.KEYPOINTS_TOPIC][1]
     assert cloud.header.frame_id == schema.DATA_FRAME and cloud.width == SMALL_SPEC.num_keypoints
     tf = seen[schema.TF_STATIC_TOPIC][1].transforms[0]

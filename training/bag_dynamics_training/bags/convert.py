@@ -2,8 +2,9 @@
 
 Per frame, at 10 Hz of bag time with episodes one after another: the bag
 keypoints (PointCloud2 with ``grasped``), the free spheres (PointCloud2 with
-``radius``), the controlled object's action for that step (``Action`` with its
-position now and one step later), an ``Episode`` message at each episode's
+``radius``), the controlled object's action (``Action`` with its planned
+positions from now to the end of the episode, so that playing a bag into
+predictor_node gives full-length rollouts), an ``Episode`` message at each episode's
 first frame, and optionally the full mesh. ``/tf_static`` places the data
 frame in the tree. The bag folder appears under its name only when complete.
 """
@@ -301,7 +302,7 @@ def _write_bag(
                     stamp,
                     messages.cloud(pack_spheres(frames.spheres[k], frames.sphere_radii[k]), stamp),
                 )
-                planned = frames.controlled[k : k + 2]
+                planned = frames.controlled[k:]  # the rest of the plan, as a robot would send it
                 write(
                     schema.ACTION_TOPIC,
                     stamp,

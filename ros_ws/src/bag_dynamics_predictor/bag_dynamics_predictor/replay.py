@@ -290,7 +290,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="replay only the bag's first N episodes (default 0: all)")  # fmt: skip
     parser.add_argument("--rate", choices=["fast", "recorded"], default="fast",
                         help="fast: as fast as the node answers; recorded: one request per 0.1 s frame")  # fmt: skip
-    parser.add_argument("--latency-repeats", type=int, default=20)
+    parser.add_argument(
+        "--latency-repeats", type=int, default=20, help="timed round trips per latency figure (default 20)"
+    )
     parser.add_argument("--timeout", type=float, default=60.0, help="seconds to wait for each answer")
     parser.add_argument("--namespace", default="/bag_dynamics",
                         help="the node's namespace (default /bag_dynamics, the launch file's); "
