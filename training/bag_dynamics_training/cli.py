@@ -46,6 +46,18 @@ def _render(args: argparse.Namespace) -> int:
     return 0
 
 
+def _import_recording(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.bags.recording import RecordingTopics, import_recording
+    from bag_dynamics_training.keypoints import KeypointSpec
+    from bag_dynamics_training.tasks import task
+
+    topics = RecordingTopics(args.keypoints_topic, args.spheres_topic, args.action_topic)
+    bag = import_recording(args.recording, args.out, KeypointSpec.load(args.spec), task(args.task), args.split,
+                           topics=topics, gap_s=args.gap, min_frames=args.min_frames)  # fmt: skip
+    print(bag)
+    return 0
+
+
 def _convert(args: argparse.Namespace) -> int:
     from bag_dynamics_training.bags.convert import convert_folder, convert_task_file
 
@@ -134,6 +146,12 @@ def _benchmark(args: argparse.Namespace) -> int:
     return 0
 
 
+def schema_topics() -> tuple[str, str, str]:
+    from bag_dynamics_training.bags import schema
+
+    return schema.KEYPOINTS_TOPIC, schema.SPHERES_TOPIC, schema.ACTION_TOPIC
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="bagdyn", description=__doc__.split("\n")[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -164,6 +182,21 @@ def build_parser() -> argparse.ArgumentParser:
     convert.add_argument("--mesh", action="store_true", help="also record the full mesh (about 40x larger)")
     convert.add_argument("--quiet", action="store_true", help="no progress bars")
     convert.set_defaults(handler=_convert)
+
+    record = commands.add_parser(
+        "import-recording", help="a robot's recording of the node's input topics -> a dataset bag to train on"
+    )
+    record.add_argument("recording", type=Path, help="rosbag2 folder with the keypoint, sphere and action topics")
+    record.add_argument("--spec", type=Path, required=True, help="keypoint spec JSON (keypoint order and edges)")
+    record.add_argument("--task", type=int, required=True, help="task index 1..20: controlled object, handles, bag")
+    record.add_argument("--split", choices=["train", "valid", "test"], default="train", help="split it is recorded as")
+    record.add_argument("--out", type=Path, required=True, help="dataset bag folder to create")
+    record.add_argument("--gap", type=float, default=1.0, help="a pause (s) in the keypoint stream ends an episode")
+    record.add_argument("--min-frames", type=int, default=6, help="shorter episodes are left out")
+    record.add_argument("--keypoints-topic", default=schema_topics()[0], help="keypoint cloud topic")
+    record.add_argument("--spheres-topic", default=schema_topics()[1], help="sphere cloud topic")
+    record.add_argument("--action-topic", default=schema_topics()[2], help="action topic")
+    record.set_defaults(handler=_import_recording)
 
     inspect = commands.add_parser("inspect", help="print what bags hold")
     inspect.add_argument("bags", nargs="+", type=Path, help="bag folders or folders of them")

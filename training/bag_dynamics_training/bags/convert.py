@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import shutil
 import uuid
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -202,9 +202,7 @@ class _Messages:
             positions=[point(x=float(x), y=float(y), z=float(z)) for x, y, z in positions],
         )
 
-    def episode(
-        self, task: Task, split: str, trajectory: Trajectory, generated: bool, frames: int, stamp_ns: int
-    ) -> object:
+    def episode(self, task: Task, split: str, record: EpisodeRecord, frames: int, stamp_ns: int) -> object:
         return self.types[schema.EPISODE](
             header=self.header(stamp_ns),
             task_index=task.index,
@@ -214,10 +212,10 @@ class _Messages:
             right_handle=int(task.right),
             action=int(task.action),
             split=SPLITS.index(split),
-            trajectory_index=int(trajectory.index),
-            source=0 if generated else 1,
-            seed=int(trajectory.seed),
-            name=trajectory.name,
+            trajectory_index=record.trajectory_index,
+            source=record.source,
+            seed=record.seed,
+            name=record.name,
             num_frames=frames,
             time_step=TIME_STEP,
         )
@@ -241,6 +239,16 @@ def _frame_times(episode: int, frames: int) -> Iterator[int]:
     return (start + round(k * TIME_STEP * 1e9) for k in range(frames))
 
 
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """What an Episode message says of one episode beside its task."""
+
+    name: str
+    trajectory_index: int
+    seed: int
+    source: int  # bag_dynamics_msgs/Episode SOURCE_*
+
+
 def _write_bag(
     path: Path,
     h5_path: Path,
@@ -251,18 +259,41 @@ def _write_bag(
     include_mesh: bool,
     progress: bool,
 ) -> None:
+    generated = task_file.generated
+    custom = {
+        schema.META_SOURCE: "generated" if generated else "published",
+        schema.META_FRAME: f"{REP103} (z up, right-handed, metres); source file frame: {task_file.frame}",
+        schema.META_SOURCE_FILE: h5_path.name,
+    }
+
+    def episodes() -> Iterator[tuple[EpisodeRecord, EpisodeFrames, np.ndarray | None]]:
+        for i in tqdm(range(len(task_file)), desc=h5_path.name, unit="episode", disable=not progress, leave=False):
+            trajectory = task_file.trajectory(i)
+            record = EpisodeRecord(trajectory.name, int(trajectory.index), int(trajectory.seed), 0 if generated else 1)
+            yield record, episode_frames(task, trajectory, spec), trajectory.cloth if include_mesh else None
+
+    write_dataset_bag(path, task, split, spec, custom, episodes(), include_mesh)
+
+
+def write_dataset_bag(
+    path: Path,
+    task: Task,
+    split: str,
+    spec: KeypointSpec,
+    custom: dict[str, str],
+    episodes: Iterable[tuple[EpisodeRecord, EpisodeFrames, np.ndarray | None]],
+    include_mesh: bool = False,
+) -> None:
+    """A dataset bag at ``path`` from episodes (record, frames, mesh (F, V, 3) or None)."""
     messages = _Messages()
     store = messages.store
-    generated = task_file.generated
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         custom = {
             schema.META_FORMAT: schema.FORMAT_VERSION,
-            schema.META_SOURCE: "generated" if generated else "published",
             schema.META_TASK: task.stem(),
             schema.META_SPLIT: split,
-            schema.META_FRAME: f"{REP103} (z up, right-handed, metres); source file frame: {task_file.frame}",
             schema.META_KEYPOINT_SPEC: spec.to_json(indent=None),
-            schema.META_SOURCE_FILE: h5_path.name,
+            **custom,
         }
         for key, value in custom.items():
             writer.set_custom_data(key, value)
@@ -285,13 +316,11 @@ def _write_bag(
             writer.write(connections[topic], stamp_ns, store.serialize_cdr(message, topics[topic]))
 
         write(schema.TF_STATIC_TOPIC, BAG_START_NS, messages.tf_static(BAG_START_NS))
-        for i in tqdm(range(len(task_file)), desc=h5_path.name, unit="episode", disable=not progress, leave=False):
-            trajectory = task_file.trajectory(i)
-            frames = episode_frames(task, trajectory, spec)
-            for k, stamp in enumerate(_frame_times(i, trajectory.num_frames)):
+        for i, (record, frames, mesh) in enumerate(episodes):
+            count = frames.keypoints.shape[0]
+            for k, stamp in enumerate(_frame_times(i, count)):
                 if k == 0:
-                    episode = messages.episode(task, split, trajectory, generated, trajectory.num_frames, stamp)
-                    write(schema.EPISODE_TOPIC, stamp, episode)
+                    write(schema.EPISODE_TOPIC, stamp, messages.episode(task, split, record, count, stamp))
                 write(
                     schema.KEYPOINTS_TOPIC,
                     stamp,
@@ -308,5 +337,5 @@ def _write_bag(
                     stamp,
                     messages.action(task, planned, frames.controlled_radius, stamp),
                 )
-                if include_mesh:
-                    write(schema.MESH_TOPIC, stamp, messages.cloud(pack_mesh(trajectory.cloth[k]), stamp))
+                if mesh is not None:
+                    write(schema.MESH_TOPIC, stamp, messages.cloud(pack_mesh(mesh[k]), stamp))

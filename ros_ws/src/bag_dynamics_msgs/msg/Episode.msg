@@ -23,6 +23,7 @@ uint8 SPLIT_TEST = 2
 
 uint8 SOURCE_GENERATED = 0  # this project's MuJoCo simulator
 uint8 SOURCE_PUBLISHED = 1  # the paper's published HDF5 files (Unity / Obi)
+uint8 SOURCE_RECORDED = 2   # a robot's recording of the node's input topics (bagdyn import-recording)
 
 # stamp: bag time of the episode's first frame; frame_id: the frame of the
 # episode's clouds and actions.
