@@ -1,4 +1,4 @@
-"""`colcon test` runs the ROS package's own tests (ament_flake8) and they pass."""
+"""`colcon test` runs the ROS package's own tests (ament_flake8, ament_pep257) and they pass."""
 
 from __future__ import annotations
 
@@ -30,4 +30,4 @@ def test_colcon_test_runs_the_linters(tmp_path):
     result = subprocess.run([str(VENV / "bin" / "colcon"), "test-result", "--test-result-base",
                              str(build / "bag_dynamics_predictor"), "--verbose"], env=env, capture_output=True,
                             text=True)  # fmt: skip
-    assert "1 test, 0 errors, 0 failures" in result.stdout, result.stdout
+    assert "2 tests, 0 errors, 0 failures" in result.stdout, result.stdout

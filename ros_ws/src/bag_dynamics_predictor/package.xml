@@ -29,6 +29,7 @@
        the shared point-cloud and scene conventions, and the model bundles. -->
 
   <test_depend>ament_flake8</test_depend>
+  <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -1,4 +1,5 @@
-"""What the node needs to serve requests in parallel and keep only the latest action.
+"""
+What the node needs to serve requests in parallel and keep only the latest action.
 
 * :class:`BoundedCallbackGroup`: a callback group whose callbacks run in
   parallel up to a limit (rclpy has only "one at a time" and "unbounded"),

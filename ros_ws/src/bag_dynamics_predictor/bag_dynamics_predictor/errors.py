@@ -1,4 +1,5 @@
-"""Exceptions raised at the ROS boundary of bag_dynamics_predictor.
+"""
+Exceptions raised at the ROS boundary of bag_dynamics_predictor.
 
 They are bag_dynamics_training's, so a caller catches one type wherever the
 bad input was detected.

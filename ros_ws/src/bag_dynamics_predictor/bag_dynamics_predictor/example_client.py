@@ -1,5 +1,7 @@
-"""``ros2 run bag_dynamics_predictor example_client BAG``: ask a running
-predictor_node for a rollout of a dataset scene and print what it predicts.
+"""
+Ask a running predictor_node for a rollout of a dataset scene and print it.
+
+``ros2 run bag_dynamics_predictor example_client BAG``.
 
 The smallest complete use of the service: frame 0 of an episode of a dataset
 bag (a scene at rest, so it is its own previous state), the episode's planned

@@ -1,4 +1,5 @@
-"""Bounds on every value a message or request may carry.
+"""
+Bounds on every value a message or request may carry.
 
 A finite value can still be absurd (keypoints 1e30 m away, a time step of
 1e300 s whose stamp arithmetic overflows): the node refuses, with the field
@@ -23,10 +24,14 @@ class RequestError(BagDynamicsError, ValueError):
 
 @dataclass(frozen=True)
 class Limits:
-    """workspace_limit: largest |coordinate| in metres of any position (clouds
+    """
+    Bounds on a scene and an action.
+
+    workspace_limit: largest |coordinate| in metres of any position (clouds
     and action); max_radius: largest sphere or action radius in metres;
     max_spheres: most free spheres in a scene; min_time_step / max_time_step:
-    the range of an action's time_step in seconds."""
+    the range of an action's time_step in seconds.
+    """
 
     workspace_limit: float = 10.0
     max_radius: float = 1.0

@@ -1,4 +1,5 @@
-"""A predicted rollout as a ``visualization_msgs/MarkerArray`` for RViz and Foxglove.
+"""
+A predicted rollout as a ``visualization_msgs/MarkerArray`` for RViz and Foxglove.
 
 Each step is a LINE_LIST of the bag's keypoint edges (namespace
 ``keypoints``) and a SPHERE per free sphere (namespace ``spheres``), with ids
@@ -44,8 +45,12 @@ def rollout_markers(
     lifetime_s: float = 0.0,
     colour: tuple[float, float, float] | None = None,
 ) -> MarkerArray:
-    """keypoints (T, K, 3), spheres (T, M, 3), radii (M,), pairs (E, 2) -> markers;
-    ``colour``: one colour for all steps instead of the fading one."""
+    """
+    Build the markers of a rollout.
+
+    keypoints (T, K, 3), spheres (T, M, 3), radii (M,), pairs (E, 2) -> markers;
+    ``colour``: one colour for all steps instead of the fading one.
+    """
     out = MarkerArray()
     out.markers.append(Marker(header=header, action=Marker.DELETEALL))
     steps = keypoints.shape[0]

@@ -1,4 +1,5 @@
-"""numpy <-> ``sensor_msgs/PointCloud2`` for the keypoint and sphere clouds.
+"""
+numpy <-> ``sensor_msgs/PointCloud2`` for the keypoint and sphere clouds.
 
 The conventions, their checks and the packing live in
 :mod:`bag_dynamics_training.clouds` (pure numpy, shared with the dataset
@@ -38,7 +39,7 @@ __all__ = [
 
 
 def to_message(packed: PackedCloud, header: Header) -> PointCloud2:
-    """A packed cloud -> ``sensor_msgs/PointCloud2`` with ``header``."""
+    """Make a ``sensor_msgs/PointCloud2`` with ``header`` of a packed cloud."""
     return PointCloud2(
         header=header,
         height=1,

@@ -1,5 +1,7 @@
-"""``ros2 run bag_dynamics_predictor predictor_node``: predicted futures of a bag
-and spheres under a planned action, as topics and as a rollout service.
+"""
+Predicted futures of a bag and spheres under a planned action, as topics and a service.
+
+``ros2 run bag_dynamics_predictor predictor_node``, or the launch file.
 
 Subscribes to the keypoint and sphere clouds (``keypoints``, ``spheres``) and
 to actions (``action``); for the latest action, if the latest clouds are fresh
@@ -300,8 +302,12 @@ class PredictorNode(LifecycleNode):
     def _fresh_clouds(
         self, time_step: float
     ) -> tuple[PointCloud2, PointCloud2, PointCloud2 | None, PointCloud2 | None]:
-        """(keypoints, spheres, previous keypoints, previous spheres): the
-        latest clouds and, for a history bundle, those one time step before."""
+        """
+        Pick the clouds an action is predicted on.
+
+        (keypoints, spheres, previous keypoints, previous spheres): the latest
+        clouds and, for a history bundle, those one time step before.
+        """
         assert self.adapter is not None
         max_age = self.get_parameter("max_input_age").value
         now = self.get_clock().now().nanoseconds
@@ -416,8 +422,11 @@ LIMIT_NAMES = ("workspace_limit", "max_radius", "max_spheres", "min_time_step", 
 
 
 def warm_up(adapter: RolloutAdapter) -> float:
-    """Run every mode twice on a small synthetic scene (TorchScript's profiling
-    executor optimises on the second call); seconds it took."""
+    """
+    Run every mode twice on a small synthetic scene; return the seconds it took.
+
+    TorchScript's profiling executor optimises on the second call.
+    """
     k = adapter.num_keypoints
     header = Header(frame_id="warm_up")
     kp = np.stack([np.linspace(-0.1, 0.1, k), np.zeros(k), np.full(k, 0.05)], axis=1).astype(np.float32)

@@ -1,4 +1,5 @@
-"""``replay``: evaluate a running predictor_node on a dataset bag, over DDS.
+"""
+``replay``: evaluate a running predictor_node on a dataset bag, over DDS.
 
     ros2 run bag_dynamics_predictor replay BAG --out REPORT [--rate fast|recorded]
 
@@ -47,8 +48,11 @@ class ReplayError(BagDynamicsError):
 
 
 class ServicePredictor:
-    """The scripted predictor's ``step`` / ``rollout``, answered by the node:
-    each scene of a batch becomes one service request."""
+    """
+    The scripted predictor's ``step`` / ``rollout``, answered by the node.
+
+    Each scene of a batch becomes one service request.
+    """
 
     def __init__(self, node: Node, controlled: int, timeout: float = 60.0, rate: str = "fast") -> None:
         self.node = node
@@ -124,9 +128,13 @@ class ServicePredictor:
 def write_replay_bag(
     path: Path, episodes: list, recorded: list[tuple[np.ndarray, np.ndarray]], pairs: np.ndarray
 ) -> Path:
-    """Ground truth (clouds, grey markers) and the node's mixed-horizon
-    predictions (PoseArray, coloured markers) per frame, as a rosbag2 folder
-    whose MCAP file is named as rosbag2 names it (``<folder>_0.mcap``)."""
+    """
+    Write ground truth beside the node's predictions, per frame, as a rosbag2 folder.
+
+    Ground truth: clouds and grey markers; predictions (mixed-horizon):
+    PoseArray and coloured markers. The MCAP file is named as rosbag2 names
+    it (``<folder>_0.mcap``).
+    """
     import shutil
     import uuid
 

@@ -1,4 +1,5 @@
-"""Messages -> arrays -> the bundle's scripted predictor -> messages.
+"""
+Messages -> arrays -> the bundle's scripted predictor -> messages.
 
 Everything the node does with a request, without the node: checking clouds
 and actions against the bundle, running the TorchScript predictor, and
@@ -65,8 +66,12 @@ class RolloutAdapter:
         previous_keypoints: PointCloud2 | None = None,
         previous_spheres: PointCloud2 | None = None,
     ) -> Scene:
-        """The checked scene; the previous clouds are required by a history
-        bundle and ignored (the current state stands in) by a single-frame one."""
+        """
+        Check the clouds and return the scene.
+
+        The previous clouds are required by a history bundle and ignored (the
+        current state stands in) by a single-frame one.
+        """
         current = self._state(keypoints, spheres, "")
         if not self.needs_history:
             return Scene(keypoints.header, *current, current[0], current[2])
@@ -114,7 +119,7 @@ class RolloutAdapter:
         return kp.positions, kp.grasped, sp.positions, sp.radii
 
     def trajectory(self, action: Action, steps: int, frame_id: str) -> np.ndarray:
-        """The action's first ``steps + 1`` planned positions, float32 (steps + 1, 3)."""
+        """Return the action's first ``steps + 1`` planned positions, float32 (steps + 1, 3)."""
         if action.header.frame_id != frame_id:
             raise RequestError(f"action is in frame '{action.header.frame_id}', the clouds in '{frame_id}'")
         if action.controlled_object != self.controlled:

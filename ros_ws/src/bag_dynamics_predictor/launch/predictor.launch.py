@@ -1,8 +1,9 @@
-"""Launch predictor_node under a namespace with the installed parameters file.
+r"""
+Launch predictor_node under a namespace with the installed parameters file.
 
     ros2 launch bag_dynamics_predictor predictor.launch.py
-    ros2 launch bag_dynamics_predictor predictor.launch.py namespace:=robot1 \\
-        params_file:=/path/to/my.yaml bundle_path:=/path/to/bundle \\
+    ros2 launch bag_dynamics_predictor predictor.launch.py namespace:=robot1 \
+        params_file:=/path/to/my.yaml bundle_path:=/path/to/bundle \
         keypoints_topic:=/camera/bag_keypoints
 
 Topics, the service and the parameters are relative to ``namespace``
