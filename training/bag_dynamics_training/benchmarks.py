@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Benchmarks that print figures (never timed assertions): ``bagdyn benchmark``."""
 
 from __future__ import annotations

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """``bagdyn``: the command line of the offline work.
 
     bagdyn simulate --tasks 1 2 ... --splits train valid test --counts 800 100 100 --out DATA [--workers N]

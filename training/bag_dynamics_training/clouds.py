@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """The point-cloud conventions of bag_dynamics, in numpy, without ROS.
 
 Conventions (positions in metres, REP 103, in the cloud's ``header.frame_id``):

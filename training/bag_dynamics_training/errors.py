@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Exceptions bag_dynamics raises on bad input; each message names what is wrong."""
 
 

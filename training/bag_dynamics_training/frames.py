@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Coordinate frames of the data.
 
 bag_dynamics works in REP 103 (metres, right-handed, x forward, y left, z up).

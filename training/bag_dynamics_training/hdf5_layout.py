@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Task files in the published HDF5 layout: read with checks, write atomically.
 
 One file holds S trajectories of one task and split (keys and shapes below, F

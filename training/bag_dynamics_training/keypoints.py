@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Which mesh vertices of the bag are its keypoints, and how they connect.
 
 A :class:`KeypointSpec` names, by mesh vertex index, the keypoints (in graph

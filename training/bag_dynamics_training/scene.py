@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """The scene contract: what the graph models take in, batched.
 
 A scene is the bag's keypoints, the free spheres and the controlled object's

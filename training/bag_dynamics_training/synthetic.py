@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Synthetic trajectories in the published layout, for tests and benchmarks.
 
 Random walks, not physics: they exercise every key, shape and conversion of

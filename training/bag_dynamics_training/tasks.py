@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """The 20 tasks of the dataset (Table I of the paper) and their file names.
 
 Tasks 1-10 use the soft bag, 11-20 the same rows with the stiff bag. A task

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """The published topology pickles (``topo_{split}.pkl``), loaded safely.
 
 Each maps a cloth id (the bag is 20) to its triangle faces, int (F, 3). Pickle

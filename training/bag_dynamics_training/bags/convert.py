@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Task files (HDF5, published layout) -> rosbag2 bags with MCAP storage.
 
 Per frame, at 10 Hz of bag time with episodes one after another: the bag

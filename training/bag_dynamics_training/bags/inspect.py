@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """What dataset bags hold: tasks, episodes per split, frames, topics, frame
 convention and source, as text."""
 

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Dataset bags -> per-episode arrays.
 
 :func:`read_bag` decodes a bag written by :mod:`bag_dynamics_training.bags.convert`

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """A plain recording of predictor_node's input topics -> a dataset bag.
 
 A robot's rosbag2 recording (``ros2 bag record`` of the keypoint cloud, the

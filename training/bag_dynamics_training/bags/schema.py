@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """What a dataset bag holds: topics, frames, message types, metadata keys.
 
 Message types come from a rosbags typestore (ROS 2 Jazzy) plus this project's

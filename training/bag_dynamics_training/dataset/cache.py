@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Decoded episodes cached beside their bag, keyed by the bag's content.
 
 Decoding CDR is the slow part of reading a bag; :func:`load_episodes` does it

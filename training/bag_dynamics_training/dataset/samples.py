@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Training samples for horizon h: (frame t, frame t + h) pairs of an episode.
 
 :class:`HorizonSamples` is a PyTorch ``Dataset`` over every (episode, t) with

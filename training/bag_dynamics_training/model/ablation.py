@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Which inputs, noise and model size pay off: PPM h=1 variants trained on the
 same bags at the same budget, scored single-step on a test split.
 

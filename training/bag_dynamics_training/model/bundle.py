@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Model bundles: one task's exported models, with a manifest that checks them.
 
 A bundle is a folder::

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Configuration dataclasses, checked on construction and saved beside every
 checkpoint and model bundle (``to_dict`` / ``from_dict`` round-trip as JSON).
 

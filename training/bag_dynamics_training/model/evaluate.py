@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Offline evaluation of a predictor on dataset bags, as in the paper, with
 the physics baselines beside every figure.
 

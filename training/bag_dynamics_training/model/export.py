@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Export four trained runs (APM and PPM at h=1 and h=5) of one task as a bundle."""
 
 from __future__ import annotations

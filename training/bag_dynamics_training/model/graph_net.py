@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Encode-process-decode graph network over a fully connected graph, dense.
 
 Every scene of a batch is a graph of N = K + M nodes (keypoints, then sphere

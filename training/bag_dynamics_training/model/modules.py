@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """APM and PPM: the scene -> graph step and the two graph-network modules.
 
 Both take the :class:`~bag_dynamics_training.scene.SceneBatch` tensors (in

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """The predictor: one- and two-stage steps and T-step rollouts in three modes.
 
 It holds the APM and PPM of horizons 1 and 5 and is exported as one

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Evaluate a bundle on dataset bags and write a report a person reads."""
 
 from __future__ import annotations

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Training one module (APM or PPM) at one horizon from dataset bags.
 
 The reference's recipe: Adam, batch 32, Gaussian noise on the input

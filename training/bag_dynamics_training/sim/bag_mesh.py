@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """A procedurally generated tote bag: triangle mesh, keypoints, grasp regions.
 
 REP 103 (metres, z up); the bag stands on z = 0, its opening faces up, its

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """One simulated trajectory of a task: sample its parameters, run, record.
 
 The actions, randomised as the paper describes:

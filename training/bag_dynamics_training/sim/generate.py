@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Generate task files: trajectories in parallel processes, resumable.
 
 Each finished trajectory is written at once, atomically, as a shard

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """Pictures of a trajectory: the mesh, keypoints, spheres and effector at a
 few frames, drawn with matplotlib (works without a GPU or display)."""
 

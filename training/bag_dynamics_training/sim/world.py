@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """The MuJoCo scene: a table, the bag as a 2D flex, free spheres, a kinematic
 sphere effector and two kinematic hands that grasp handle vertices.
 

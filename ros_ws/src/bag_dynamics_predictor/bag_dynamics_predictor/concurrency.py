@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """
 What the node needs to serve requests in parallel and keep only the latest action.
 

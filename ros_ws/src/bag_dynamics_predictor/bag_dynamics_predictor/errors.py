@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """
 Exceptions raised at the ROS boundary of bag_dynamics_predictor.
 

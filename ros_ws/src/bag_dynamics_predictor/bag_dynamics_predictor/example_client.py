@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """
 Ask a running predictor_node for a rollout of a dataset scene and print it.
 

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """
 A predicted rollout as a ``visualization_msgs/MarkerArray`` for RViz and Foxglove.
 

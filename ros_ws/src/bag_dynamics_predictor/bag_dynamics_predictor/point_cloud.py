@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """
 numpy <-> ``sensor_msgs/PointCloud2`` for the keypoint and sphere clouds.
 

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """
 Predicted futures of a bag and spheres under a planned action, as topics and a service.
 

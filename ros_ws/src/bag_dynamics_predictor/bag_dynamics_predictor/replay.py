@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """
 ``replay``: evaluate a running predictor_node on a dataset bag, over DDS.
 

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 r"""
 Launch predictor_node under a namespace with the installed parameters file.
 

@@ -1,3 +1,5 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
 """ament_pep257 over the package, as ``colcon test`` runs it."""
 
 from pathlib import Path
