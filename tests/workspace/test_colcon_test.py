@@ -30,4 +30,6 @@ def test_colcon_test_runs_the_linters(tmp_path):
     result = subprocess.run([str(VENV / "bin" / "colcon"), "test-result", "--test-result-base",
                              str(build / "bag_dynamics_predictor"), "--verbose"], env=env, capture_output=True,
                             text=True)  # fmt: skip
-    assert "2 tests, 0 errors, 0 failures" in result.stdout, result.stdout
+    assert "0 errors, 0 failures" in result.stdout and "1 skipped" not in result.stdout, result.stdout
+    count = int(result.stdout.split(" tests,")[0].split()[-1])
+    assert count >= 4, result.stdout  # flake8, pep257 and the unit tests of limits and concurrency

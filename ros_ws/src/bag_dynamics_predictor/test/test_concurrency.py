@@ -1,5 +1,6 @@
-"""The node's concurrency parts on their own: the bounded callback group, the
-latest-value slot and the counters."""
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""The node's concurrency parts on their own: bounded callback group, latest-value slot, counters."""
 
 from __future__ import annotations
 

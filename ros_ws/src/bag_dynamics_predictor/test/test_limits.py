@@ -1,5 +1,6 @@
-"""Limits: every bound refuses with the field and the value named, and a bad
-set of limits is itself refused."""
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""Limits: every bound refuses with the field and the value named; bad limits are refused too."""
 
 from __future__ import annotations
 
