@@ -1,7 +1,9 @@
-"""The predictor node's fixtures: a small untrained bundle and the installed
-executable started with it."""
+"""The predictor node's fixtures: a small untrained bundle, the installed
+executable started with it, and a test-side client node."""
 
 from __future__ import annotations
+
+import time
 
 import pytest
 from support import ROOT, SMALL_SPEC, wait_for_line
@@ -69,3 +71,63 @@ def history_node(processes, ros_domain, history_bundle):
     process = start_node(processes, f"bundle_path:={history_bundle}", "max_steps:=20", "max_input_age:=5.0")
     wait_for_line(process, "loaded bundle", timeout=60)
     return process
+
+
+class Client:
+    """A test-side node: publishes clouds and actions, calls the service."""
+
+    def __init__(self, context):
+        import rclpy
+        from bag_dynamics_msgs.msg import Action, Rollout
+        from bag_dynamics_msgs.srv import PredictRollout
+        from geometry_msgs.msg import PoseArray
+        from rclpy.executors import SingleThreadedExecutor
+        from sensor_msgs.msg import PointCloud2
+
+        self.node = rclpy.create_node("predictor_test_client", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.client = self.node.create_client(PredictRollout, "/bag_dynamics/predict_rollout")
+        self.keypoints_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/keypoints", 10)
+        self.spheres_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/spheres", 10)
+        self.action_pub = self.node.create_publisher(Action, "/bag_dynamics/action", 10)
+        self.rollouts, self.finals = [], []
+        subs = [
+            self.node.create_subscription(Rollout, "/bag_dynamics/rollout", self.rollouts.append, 10),
+            self.node.create_subscription(PoseArray, "/bag_dynamics/predicted_keypoints", self.finals.append, 10),
+        ]
+        assert self.client.wait_for_service(timeout_sec=30), "predict_rollout is not offered"
+        # Matched both ways before a test publishes once: on a loaded machine discovery takes seconds.
+        pubs = [self.keypoints_pub, self.spheres_pub, self.action_pub]
+        assert self.spin_until(
+            lambda: all(p.get_subscription_count() for p in pubs) and all(s.get_publisher_count() for s in subs)
+        ), "the node's topics did not match"
+
+    def spin_until(self, done, timeout=30.0):
+        deadline = time.monotonic() + timeout
+        while not done() and time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+        return done()
+
+    def call(self, request):
+        future = self.client.call_async(request)
+        assert self.spin_until(future.done), "no response from predict_rollout"
+        return future.result()
+
+    def close(self):
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def client(node, rclpy_context):
+    c = Client(rclpy_context)
+    yield c
+    c.close()
+
+
+@pytest.fixture
+def history_client(history_node, rclpy_context):
+    c = Client(rclpy_context)
+    yield c
+    c.close()

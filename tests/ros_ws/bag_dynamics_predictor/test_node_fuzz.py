@@ -13,7 +13,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from .conftest import K
-from .test_predictor_node import Client, action, clouds, request
+from .test_predictor_node import action, clouds, request
 
 REQUESTS = 800  # service examples
 TOPIC_MESSAGES = 300  # bad clouds and actions published
@@ -163,18 +163,10 @@ def counts():
     return {"requests": 0, "answered": 0, "succeeded": 0, "refused": 0, "topic": 0}
 
 
-@pytest.fixture
-def fuzz_client(node, rclpy_context):
-    c = Client(rclpy_context)
-    yield c
-    c.close()
-
-
 @pytest.mark.dds
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_fuzzed_requests_are_answered_and_bad_ones_refused(fuzz_client, node, counts):
-    client = fuzz_client
+def test_fuzzed_requests_are_answered_and_bad_ones_refused(client, node, counts):
 
     @settings(max_examples=REQUESTS, **SETTINGS)
     @given(st.data())
@@ -209,8 +201,7 @@ def test_fuzzed_requests_are_answered_and_bad_ones_refused(fuzz_client, node, co
 @pytest.mark.dds
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_fuzzed_bad_topic_messages_publish_nothing(fuzz_client, node, counts):
-    client = fuzz_client
+def test_fuzzed_bad_topic_messages_publish_nothing(client, node, counts):
     good_kp, good_sp = clouds()
 
     @settings(max_examples=TOPIC_MESSAGES // 2, **SETTINGS)

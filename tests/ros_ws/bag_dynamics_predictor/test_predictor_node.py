@@ -4,59 +4,12 @@ starts) in its own process, with a small untrained bundle."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 from support import SMALL_SPEC, wait_for_line
 
-from .conftest import EXECUTABLE, K, start_node
-
-
-class Client:
-    """A test-side node: publishes clouds and actions, calls the service."""
-
-    def __init__(self, context):
-        import rclpy
-        from bag_dynamics_msgs.msg import Action, Rollout
-        from bag_dynamics_msgs.srv import PredictRollout
-        from geometry_msgs.msg import PoseArray
-        from rclpy.executors import SingleThreadedExecutor
-        from sensor_msgs.msg import PointCloud2
-
-        self.node = rclpy.create_node("predictor_test_client", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
-        self.client = self.node.create_client(PredictRollout, "/bag_dynamics/predict_rollout")
-        self.keypoints_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/keypoints", 10)
-        self.spheres_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/spheres", 10)
-        self.action_pub = self.node.create_publisher(Action, "/bag_dynamics/action", 10)
-        self.rollouts, self.finals = [], []
-        subs = [
-            self.node.create_subscription(Rollout, "/bag_dynamics/rollout", self.rollouts.append, 10),
-            self.node.create_subscription(PoseArray, "/bag_dynamics/predicted_keypoints", self.finals.append, 10),
-        ]
-        assert self.client.wait_for_service(timeout_sec=30), "predict_rollout is not offered"
-        # Matched both ways before a test publishes once: on a loaded machine discovery takes seconds.
-        pubs = [self.keypoints_pub, self.spheres_pub, self.action_pub]
-        assert self.spin_until(
-            lambda: all(p.get_subscription_count() for p in pubs) and all(s.get_publisher_count() for s in subs)
-        ), "the node's topics did not match"
-
-    def spin_until(self, done, timeout=30.0):
-        deadline = time.monotonic() + timeout
-        while not done() and time.monotonic() < deadline:
-            self.executor.spin_once(timeout_sec=0.05)
-        return done()
-
-    def call(self, request):
-        future = self.client.call_async(request)
-        assert self.spin_until(future.done), "no response from predict_rollout"
-        return future.result()
-
-    def close(self):
-        self.executor.shutdown()
-        self.node.destroy_node()
+from .conftest import EXECUTABLE, Client, K, start_node
 
 
 def refused_action(client, node, keypoints, spheres):
@@ -66,13 +19,6 @@ def refused_action(client, node, keypoints, spheres):
     client.spin_until(lambda: False, timeout=0.5)
     client.action_pub.publish(action())
     return wait_for_line(node, "ignored action", timeout=20)[-1]
-
-
-@pytest.fixture
-def client(node, rclpy_context):
-    c = Client(rclpy_context)
-    yield c
-    c.close()
 
 
 def clouds(frame="world", keypoints=K, nan=False, nanosec=0, shift=0.0, spheres=1):
@@ -277,13 +223,6 @@ def test_the_executable_is_where_ros2_run_looks():
     assert first.startswith("#!") and "python" in first
 
 
-@pytest.fixture
-def history_client(history_node, rclpy_context):
-    c = Client(rclpy_context)
-    yield c
-    c.close()
-
-
 @pytest.mark.dds
 def test_a_history_bundle_needs_the_previous_state(history_client):
     client = history_client
@@ -337,8 +276,6 @@ def test_a_history_bundle_takes_the_previous_clouds_by_stamp(history_client, his
 
 @pytest.mark.dds
 def test_topic_refusals_are_counted_and_name_the_reason(processes, ros_domain, bundle, rclpy_context):
-    from .conftest import start_node
-
     node = start_node(processes, f"bundle_path:={bundle}", "max_input_age:=0.5", "frame_id:=world")
     wait_for_line(node, "loaded bundle", timeout=60)
     client = Client(rclpy_context)

@@ -11,8 +11,8 @@ import time
 import pytest
 from support import wait_for_line
 
-from .conftest import start_node
-from .test_predictor_node import Client, action, clouds, request
+from .conftest import Client, start_node
+from .test_predictor_node import action, clouds, request
 
 LONG = 60  # steps of the topic rollout a short call must not wait behind
 

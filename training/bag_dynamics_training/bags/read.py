@@ -97,7 +97,8 @@ def read_custom_data(path: Path) -> dict[str, str]:
     return {str(k): str(v) for k, v in (info.get("custom_data") or {}).items()}
 
 
-def _stamp(message: object) -> int:
+def stamp_ns(message: object) -> int:
+    """A message's header stamp in nanoseconds."""
     return int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
 
 
@@ -147,11 +148,13 @@ def read_bag(path: Path | str) -> BagContents:
     contents = BagContents(path=path, custom=custom, spec=spec)
 
     frames = {
-        topic: {_stamp(m): m for m in messages} for topic, messages in by_topic.items() if topic != schema.EPISODE_TOPIC
+        topic: {stamp_ns(m): m for m in messages}
+        for topic, messages in by_topic.items()
+        if topic != schema.EPISODE_TOPIC
     }
-    for episode in sorted(by_topic[schema.EPISODE_TOPIC], key=_stamp):
+    for episode in sorted(by_topic[schema.EPISODE_TOPIC], key=stamp_ns):
         meta = {name: getattr(episode, name) for name in EPISODE_FIELDS}
-        start, count = _stamp(episode), int(episode.num_frames)
+        start, count = stamp_ns(episode), int(episode.num_frames)
         stamps = [start + round(k * float(episode.time_step) * 1e9) for k in range(count)]
         per_topic = {}
         for topic, messages in frames.items():

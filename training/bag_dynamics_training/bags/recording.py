@@ -32,6 +32,7 @@ from rosbags.highlevel import AnyReader
 
 from bag_dynamics_training.bags import schema
 from bag_dynamics_training.bags.convert import EpisodeFrames, EpisodeRecord, write_dataset_bag
+from bag_dynamics_training.bags.read import stamp_ns
 from bag_dynamics_training.clouds import unpack_keypoints, unpack_spheres
 from bag_dynamics_training.errors import BagDynamicsError, DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
@@ -46,10 +47,6 @@ class RecordingTopics:
     keypoints: str = schema.KEYPOINTS_TOPIC
     spheres: str = schema.SPHERES_TOPIC
     action: str = schema.ACTION_TOPIC
-
-
-def _stamp(message: object) -> int:
-    return int(message.header.stamp.sec) * 1_000_000_000 + int(message.header.stamp.nanosec)
 
 
 def _nearest(stamps: np.ndarray, t: int) -> int:
@@ -84,7 +81,7 @@ def read_topics(recording: Path, topics: RecordingTopics) -> dict[str, list]:
     for name, messages in out.items():
         if not messages:
             raise DatasetError(f"{recording}: topic {name} holds no messages")
-        messages.sort(key=_stamp)
+        messages.sort(key=stamp_ns)
     return out
 
 
@@ -93,13 +90,14 @@ def segment(stamps: np.ndarray, gap_s: float) -> list[list[int]]:
     episodes: list[list[int]] = []
     breaks = np.flatnonzero(np.diff(stamps) > gap_s * 1e9) + 1
     for part in np.split(np.arange(len(stamps)), breaks):
+        first, part_stamps = int(part[0]), stamps[part]  # one slice per part: ticks search within it
         frames: list[int] = []
-        t = int(stamps[part[0]])
+        t = int(part_stamps[0])
         while True:
-            j = int(part[0]) + _nearest(stamps[part], t)
-            if abs(int(stamps[j]) - t) > STEP_NS // 2:
+            j = _nearest(part_stamps, t)
+            if abs(int(part_stamps[j]) - t) > STEP_NS // 2:
                 break
-            frames.append(j)
+            frames.append(first + j)
             t += STEP_NS
         episodes.append(frames)
     return episodes
@@ -124,9 +122,9 @@ def import_recording(
     topics = topics or RecordingTopics()
     messages = read_topics(recording, topics)
     kp_msgs, sp_msgs, action_msgs = messages[topics.keypoints], messages[topics.spheres], messages[topics.action]
-    kp_stamps = np.array([_stamp(m) for m in kp_msgs], dtype=np.int64)
-    sp_stamps = np.array([_stamp(m) for m in sp_msgs], dtype=np.int64)
-    action_stamps = np.array([_stamp(m) for m in action_msgs], dtype=np.int64)
+    kp_stamps = np.array([stamp_ns(m) for m in kp_msgs], dtype=np.int64)
+    sp_stamps = np.array([stamp_ns(m) for m in sp_msgs], dtype=np.int64)
+    action_stamps = np.array([stamp_ns(m) for m in action_msgs], dtype=np.int64)
     frames = {m.header.frame_id for m in kp_msgs}
     if len(frames) != 1:
         raise DatasetError(f"{recording}: keypoint clouds in several frames {sorted(frames)}; record one z-up frame")

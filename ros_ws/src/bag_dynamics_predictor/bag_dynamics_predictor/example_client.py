@@ -27,10 +27,11 @@ from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.errors import BagDynamicsError
 from geometry_msgs.msg import Point
 from rclpy.node import Node
-from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Header
 
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
+from bag_dynamics_predictor.rollout_adapter import pose_array_points
+from bag_dynamics_predictor.tool import run_tool
 
 PROG = "example_client"
 
@@ -56,40 +57,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=30, help="rollout length in 0.1 s steps (default 30)")
     parser.add_argument("--namespace", default="/bag_dynamics", help="the node's namespace (default /bag_dynamics)")
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the service (default 30)")
-    argv = sys.argv[1:] if argv is None else argv
-    args = parser.parse_args(remove_ros_args([PROG, *argv])[1:])
-    rclpy.init(args=[PROG, *argv])
-    node = Node("bag_dynamics_example_client", namespace=args.namespace)
-    try:
-        episodes = load_episodes(args.bag).episodes
-        if not 0 <= args.episode < len(episodes):
-            raise BagDynamicsError(f"{args.bag}: --episode {args.episode}, the bag has {len(episodes)} episodes")
-        episode = episodes[args.episode]
-        steps = min(args.steps, episode.num_frames - 1)
-        client = node.create_client(PredictRollout, "predict_rollout")
-        if not client.wait_for_service(timeout_sec=args.timeout):
-            raise BagDynamicsError(f"{node.resolve_service_name('predict_rollout')} is not offered")
-        future = client.call_async(build_request(episode, steps))
-        rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
-        response = future.result()
-        if response is None:
-            raise BagDynamicsError(f"no answer within {args.timeout} s")
-        if not response.success:
-            raise BagDynamicsError(f"the node refused: {response.message}")
-        final = np.array([[p.position.x, p.position.y, p.position.z] for p in response.rollout.keypoints[-1].poses])
-        predicted = 1000 * np.linalg.norm(final - episode.keypoints[0], axis=1)
-        recorded = 1000 * np.linalg.norm(episode.keypoints[steps] - episode.keypoints[0], axis=1)
-        error = 1000 * np.linalg.norm(final - episode.keypoints[steps], axis=1)
-        print(f"{response.message}: keypoints move {predicted.mean():.1f} mm on average (at most "
-              f"{predicted.max():.1f} mm) after {steps * 0.1:.1f} s; recorded {recorded.mean():.1f} mm; "
-              f"mean error {error.mean():.1f} mm")  # fmt: skip
-        return 0
-    except BagDynamicsError as error:
-        print(f"{PROG}: {error}", file=sys.stderr)
-        return 2
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    return run_tool(PROG, parser, argv, "bag_dynamics_example_client", _ask)
+
+
+def _ask(node: Node, args: argparse.Namespace) -> int:
+    episodes = load_episodes(args.bag).episodes
+    if not 0 <= args.episode < len(episodes):
+        raise BagDynamicsError(f"{args.bag}: --episode {args.episode}, the bag has {len(episodes)} episodes")
+    episode = episodes[args.episode]
+    steps = min(args.steps, episode.num_frames - 1)
+    client = node.create_client(PredictRollout, "predict_rollout")
+    if not client.wait_for_service(timeout_sec=args.timeout):
+        raise BagDynamicsError(f"{node.resolve_service_name('predict_rollout')} is not offered")
+    future = client.call_async(build_request(episode, steps))
+    rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
+    response = future.result()
+    if response is None:
+        raise BagDynamicsError(f"no answer within {args.timeout} s")
+    if not response.success:
+        raise BagDynamicsError(f"the node refused: {response.message}")
+    final = pose_array_points(response.rollout.keypoints[-1])
+    predicted = 1000 * np.linalg.norm(final - episode.keypoints[0], axis=1)
+    recorded = 1000 * np.linalg.norm(episode.keypoints[steps] - episode.keypoints[0], axis=1)
+    error = 1000 * np.linalg.norm(final - episode.keypoints[steps], axis=1)
+    print(f"{response.message}: keypoints move {predicted.mean():.1f} mm on average (at most "
+          f"{predicted.max():.1f} mm) after {steps * 0.1:.1f} s; recorded {recorded.mean():.1f} mm; "
+          f"mean error {error.mean():.1f} mm")  # fmt: skip
+    return 0
 
 
 if __name__ == "__main__":

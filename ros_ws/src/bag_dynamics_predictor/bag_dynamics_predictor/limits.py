@@ -55,8 +55,9 @@ class Limits:
         """Refuse NaN, infinities and coordinates beyond the workspace."""
         if not np.isfinite(points).all():
             raise RequestError(f"{field} contain NaN or infinite values")
-        if points.size and float(np.abs(points).max()) > self.workspace_limit:
-            index = np.unravel_index(int(np.abs(points).argmax()), points.shape)
+        magnitude = np.abs(points)
+        if points.size and float(magnitude.max()) > self.workspace_limit:
+            index = np.unravel_index(int(magnitude.argmax()), points.shape)
             raise RequestError(
                 f"{field}[{index[0]}] is {points[index[0]].tolist()}: beyond the workspace limit of "
                 f"{self.workspace_limit} m per coordinate (parameter workspace_limit)"

@@ -278,7 +278,6 @@ class PredictorNode(LifecycleNode):
         if action is None or self.adapter is None:
             return
         try:
-            self.limits.time_step(action.time_step)
             steps = min(len(action.positions) - 1, self.get_parameter("max_steps").value)
             if steps < 1:
                 raise RequestError("an action needs at least 2 positions (now and one step later)")
@@ -327,6 +326,7 @@ class PredictorNode(LifecycleNode):
         return clouds[0], clouds[1], clouds[2], clouds[3]
 
     def _previous(self, name: str, latest: PointCloud2, time_step: float) -> PointCloud2:
+        self.limits.time_step(time_step)  # before the stamp arithmetic (the adapter checks it again for every path)
         wanted = stamp_seconds(latest) - time_step
         candidates = [msg for msg, _ in list(self._received[name])[:-1]]
         if not candidates:
@@ -352,7 +352,6 @@ class PredictorNode(LifecycleNode):
             max_steps = self.get_parameter("max_steps").value
             if not 1 <= request.steps <= max_steps:
                 raise RequestError(f"steps must be 1 .. {max_steps} (max_steps), got {request.steps}")
-            self.limits.time_step(request.action.time_step)
             if request.keypoints.width * request.keypoints.height == 0:
                 if request.previous_keypoints.width * request.previous_keypoints.height:
                     raise RequestError("previous clouds were given without the current ones")

@@ -16,6 +16,7 @@ truth and the node's mixed-horizon predictions side by side, for Foxglove.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -33,12 +34,13 @@ from bag_dynamics_training.model.report import markdown
 from geometry_msgs.msg import Point
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
-from rclpy.utilities import remove_ros_args
 from std_msgs.msg import Header
 from torch import Tensor
 
 from bag_dynamics_predictor.markers import edges
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
+from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points
+from bag_dynamics_predictor.tool import run_tool
 
 PROG = "replay"
 SERVICE = "predict_rollout"  # relative, like every name here: -r __ns:=... moves them all
@@ -100,13 +102,9 @@ class ServicePredictor:
                                     radius=float(action_radius[i]), time_step=0.1)  # fmt: skip
             request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in trajectory[i, : steps + 1].tolist()]
             response = self._call(request)
-            out_kp[i] = [
-                [[p.position.x, p.position.y, p.position.z] for p in a.poses] for a in response.rollout.keypoints
-            ]
+            out_kp[i] = [pose_array_points(a) for a in response.rollout.keypoints]
             if valid.any():
-                got = np.array([[[p.position.x, p.position.y, p.position.z] for p in a.poses]
-                                for a in response.rollout.spheres], np.float32)  # fmt: skip
-                out_sp[i][:, valid] = got
+                out_sp[i][:, valid] = [pose_array_points(a) for a in response.rollout.spheres]
             if mode == 3 and steps > 1:
                 self.recorded.append((out_kp[i], out_sp[i][:, valid]))
         return torch.from_numpy(out_kp), torch.from_numpy(out_sp)
@@ -144,7 +142,6 @@ def write_replay_bag(
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from bag_dynamics_predictor.markers import rollout_markers
-    from bag_dynamics_predictor.rollout_adapter import pose_array
 
     store = schema.typestore()
     staging = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
@@ -310,43 +307,34 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--bundle", type=Path,
                         help="the node's bundle: its training data's damped-velocity factors are the baseline "
                              "(default: fitted on the replayed bag)")  # fmt: skip
-    argv = sys.argv[1:] if argv is None else argv
-    args = parser.parse_args(remove_ros_args([PROG, *argv])[1:])
-    rclpy.init(args=[PROG, *argv])
-    node = Node("bag_dynamics_replay", namespace=args.namespace)
-    try:
-        contents = load_episodes(args.bag)
-        if args.episodes > 0:
-            contents.episodes = contents.episodes[: args.episodes]
-        predictor = ServicePredictor(node, contents.episodes[0].controlled_object, args.timeout, args.rate)
-        damping = read_damping(args.bundle) if args.bundle else None
-        results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
-                           title="replay through predictor_node", damping=damping, progress=True)  # fmt: skip
-        pairs = edges(contents.spec.connectivity())
-        write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded, pairs)
-        results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
-        results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)
-        import json
+    return run_tool(PROG, parser, argv, "bag_dynamics_replay", _replay)
 
-        (args.out / "results.json").write_text(json.dumps(results, indent=1))
-        manifest = {"task": {"index": contents.episodes[0].meta["task_index"],
-                             "stem": contents.custom.get(schema.META_TASK, "?")}}  # fmt: skip
-        report = markdown(results, manifest)
-        lat = results["latency_60_step_rollout"]
-        topic = results["latency_topic_to_rollout"]
-        report += (f"\n## Latency\n\nService round trip of a {lat['steps']}-step mixed-horizon rollout: "
-                   f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms. Action published to rollout "
-                   f"received ({topic['steps']} steps, the node's mode): p50 {topic['p50_ms']:.1f} ms, "
-                   f"p99 {topic['p99_ms']:.1f} ms.\n")  # fmt: skip
-        (args.out / "report.md").write_text(report)
-        print(report)
-        return 0
-    except BagDynamicsError as error:
-        print(f"replay: {error}", file=sys.stderr)
-        return 2
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+
+def _replay(node: Node, args: argparse.Namespace) -> int:
+    contents = load_episodes(args.bag)
+    if args.episodes > 0:
+        contents.episodes = contents.episodes[: args.episodes]
+    predictor = ServicePredictor(node, contents.episodes[0].controlled_object, args.timeout, args.rate)
+    damping = read_damping(args.bundle) if args.bundle else None
+    results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
+                       title="replay through predictor_node", damping=damping, progress=True)  # fmt: skip
+    pairs = edges(contents.spec.connectivity())
+    write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded, pairs)
+    results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
+    results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)
+    (args.out / "results.json").write_text(json.dumps(results, indent=1))
+    manifest = {"task": {"index": contents.episodes[0].meta["task_index"],
+                         "stem": contents.custom.get(schema.META_TASK, "?")}}  # fmt: skip
+    report = markdown(results, manifest)
+    lat = results["latency_60_step_rollout"]
+    topic = results["latency_topic_to_rollout"]
+    report += (f"\n## Latency\n\nService round trip of a {lat['steps']}-step mixed-horizon rollout: "
+               f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms. Action published to rollout "
+               f"received ({topic['steps']} steps, the node's mode): p50 {topic['p50_ms']:.1f} ms, "
+               f"p99 {topic['p99_ms']:.1f} ms.\n")  # fmt: skip
+    (args.out / "report.md").write_text(report)
+    print(report)
+    return 0
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ from std_msgs.msg import Header
 from bag_dynamics_predictor.limits import Limits, RequestError
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres, num_points
 
-__all__ = ["RequestError", "RolloutAdapter", "Scene", "pose_array"]
+__all__ = ["RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
 CONTROLLED = {"sphere_effector": Action.CONTROLLED_SPHERE_EFFECTOR, "left_handle": Action.CONTROLLED_LEFT_HANDLE,
@@ -186,3 +186,8 @@ def pose_array(points: np.ndarray, header: Header) -> PoseArray:
         pose.position.x, pose.position.y, pose.position.z = x, y, z
         poses.poses.append(pose)
     return poses
+
+
+def pose_array_points(poses: PoseArray) -> np.ndarray:
+    """Return the positions of a ``PoseArray``, float32 (N, 3): the inverse of :func:`pose_array`."""
+    return np.array([[p.position.x, p.position.y, p.position.z] for p in poses.poses], np.float32).reshape(-1, 3)
