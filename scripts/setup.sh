@@ -11,6 +11,7 @@ PYTHON="${BAG_DYNAMICS_PYTHON:-python3.11}"
 command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
 
 log() { printf '[setup] %s\n' "$*"; }
+UV_VERSION=0.13.15  # the installer (not a dependency of the project)
 
 "$PYTHON" - <<'PY' || { echo "[setup] the ros-jazzy-* wheels need CPython 3.11 (set BAG_DYNAMICS_PYTHON)" >&2; exit 1; }
 import sys
@@ -19,7 +20,7 @@ PY
 
 hash_files() { cat "$@" | sha256sum | cut -d' ' -f1; }
 
-venv_stamp="$( { "$PYTHON" --version; hash_files "$ROOT/requirements.txt" "$ROOT/constraints.txt" \
+venv_stamp="$( { "$PYTHON" --version; echo "uv $UV_VERSION"; hash_files "$ROOT/requirements.txt" "$ROOT/constraints.txt" \
     "$ROOT/training/pyproject.toml" "$ROOT/scripts/fix_ros_wheel_cmake.py"; } | sha256sum | cut -d' ' -f1)"
 if [[ -x "$VENV/bin/python" && "$(cat "$VENV/.setup-stamp" 2>/dev/null)" == "$venv_stamp" ]]; then
   log "virtual environment up to date"
@@ -29,10 +30,22 @@ else
   [[ -x "$VENV/bin/python" ]] || "$PYTHON" -m venv "$VENV"
   rm -f "$VENV/.setup-stamp"
   pip_args=(--no-input --disable-pip-version-check --quiet)
-  # The index mirrors here list names they do not hold; pip warns per name.
-  "$VENV/bin/pip" install "${pip_args[@]}" -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" 2>&1 \
-    | grep -v "is ignored: it is neither a file nor a directory" || true
-  [[ ${PIPESTATUS[0]} -eq 0 ]] || { echo "[setup] pip install failed" >&2; exit 1; }
+  # uv installs the pinned set in about a third of pip's time (measured here: 51 s against 160 s); it
+  # reads no pip configuration, so it is given pip's find-links (where this machine keeps the CPU
+  # build of torch). Without uv (no index reachable for it) pip does the same work.
+  if "$VENV/bin/pip" install "${pip_args[@]}" "uv==$UV_VERSION" 2>/dev/null; then
+    find_links=()
+    for links in ${PIP_FIND_LINKS:-} $("$VENV/bin/pip" config get global.find-links 2>/dev/null || true); do
+      find_links+=(--find-links "$links")
+    done
+    "$VENV/bin/uv" pip install --quiet --python "$VENV/bin/python" "${find_links[@]}" \
+      -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" || { echo "[setup] uv pip install failed" >&2; exit 1; }
+  else
+    # The index mirrors here list names they do not hold; pip warns per name.
+    "$VENV/bin/pip" install "${pip_args[@]}" -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" 2>&1 \
+      | grep -v "is ignored: it is neither a file nor a directory" || true
+    [[ ${PIPESTATUS[0]} -eq 0 ]] || { echo "[setup] pip install failed" >&2; exit 1; }
+  fi
   "$VENV/bin/pip" install "${pip_args[@]}" --no-deps --no-build-isolation -e "$ROOT/training" 2>&1 \
     | grep -v "is ignored: it is neither a file nor a directory" || true
   [[ ${PIPESTATUS[0]} -eq 0 ]] || { echo "[setup] installing training/ failed" >&2; exit 1; }

@@ -8,8 +8,15 @@ from collections.abc import Iterator
 import pytest
 from support import ProcessPool
 
+# One torch thread per process, children included: torch's pool stalls when another process holds a core
+# (measured here: the two overfitting tests took 271 s with 2 threads beside a busy core, 18 s with 1).
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 
 def pytest_configure(config: pytest.Config) -> None:
+    import torch
+
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     try:
         import bag_dynamics_msgs.msg  # noqa: F401
     except ImportError:

@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 
 from bag_dynamics_training.keypoints import KeypointSpec
+from bag_dynamics_training.sim.bag_mesh import BagShape
+from bag_dynamics_training.sim.episode import SimSettings
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -24,6 +26,49 @@ SMALL_SPEC = KeypointSpec(
     groups={"front": (3, 7), "back": (11, 20), "left": (25,), "right": (33,)},
     handle_keypoint_indices=(3, 11),
 )
+
+
+# The coarse mesh creeps longer than the default one: a standing bag with its
+# right handle released still moves at 1.2 mm/s on average after 6 s (measured),
+# so its rest thresholds are twice the default ones.
+FAST_SIM = SimSettings(
+    shape=BagShape(spacing=0.03),
+    frames=11,
+    settle_s=0.5,
+    preroll_s=0.1,
+    inside_radii=(0.04,),
+    rest_speed=0.002,
+    rest_peak_speed=0.012,
+)
+
+
+def make_bundle(path: Path, history: bool = False) -> Path:
+    """A small untrained task-1 bundle of SMALL_SPEC whose APM thresholds split the nodes."""
+    import torch
+    from bag_dynamics_training.model.bundle import export_bundle
+    from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+    from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+    from bag_dynamics_training.tasks import task
+
+    torch.manual_seed(0)
+    config = ModelConfig(processing_steps=2, predict_displacement=True, motion_history=history)
+    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(config) for m in ("apm", "ppm") for h in (1, 5)}
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
+    # An untrained APM says about the same for every node: a threshold at the
+    # median of its answers on scenes like the tests' splits the nodes, so
+    # one-stage, two-stage and mixed-horizon outputs differ.
+    g = torch.Generator().manual_seed(5)
+    b, k, m = 16, SMALL_SPEC.num_keypoints, 2
+    kp, sp = 0.1 * torch.randn(b, k, 3, generator=g), 0.2 * torch.randn(b, m, 3, generator=g)
+    scene = (kp, torch.zeros(b, k, dtype=torch.bool), torch.from_numpy(SMALL_SPEC.connectivity()), sp,
+             torch.full((b, m), 0.03), torch.ones(b, m, dtype=torch.bool), 0.1 * torch.randn(b, 3, generator=g),
+             0.1 * torch.randn(b, 3, generator=g), torch.full((b,), 0.03), kp, sp)  # fmt: skip
+    thresholds = {}
+    with torch.no_grad():
+        for h in (1, 5):
+            p_kp, p_sp = modules[("apm", h)].eval()(*scene)
+            thresholds[h] = float(torch.cat([p_kp, p_sp], dim=1).median())
+    return export_bundle(path, task(1), SMALL_SPEC, modules, configs, thresholds=thresholds)
 
 
 class ProcessPool:

@@ -3,25 +3,14 @@
 
 from __future__ import annotations
 
-import glob
-import json
-import shutil
 import subprocess
+import sys
 import tomllib
+from pathlib import Path
 
 import pytest
 from packaging.specifiers import SpecifierSet
 from support import ROOT
-
-
-def _python312() -> str | None:
-    found = shutil.which("python3.12")
-    if found and subprocess.run([found, "--version"], capture_output=True).returncode == 0:
-        return found
-    pyenv = sorted(glob.glob("/root/.pyenv/versions/3.12*/bin/python3.12")) + sorted(
-        glob.glob("/usr/bin/python3.12")
-    )  # a shim on PATH may refuse; the interpreter behind it does not
-    return pyenv[-1] if pyenv else None
 
 
 def test_training_declares_python_3_11_and_3_12():
@@ -36,22 +25,18 @@ def test_torch_is_pinned_as_published_on_pypi():
     assert "torch==2.13.0" in (ROOT / "requirements.txt").read_text().splitlines()
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(600)
+@pytest.mark.timeout(300)
 def test_training_resolves_for_python_3_12(tmp_path):
-    python = _python312()
-    if python is None:
-        pytest.skip("no Python 3.12 interpreter on this machine")
-    report = tmp_path / "report.json"
+    """uv resolves for a target Python without its interpreter (pip needs one, and took minutes here)."""
+    uv = Path(sys.prefix) / "bin" / "uv"
+    assert uv.is_file(), "scripts/setup.sh installs uv into the venv"
     result = subprocess.run(
-        [python, "-m", "pip", "install", "--dry-run", "--ignore-installed", "--quiet", "--no-input",
-         "--disable-pip-version-check", "--report", str(report), "-c", str(ROOT / "constraints.txt"),
-         str(ROOT / "training")],
-        capture_output=True, text=True, timeout=540,
+        [str(uv), "pip", "compile", "--python-version", "3.12", "--python-platform", "x86_64-manylinux_2_28",
+         "--no-header", "--no-annotate", "--quiet", "-c", str(ROOT / "constraints.txt"),
+         str(ROOT / "training" / "pyproject.toml")],
+        capture_output=True, text=True, timeout=240, cwd=tmp_path,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
-    resolved = {
-        i["metadata"]["name"].lower(): i["metadata"]["version"] for i in json.loads(report.read_text())["install"]
-    }
-    assert resolved["bag-dynamics-training"] == "0.1.0"
-    assert resolved["torch"].startswith("2.13.0") and resolved["mujoco"] == "4.0.1", resolved
+    resolved = dict(line.split("==", 1) for line in result.stdout.splitlines() if "==" in line)
+    assert resolved["torch"] == "2.13.0" and resolved["mujoco"] == "4.0.1", resolved
+    assert {"rosbags", "mcap", "h5py", "numpy"} <= set(resolved), sorted(resolved)

@@ -118,6 +118,19 @@ def _ablate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _plan(args: argparse.Namespace) -> int:
+    import torch
+
+    from bag_dynamics_training.planning.experiment import REPORT, Experiment, PlanningConfig
+
+    torch.set_num_threads(args.threads)
+    config = PlanningConfig(starts=args.starts, candidates=args.candidates, steps=args.steps, mode=args.mode,
+                            seed=args.seed)  # fmt: skip
+    Experiment(args.bundle, config, args.out).run(progress=not args.quiet)
+    print((Path(args.out) / REPORT).read_text())
+    return 0
+
+
 def _export(args: argparse.Namespace) -> int:
     from bag_dynamics_training.model.export import export_runs
 
@@ -255,6 +268,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="torch threads (default 1: the pool stalls when another process holds a core)",
     )
     evaluate.set_defaults(handler=_evaluate)
+
+    plan = commands.add_parser("plan", help="model-predictive pushes: plan with a bundle, execute in MuJoCo")
+    plan.add_argument("--bundle", type=Path, required=True, help="a pushing task's bundle (task 1, 2, 11 or 12)")
+    plan.add_argument("--out", type=Path, required=True, help="result folder (report.md, plans.png; resumed)")
+    plan.add_argument("--starts", type=int, default=10, help="seeded start scenes (default 10)")
+    plan.add_argument("--candidates", type=int, default=32, help="candidate pushes per start (default 32)")
+    plan.add_argument("--steps", type=int, default=60, help="planning horizon in steps of 0.1 s (default 60)")
+    plan.add_argument("--mode", default="mixed-horizon", help="rollout mode (default mixed-horizon)")
+    plan.add_argument("--seed", type=int, default=0, help="seed of the start scenes and candidates (default 0)")
+    plan.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    plan.add_argument("--quiet", action="store_true", help="no progress bar")
+    plan.set_defaults(handler=_plan)
 
     benchmark = commands.add_parser("benchmark", help="print speed figures")
     benchmark.add_argument("what", choices=["reader", "model", "simulator"], help="what to time")

@@ -13,6 +13,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Episode.msg"
   "msg/Rollout.msg"
   "srv/PredictRollout.srv"
+  "srv/PredictRollouts.srv"
   DEPENDENCIES builtin_interfaces geometry_msgs sensor_msgs std_msgs
 )
 

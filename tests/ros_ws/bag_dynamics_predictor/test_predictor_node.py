@@ -146,6 +146,89 @@ def test_every_bad_request_is_refused_with_a_reason(client):
     assert client.call(request()).success  # and the node is still serving
 
 
+def batch(trajectories, steps=10, mode=3, **kw):
+    """A predict_rollouts request: the scene of request(), one action per trajectory."""
+    from bag_dynamics_msgs.srv import PredictRollouts
+    from geometry_msgs.msg import Point
+
+    single = request(steps=steps, mode=mode, **kw)
+    r = PredictRollouts.Request(steps=steps, mode=mode, keypoints=single.keypoints, spheres=single.spheres)
+    for points in trajectories:
+        a = action()
+        a.positions = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points]
+        r.actions.append(a)
+    return r
+
+
+def candidates(n=5, points=11):
+    """n straight pushes at the bag from different sides and speeds."""
+    out = []
+    for i in range(n):
+        angle, speed = 2 * math.pi * i / n, 0.005 + 0.003 * i
+        start = np.array([0.3 * math.cos(angle), 0.3 * math.sin(angle), 0.03])
+        out.append([start - speed * k * np.array([math.cos(angle), math.sin(angle), 0.0]) for k in range(points)])
+    return out
+
+
+@pytest.mark.dds
+def test_batched_rollouts_equal_one_by_one(client):
+    """Each of N candidates' rollouts, predicted as one batch, is the rollout the
+    single service gives for that action, in every mode; the candidates' one-stage rollouts differ."""
+    from bag_dynamics_predictor.rollout_adapter import pose_array_points
+    from geometry_msgs.msg import Point
+
+    trajectories = candidates(5)  # more than one chunk of the predictor (4 scenes)
+    for mode, name in ((1, "one-stage"), (2, "two-stage"), (3, "mixed-horizon")):
+        response = client.call(batch(trajectories, mode=mode))
+        assert response.success, response.message
+        assert response.message == f"predicted 5 candidates x 10 steps ({name})"
+        assert len(response.rollouts) == 5
+        finals = []
+        for points, rollout in zip(trajectories, response.rollouts, strict=True):
+            single = request(mode=mode)
+            single.action.positions = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points]
+            expected = client.call(single)
+            assert expected.success, expected.message
+            assert rollout.mode == mode and rollout.header == expected.rollout.header
+            for got_steps, want_steps in ((rollout.keypoints, expected.rollout.keypoints),
+                                          (rollout.spheres, expected.rollout.spheres)):  # fmt: skip
+                assert [g.header for g in got_steps] == [w.header for w in want_steps]
+                got = np.array([pose_array_points(g) for g in got_steps])
+                want = np.array([pose_array_points(w) for w in want_steps])
+                np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5, err_msg=f"mode {mode}")
+            finals.append(pose_array_points(rollout.keypoints[-1]))
+        if mode == 1:  # the PPM reads the action (the APM may hold every node still in the other modes)
+            assert all(not np.allclose(finals[0], f) for f in finals[1:])
+
+
+@pytest.mark.dds
+def test_every_bad_batched_request_is_refused_with_a_reason(client):
+    from bag_dynamics_msgs.srv import PredictRollouts
+
+    good = candidates(3)
+    mixed = batch(good)
+    mixed.actions[2].time_step = 0.2
+    short = batch(good)
+    short.actions[1].positions = short.actions[1].positions[:5]
+    framed = batch(good)
+    framed.actions[2].header.frame_id = "base_link"
+    cases = {
+        "no actions": (PredictRollouts.Request(steps=10), "a request needs 1 .. 256 actions (max_candidates), got 0"),
+        "too many": (batch(candidates(257)), "a request needs 1 .. 256 actions (max_candidates), got 257"),
+        "time steps": (mixed, "candidate actions must share one time_step, got [0.1, 0.2]"),
+        "short candidate": (short, "actions[1]: a 10-step rollout needs 11 action positions, got 5"),
+        "candidate frame": (framed, "actions[2]: action is in frame 'base_link', the clouds in 'world'"),
+        "steps": (batch(good, steps=21), "steps must be 1 .. 20 (max_steps), got 21"),
+        "mode": (batch(good, mode=9), "unknown mode 9"),
+        "keypoints": (batch(good, keypoints=31), "keypoint cloud has 31 points, the bundle's task has 6"),
+    }
+    for case, (req, message) in cases.items():
+        response = client.call(req)
+        assert not response.success and not response.rollouts, case
+        assert response.message == message or message in response.message, (case, response.message)
+    assert client.call(batch(good)).success  # and the node is still serving
+
+
 @pytest.mark.dds
 def test_topic_path_and_latest_clouds(client, node):
     from bag_dynamics_msgs.srv import PredictRollout

@@ -3,6 +3,7 @@ workers, resume after a kill (equal to an uninterrupted run)."""
 
 import os
 import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -53,7 +54,7 @@ def test_generated_files_have_the_published_layout(tmp_path):
 RUN = """
 import sys
 from bag_dynamics_training.sim.generate import generate
-sys.path.insert(0, {here!r})
+sys.path[:0] = [{here!r}, {tests!r}]
 from conftest import FAST
 generate([1], ["train"], {{"train": 4}}, {out!r}, seed=3, settings=FAST, workers=1, progress=False)
 """
@@ -63,7 +64,7 @@ def test_a_killed_run_resumes_to_the_same_data(tmp_path):
     here = os.path.dirname(__file__)
     killed, straight = tmp_path / "killed", tmp_path / "straight"
     shards = killed / SHARDS / task(1).file_name("train").removesuffix(".h5")
-    command = [sys.executable, "-c", RUN.format(here=here, out=str(killed))]
+    command = [sys.executable, "-c", RUN.format(here=here, tests=str(Path(here).parents[1]), out=str(killed))]
     kill_once(command, lambda: bool(list(shards.glob("0*.npz"))), "generation")
     final = killed / task(1).file_name("train")
     assert not final.exists()

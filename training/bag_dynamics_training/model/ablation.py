@@ -45,7 +45,15 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "history-3-steps": ({}, {"processing_steps": 3}),
     "history-2-steps": ({}, {"processing_steps": 2}),
     "history-half-latent-2-steps": ({}, {**HALF, "processing_steps": 2}),
+    # Sizes around any base (scripts/make_bundle.sh SIZES=1 runs them on the default config).
+    "base": ({}, {}),
+    "half-latent": ({}, HALF),
+    "3-steps": ({}, {"processing_steps": 3}),
+    "2-steps": ({}, {"processing_steps": 2}),
+    "half-latent-3-steps": ({}, {**HALF, "processing_steps": 3}),
+    "half-latent-2-steps": ({}, {**HALF, "processing_steps": 2}),
 }
+SIZE_VARIANTS = ("base", "half-latent", "3-steps", "2-steps", "half-latent-3-steps", "half-latent-2-steps")
 
 
 def variant_config(base: TrainConfig, name: str) -> TrainConfig:

@@ -99,6 +99,36 @@ class RestState:
     sphere_qvel: np.ndarray
 
 
+@dataclass(frozen=True)
+class Push:
+    """A straight push of the effector: from ``origin`` along the unit
+    ``direction`` at ``speed`` (m/s); the flags say how it was aimed."""
+
+    origin: np.ndarray  # (3,) m
+    direction: np.ndarray  # (3,) unit, horizontal
+    speed: float
+    near_bag: bool = True
+    towards_bag: bool = True
+
+    def position(self, t: float) -> np.ndarray:
+        return self.origin + self.direction * self.speed * t
+
+    def positions(self, steps: int, time_step: float = TIME_STEP) -> np.ndarray:
+        """float32 (steps + 1, 3): now and after each step."""
+        return np.stack([self.position(k * time_step) for k in range(steps + 1)]).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class PushingStart:
+    """A pushing task's scene at rest, before the push: ``frame`` holds frame 0 only."""
+
+    task: Task
+    seed: int
+    frame: Trajectory
+    radius: float  # the effector's
+    outside: list[SphereSpec]  # the free spheres outside the bag
+
+
 class Simulator:
     """Runs trajectories of one mesh; settled bag states are computed once."""
 
@@ -182,6 +212,11 @@ class Simulator:
         return SphereSpec((0.0, 0.0, TABLE_CLEARANCE + radius + 0.01), radius)
 
     def _run(self, task: Task, rng: np.random.Generator) -> Trajectory:
+        world, outside, effector_radius, record = self._start(task, rng)
+        return self._record(task, world, self._plan(task, world, rng, outside, effector_radius, record), record)
+
+    def _start(self, task: Task, rng: np.random.Generator) -> tuple[BagWorld, list[SphereSpec], float | None, _Record]:
+        """The scene at rest before the action: (world, free spheres, effector radius or None, record)."""
         s = self.settings
         spheres = self._spheres(task, rng)
         outside = spheres[int(task.sphere_inside) :]
@@ -202,8 +237,10 @@ class Simulator:
         self._until_rest(world, s.preroll_s)
         if dropped:
             world.grasp("left")  # where the dropped bag lies: holding it adds no motion
+        return world, outside, effector_radius, record
 
-        motion = self._plan(task, world, rng, outside, effector_radius, record)
+    def _record(self, task: Task, world: BagWorld, motion: Callable[[float], None], record: _Record) -> Trajectory:
+        s = self.settings
         duration = (s.frames - 1) * TIME_STEP
         dt = world.model.opt.timestep
         start = world.time
@@ -215,6 +252,38 @@ class Simulator:
             self._check(world)
             record.frame(frame, world)
         return record.trajectory(task)
+
+    # --- planning: one start scene, pushes chosen outside -------------------------------------
+    def pushing_start(self, task: Task, seed: int) -> PushingStart:
+        """The rest scene of a pushing task drawn from ``seed`` (frame 0 of
+        every :meth:`execute_push` of the same seed) and the effector's radius."""
+        if task.action != Action.PUSHING:
+            raise ConfigError(f"task {task.index} is not a pushing task")
+        world, outside, radius, record = self._start(task, self._planning_rng(task, seed))
+        assert radius is not None
+        record.frame(0, world)
+        return PushingStart(task, seed, record.trajectory(task), radius, outside)
+
+    def sample_pushes(self, start: PushingStart, rng: np.random.Generator, n: int) -> list[Push]:
+        """``n`` pushes aimed as the dataset's are (at the bag, or a sphere into it)."""
+        duration = (self.settings.frames - 1) * TIME_STEP
+        return [Push(*self._aim_push(rng, start.outside, start.radius, duration)) for _ in range(n)]
+
+    def execute_push(self, start: PushingStart, push: Push) -> Trajectory:
+        """Simulate ``push`` from the start scene; raises PhysicsError if the simulation fails."""
+        task = start.task
+        world, _, radius, record = self._start(task, self._planning_rng(task, start.seed))
+        assert radius is not None
+        record.pushing(push.origin, radius, push.speed, push.near_bag, push.towards_bag)
+        world.set_effector(push.origin)
+        trajectory = self._record(task, world, lambda t: world.set_effector(push.position(t)), record)
+        trajectory.name, trajectory.seed = f"{task.stem()}_plan_{start.seed:05d}", start.seed
+        return trajectory
+
+    @staticmethod
+    def _planning_rng(task: Task, seed: int) -> np.random.Generator:
+        # Streams of their own: no planning start is a dataset trajectory.
+        return np.random.default_rng([seed, task.index, len(SPLITS)])
 
     def _advance(self, world: BagWorld, seconds: float) -> None:
         world.step(round(seconds / world.model.opt.timestep))
@@ -300,10 +369,10 @@ class Simulator:
         duration = (self.settings.frames - 1) * TIME_STEP
         if task.action == Action.PUSHING:
             assert effector_radius is not None
-            origin, direction, speed, near_bag, towards_bag = self._aim_push(rng, outside, effector_radius, duration)
-            record.pushing(origin, effector_radius, speed, near_bag, towards_bag)
-            world.set_effector(origin)
-            return lambda t: world.set_effector(origin + direction * speed * t)
+            push = Push(*self._aim_push(rng, outside, effector_radius, duration))
+            record.pushing(push.origin, effector_radius, push.speed, push.near_bag, push.towards_bag)
+            world.set_effector(push.origin)
+            return lambda t: world.set_effector(push.position(t))
 
         hand0 = world.hand("left")
         if task.action == Action.CIRCLE:

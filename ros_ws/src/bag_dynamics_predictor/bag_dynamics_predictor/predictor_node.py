@@ -12,7 +12,9 @@ it (``rollout``, the final step as plain ``PoseArray`` on
 ``predicted_keypoints`` / ``predicted_spheres``, and the whole rollout as a
 ``MarkerArray`` on ``rollout_markers``). The ``predict_rollout`` service does
 the same for the clouds in the request, or the latest received when the
-request's keypoint cloud is empty. All names are relative: the launch file
+request's keypoint cloud is empty; ``predict_rollouts`` predicts one scene
+under N candidate actions as one batch (for a planner). All names are
+relative: the launch file
 puts them under ``/bag_dynamics``, ``-r __ns:=/robot1`` elsewhere.
 
 A bundle with motion history also reads the state one action time step
@@ -44,7 +46,7 @@ import rclpy
 import torch
 from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
 from bag_dynamics_msgs.msg import Action, Rollout
-from bag_dynamics_msgs.srv import PredictRollout
+from bag_dynamics_msgs.srv import PredictRollout, PredictRollouts
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.model.predictor import MODES
@@ -76,7 +78,7 @@ WARM_UP_STEPS = 6  # one mixed-horizon anchor and the h=1 chain: every module ru
 DIAGNOSTICS_PERIOD = 1.0  # s
 # What /diagnostics reports, always all of them.
 COUNTERS = ("actions", "topic_rollouts", "dropped_actions", "bad_messages", "requests", "refused_requests",
-            "internal_errors")  # fmt: skip
+            "candidate_rollouts", "internal_errors")  # fmt: skip
 
 
 def stamp_seconds(msg: PointCloud2 | Action) -> float:
@@ -126,6 +128,8 @@ class PredictorNode(LifecycleNode):
         declare("mode", "mixed-horizon", f"default rollout mode: {', '.join(MODES)}")
         declare("max_steps", 120, "largest rollout (steps) a request or action may ask for",
                 integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])  # fmt: skip
+        declare("max_candidates", 256, "most candidate actions a predict_rollouts request may carry",
+                integer_range=[IntegerRange(from_value=1, to_value=4096, step=1)])  # fmt: skip
         declare("max_input_age", 1.0, "seconds (node clock) a received cloud stays usable for an action",
                 floating_point_range=[FloatingPointRange(from_value=0.0, to_value=3600.0)])  # fmt: skip
         declare("stamp_tolerance", 0.5, "seconds an action's stamp may differ from its clouds' (stamp 0: now)",
@@ -240,6 +244,9 @@ class PredictorNode(LifecycleNode):
             (self.destroy_subscription, sub(Action, "action", self._on_action, 10, callback_group=intake)),
             (self.destroy_service,
              self.create_service(PredictRollout, "predict_rollout", self._on_request, callback_group=service)),
+            (self.destroy_service,
+             self.create_service(PredictRollouts, "predict_rollouts", self._on_batch_request,
+                                 callback_group=service)),
             (self.destroy_timer, self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics, intake)),
             (self.destroy_guard_condition, self._action_ready),
             (self.destroy_publisher, self.diagnostics_pub),
@@ -282,7 +289,7 @@ class PredictorNode(LifecycleNode):
             if steps < 1:
                 raise RequestError("an action needs at least 2 positions (now and one step later)")
             clouds = self._fresh_clouds(action.time_step)
-            rollout, kp, sp, radii = self._predict(*clouds, action, steps, MODES[self.get_parameter("mode").value])
+            rollout, kp, sp, radii = self._predict_one(*clouds, action, steps, MODES[self.get_parameter("mode").value])
         except BagDynamicsError as error:
             self._bad("action", error)
             return
@@ -346,19 +353,8 @@ class PredictorNode(LifecycleNode):
     ) -> PredictRollout.Response:
         self.counters.add("requests")
         try:
-            if not self.active:
-                raise RequestError("the node is not active (lifecycle): activate it first")
-            mode = request.mode or MODES[self.get_parameter("mode").value]
-            max_steps = self.get_parameter("max_steps").value
-            if not 1 <= request.steps <= max_steps:
-                raise RequestError(f"steps must be 1 .. {max_steps} (max_steps), got {request.steps}")
-            if request.keypoints.width * request.keypoints.height == 0:
-                if request.previous_keypoints.width * request.previous_keypoints.height:
-                    raise RequestError("previous clouds were given without the current ones")
-                clouds = self._fresh_clouds(request.action.time_step)
-            else:
-                clouds = (request.keypoints, request.spheres, request.previous_keypoints, request.previous_spheres)
-            response.rollout, kp, sp, radii = self._predict(*clouds, request.action, request.steps, mode)
+            mode, clouds = self._request_state(request, request.action.time_step)
+            response.rollout, kp, sp, radii = self._predict_one(*clouds, request.action, request.steps, mode)
         except BagDynamicsError as error:
             self.counters.add("refused_requests")
             response.success, response.message = False, str(error)
@@ -372,8 +368,51 @@ class PredictorNode(LifecycleNode):
         response.message = f"predicted {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
         return response
 
+    def _on_batch_request(
+        self, request: PredictRollouts.Request, response: PredictRollouts.Response
+    ) -> PredictRollouts.Response:
+        self.counters.add("requests")
+        try:
+            most = self.get_parameter("max_candidates").value
+            if not 1 <= len(request.actions) <= most:
+                raise RequestError(f"a request needs 1 .. {most} actions (max_candidates), got {len(request.actions)}")
+            time_steps = {a.time_step for a in request.actions}
+            if len(time_steps) > 1:
+                raise RequestError(f"candidate actions must share one time_step, got {sorted(time_steps)}")
+            mode, clouds = self._request_state(request, request.actions[0].time_step)
+            response.rollouts, _, _, _ = self._predict(*clouds, request.actions, request.steps, mode, batch=True)
+        except BagDynamicsError as error:
+            self.counters.add("refused_requests")
+            response.success, response.message = False, str(error)
+            return response
+        except Exception as error:  # never down: an unforeseen failure is an answer, not a crash
+            response.success, response.message = False, self._internal_error("batch request", error)
+            return response
+        self.counters.add("candidate_rollouts", len(response.rollouts))
+        response.success = True
+        response.message = (
+            f"predicted {len(response.rollouts)} candidates x {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
+        )
+        return response
+
+    def _request_state(
+        self, request: PredictRollout.Request | PredictRollouts.Request, time_step: float
+    ) -> tuple[int, tuple[PointCloud2, PointCloud2, PointCloud2 | None, PointCloud2 | None]]:
+        """(mode, clouds) of a service request: its own clouds, or the latest received."""
+        if not self.active:
+            raise RequestError("the node is not active (lifecycle): activate it first")
+        mode = request.mode or MODES[self.get_parameter("mode").value]
+        max_steps = self.get_parameter("max_steps").value
+        if not 1 <= request.steps <= max_steps:
+            raise RequestError(f"steps must be 1 .. {max_steps} (max_steps), got {request.steps}")
+        if request.keypoints.width * request.keypoints.height == 0:
+            if request.previous_keypoints.width * request.previous_keypoints.height:
+                raise RequestError("previous clouds were given without the current ones")
+            return mode, self._fresh_clouds(time_step)
+        return mode, (request.keypoints, request.spheres, request.previous_keypoints, request.previous_spheres)
+
     # --- shared ----------------------------------------------------------------------------------
-    def _predict(
+    def _predict_one(
         self,
         keypoints: PointCloud2,
         spheres: PointCloud2,
@@ -383,6 +422,28 @@ class PredictorNode(LifecycleNode):
         steps: int,
         mode: int,
     ) -> tuple[Rollout, np.ndarray, np.ndarray, np.ndarray]:
+        rollouts, kp, sp, radii = self._predict(keypoints, spheres, previous_keypoints, previous_spheres, [action],
+                                                steps, mode, batch=False)  # fmt: skip
+        return rollouts[0], kp[0], sp[0], radii
+
+    def _predict(
+        self,
+        keypoints: PointCloud2,
+        spheres: PointCloud2,
+        previous_keypoints: PointCloud2 | None,
+        previous_spheres: PointCloud2 | None,
+        actions: list[Action],
+        steps: int,
+        mode: int,
+        batch: bool,
+    ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Predict one scene under N actions.
+
+        Returns (rollouts, keypoints (N, T, K, 3), spheres (N, T, M, 3),
+        radii (M,)); with ``batch``, refusals name the candidate
+        (``actions[i]: ...``).
+        """
         adapter = self.adapter
         if adapter is None:
             raise RequestError("the node is not configured (lifecycle): no bundle loaded")
@@ -391,16 +452,25 @@ class PredictorNode(LifecycleNode):
         if wanted and scene.header.frame_id != wanted:
             raise RequestError(f"clouds are in frame '{scene.header.frame_id}', parameter frame_id is '{wanted}'")
         tolerance = self.get_parameter("stamp_tolerance").value
-        if (action.header.stamp.sec or action.header.stamp.nanosec) and abs(
-            stamp_seconds(action) - stamp_seconds(keypoints)
-        ) > tolerance:
-            raise RequestError(
-                f"action is stamped {stamp_seconds(action):.3f} s, its clouds {stamp_seconds(keypoints):.3f} s: "
-                f"more than stamp_tolerance {tolerance} s apart"
-            )
-        trajectory = adapter.trajectory(action, steps, scene.header.frame_id)
-        kp, sp = adapter.predict(scene, trajectory, action.radius, steps, mode)
-        return adapter.rollout_message(scene, kp, sp, mode, action.time_step), kp, sp, scene.radii
+        trajectories = []
+        for i, action in enumerate(actions):
+            try:
+                if (action.header.stamp.sec or action.header.stamp.nanosec) and abs(
+                    stamp_seconds(action) - stamp_seconds(keypoints)
+                ) > tolerance:
+                    raise RequestError(
+                        f"action is stamped {stamp_seconds(action):.3f} s, its clouds "
+                        f"{stamp_seconds(keypoints):.3f} s: more than stamp_tolerance {tolerance} s apart"
+                    )
+                trajectories.append(adapter.trajectory(action, steps, scene.header.frame_id))
+            except RequestError as error:
+                if batch:
+                    raise RequestError(f"actions[{i}]: {error}") from error
+                raise
+        radii = np.array([a.radius for a in actions], dtype=np.float32)
+        kp, sp = adapter.predict(scene, np.stack(trajectories), radii, steps, mode)
+        rollouts = [adapter.rollout_message(scene, kp[i], sp[i], mode, a.time_step) for i, a in enumerate(actions)]
+        return rollouts, kp, sp, scene.radii
 
     def _publish_diagnostics(self) -> None:
         counts = {name: 0 for name in COUNTERS} | self.counters.snapshot()
@@ -436,11 +506,12 @@ def warm_up(adapter: RolloutAdapter) -> float:
     scene = adapter.scene(keypoints, spheres, keypoints, spheres)
     action = Action(header=header, controlled_object=adapter.controlled, radius=0.03, time_step=0.1)
     action.positions = [Point(x=0.2 - 0.01 * t, y=0.0, z=0.03) for t in range(WARM_UP_STEPS + 1)]
-    trajectory = adapter.trajectory(action, WARM_UP_STEPS, "warm_up")
+    trajectory = adapter.trajectory(action, WARM_UP_STEPS, "warm_up")[None]
+    radius = np.array([action.radius], np.float32)
     start = time.perf_counter()
     for _ in range(2):
         for mode in MODES.values():
-            adapter.predict(scene, trajectory, action.radius, WARM_UP_STEPS, mode)
+            adapter.predict(scene, trajectory, radius, WARM_UP_STEPS, mode)
     return time.perf_counter() - start
 
 

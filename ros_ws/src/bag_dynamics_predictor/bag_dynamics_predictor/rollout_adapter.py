@@ -140,30 +140,42 @@ class RolloutAdapter:
         return points.astype(np.float32)
 
     def predict(
-        self, scene: Scene, trajectory: np.ndarray, radius: float, steps: int, mode: int
+        self, scene: Scene, trajectories: np.ndarray, radii: np.ndarray, steps: int, mode: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """(keypoints (T, K, 3), spheres (T, M, 3)) of one scene."""
+        """
+        Roll one scene out under N candidate trajectories as one batch.
+
+        ``trajectories`` float32 (N, steps + 1, 3) and ``radii`` (N,) (0: a
+        handle's grasp) from :meth:`trajectory`; returns (keypoints
+        (N, T, K, 3), spheres (N, T, M, 3)).
+        """
         if mode not in MODE_NAMES:
             raise RequestError(f"unknown mode {mode}: modes are " + ", ".join(f"{v} ({k})" for k, v in MODES.items()))
+        if trajectories.ndim != 3 or trajectories.shape[1:] != (steps + 1, 3) or radii.shape != trajectories.shape[:1]:
+            raise RequestError(f"trajectories must be (N, {steps + 1}, 3) with N radii, "
+                               f"got {trajectories.shape} and {radii.shape}")  # fmt: skip
         d = self.device
-        m = scene.spheres.shape[0]
-        radius = radius if radius > 0 else HANDLE_RADIUS
+        n, m, k = trajectories.shape[0], scene.spheres.shape[0], self.num_keypoints
+
+        def repeat(array: np.ndarray, *shape: int) -> torch.Tensor:
+            return torch.from_numpy(np.broadcast_to(array.reshape(1, *shape), (n, *shape)).copy()).to(d)
+
         with torch.inference_mode():
             kp, sp = self.predictor.rollout(
                 mode,
                 steps,
-                torch.from_numpy(scene.keypoints[None]).to(d),
-                torch.from_numpy(scene.grasped[None]).to(d),
+                repeat(scene.keypoints, k, 3),
+                repeat(scene.grasped, k),
                 self.connectivity,
-                torch.from_numpy(scene.spheres.reshape(1, m, 3)).to(d),
-                torch.from_numpy(scene.radii.reshape(1, m)).to(d),
-                torch.ones(1, m, dtype=torch.bool, device=d),
-                torch.from_numpy(trajectory[None]).to(d),
-                torch.tensor([radius], dtype=torch.float32, device=d),
-                torch.from_numpy(scene.previous_keypoints[None]).to(d),
-                torch.from_numpy(scene.previous_spheres.reshape(1, m, 3)).to(d),
+                repeat(scene.spheres, m, 3),
+                repeat(scene.radii, m),
+                torch.ones(n, m, dtype=torch.bool, device=d),
+                torch.from_numpy(np.ascontiguousarray(trajectories, dtype=np.float32)).to(d),
+                torch.from_numpy(np.where(radii > 0, radii, HANDLE_RADIUS).astype(np.float32)).to(d),
+                repeat(scene.previous_keypoints, k, 3),
+                repeat(scene.previous_spheres, m, 3),
             )
-        return kp[0].cpu().numpy(), sp[0].cpu().numpy()
+        return kp.cpu().numpy(), sp.cpu().numpy()
 
     def rollout_message(
         self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float

@@ -1,0 +1,80 @@
+"""The model-predictive example end to end on a tiny case: real MuJoCo on the
+coarse mesh, a small untrained bundle of that mesh's keypoints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from bag_dynamics_training.errors import ConfigError
+from bag_dynamics_training.model.bundle import export_bundle
+from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig
+from bag_dynamics_training.planning.planner import PlanningError, shape_cost
+from bag_dynamics_training.sim.episode import Simulator
+from bag_dynamics_training.tasks import task
+from support import FAST_SIM as FAST
+
+
+def tiny_bundle(path, task_index=1):
+    torch.manual_seed(0)
+    config = ModelConfig(processing_steps=1, predict_displacement=True)
+    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(config) for m in ("apm", "ppm") for h in (1, 5)}
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
+    return export_bundle(path, task(task_index), Simulator(FAST).mesh.spec, modules, configs)
+
+
+@pytest.mark.slow
+def test_plans_executes_and_reports_then_resumes(tmp_path):
+    bundle = tiny_bundle(tmp_path / "bundle")
+    config = PlanningConfig(starts=1, candidates=3, steps=3, seed=4)
+    out = tmp_path / "plan"
+    results = Experiment(bundle, config, out, FAST).run(progress=False)
+    assert results["starts"] == 1 and not results["failed"]
+    row = results["rows"][0]
+    data = np.load(out / "starts" / "000.npz")
+    # The chosen push is the candidate whose predicted final shape lies nearest the goal.
+    assert row["predicted_cost_chosen_m"] <= row["predicted_cost_random_m"]
+    assert row["predicted_cost_chosen_m"] == pytest.approx(float(shape_cost(data["predicted"][-1][None],
+                                                                            data["goal"])[0]), rel=1e-5)  # fmt: skip
+    # Executed in the simulator from the planned start: frame 0 is the start, and the costs are the simulation's.
+    np.testing.assert_array_equal(data["simulated_chosen"][0], data["start"])
+    assert data["simulated_chosen"].shape == (4, data["start"].shape[0], 3)
+    sim = row["simulated_cost_m"]
+    assert sim["chosen"] == pytest.approx(float(shape_cost(data["simulated_chosen"][-1][None], data["goal"])[0]))
+    assert row["chosen_beats_random"] == (sim["chosen"] < sim["random"])
+    error = np.linalg.norm(data["predicted"] - data["simulated_chosen"][1:], axis=-1).mean()
+    assert row["prediction_error_m"] == pytest.approx(float(error), rel=1e-5)
+    report = (out / "report.md").read_text()
+    assert f"on {int(row['chosen_beats_random'])}/1 starts" in report and (out / "plans.png").stat().st_size > 10_000
+    # Resumed: a finished start is read back, not planned again; other settings in the folder are refused.
+    stamp = (out / "starts" / "000.json").stat().st_mtime_ns
+    again = Experiment(bundle, config, out, FAST).run(progress=False)
+    assert (out / "starts" / "000.json").stat().st_mtime_ns == stamp and again["rows"] == results["rows"]
+    with pytest.raises(ConfigError, match="this folder holds a run with other settings"):
+        Experiment(bundle, PlanningConfig(starts=1, candidates=4, steps=3, seed=4), out, FAST).run(progress=False)
+    # Deterministic per seed: a fresh folder gives the same start, goal and choice.
+    other = Experiment(bundle, config, tmp_path / "again", FAST).run(progress=False)
+    assert other["rows"][0]["chosen"] == row["chosen"] and other["rows"][0]["simulated_cost_m"] == sim
+    assert json.loads((out / "results.json").read_text())["chosen_beats_random"] == int(row["chosen_beats_random"])
+
+
+def test_refuses_a_task_that_does_not_push_and_a_foreign_mesh(tmp_path):
+    with pytest.raises(PlanningError, match="task 3 is not a pushing task"):
+        Experiment(tiny_bundle(tmp_path / "circle", task_index=3), PlanningConfig(steps=3), tmp_path / "a", FAST)
+    with pytest.raises(PlanningError, match="its keypoint spec is not the simulator's"):
+        Experiment(tiny_bundle(tmp_path / "b"), PlanningConfig(steps=3), tmp_path / "b_out")  # default mesh
+
+
+@pytest.mark.parametrize(("field", "value", "message"), [
+    ("starts", 0, "starts must be >= 1, got 0"),
+    ("candidates", 1, "candidates must be >= 2"),
+    ("steps", 61, "steps must be 1 .. 60, got 61"),
+    ("mode", "fast", "mode must be one of one-stage, two-stage, mixed-horizon, got 'fast'"),
+])  # fmt: skip
+def test_config_is_checked(field, value, message):
+    with pytest.raises(ConfigError, match=message):
+        PlanningConfig(**{field: value})

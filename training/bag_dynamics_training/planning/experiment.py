@@ -1,0 +1,270 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""The model-predictive example: plan a push with the model, execute it in MuJoCo.
+
+For each of ``starts`` seeded start scenes of the bundle's pushing task, at
+rest as the simulator sets them up:
+
+1. the goal: the bag's keypoint shape after a hidden push (sampled the way the
+   dataset's pushes are, simulated), so every goal is physically reachable;
+2. ``candidates`` pushes sampled the same way; the bundle predicts each one's
+   rollout in one batch, and the one whose predicted final keypoints lie
+   nearest the goal shape (mean distance) is chosen;
+3. the chosen push and one candidate drawn at random are executed in the
+   simulator, and their simulated final shapes scored against the goal.
+
+Reported per start and in sum: the simulated cost of the chosen and the
+random push (and of doing nothing), whether the chosen one beat the random
+one, the chosen rollout's prediction error against its simulation, and the
+planning time. Every start's result is written when it is done (temp file,
+then rename), so a killed run resumes where it stopped; results depend only
+on the seed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bag_dynamics_training.bags.convert import episode_frames
+from bag_dynamics_training.errors import ConfigError
+from bag_dynamics_training.model.bundle import load_bundle
+from bag_dynamics_training.model.predictor import MODES
+from bag_dynamics_training.planning.planner import Planner, PlanningError, State, shape_cost
+from bag_dynamics_training.sim.episode import PhysicsError, Push, PushingStart, SimSettings, Simulator
+from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, TASKS, Action
+
+RESULTS = "results.json"
+REPORT = "report.md"
+FIGURE = "plans.png"
+
+
+@dataclass(frozen=True)
+class PlanningConfig:
+    starts: int = 10
+    candidates: int = 32
+    steps: int = FRAMES_PER_TRAJECTORY - 1
+    mode: str = "mixed-horizon"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.starts < 1:
+            raise ConfigError(f"starts must be >= 1, got {self.starts}")
+        if self.candidates < 2:
+            raise ConfigError(f"candidates must be >= 2 (the chosen and a random one), got {self.candidates}")
+        if not 1 <= self.steps <= FRAMES_PER_TRAJECTORY - 1:
+            raise ConfigError(f"steps must be 1 .. {FRAMES_PER_TRAJECTORY - 1}, got {self.steps}")
+        if self.mode not in MODES:
+            raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+
+
+def _write_json(path: Path, data: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+class Experiment:
+    def __init__(
+        self, bundle_path: Path | str, config: PlanningConfig, out: Path | str, settings: SimSettings | None = None
+    ) -> None:
+        self.bundle = load_bundle(bundle_path)
+        self.task = TASKS[self.bundle.task_index]
+        if self.task.action != Action.PUSHING:
+            raise PlanningError(
+                f"{bundle_path}: task {self.task.index} is not a pushing task (the example plans pushes)"
+            )
+        self.config = config
+        self.out = Path(out)
+        # The dataset's simulator settings unless told (tests use a coarse mesh); frames: the horizon.
+        self.sim = Simulator(dataclasses.replace(settings or SimSettings(), frames=config.steps + 1))
+        difference = self.sim.mesh.spec.difference(self.bundle.spec)
+        if difference:
+            raise PlanningError(f"{bundle_path}: its keypoint spec is not the simulator's ({difference})")
+        self.planner = Planner(self.bundle, config.mode)
+        self._warm = False
+
+    def _final_keypoints(self, trajectory: Any) -> np.ndarray:
+        return episode_frames(self.task, trajectory, self.bundle.spec).keypoints
+
+    def one(self, index: int) -> dict[str, Any]:
+        """Plan, execute and score start ``index``; its arrays go to ``starts/<index>.npz``."""
+        c = self.config
+        seed = c.seed * 100_000 + index
+        start: PushingStart = self.sim.pushing_start(self.task, seed)
+        frame = episode_frames(self.task, start.frame, self.bundle.spec)
+        rng = np.random.default_rng([seed, 1])
+        goal_push = self.sim.sample_pushes(start, rng, 1)[0]
+        goal = self._final_keypoints(self.sim.execute_push(start, goal_push))[-1]
+        pushes = self.sim.sample_pushes(start, rng, c.candidates)
+        state = State.at_rest(frame.keypoints[0], frame.grasped[0], frame.spheres[0], frame.sphere_radii[0])
+        trajectories = np.stack([p.positions(c.steps) for p in pushes])
+        if not self._warm:
+            self.planner.warm_up(state, trajectories, start.radius)
+            self._warm = True
+        plan = self.planner.plan(state, trajectories, start.radius, c.steps, goal)
+        random_index = int(rng.integers(c.candidates))
+        simulated = {}
+        for name, i in (("chosen", plan.best), ("random", random_index)):
+            simulated[name] = self._final_keypoints(self.sim.execute_push(start, pushes[i]))
+        chosen_sim = simulated["chosen"]
+        cost = {name: float(shape_cost(kp[-1][None], goal)[0]) for name, kp in simulated.items()}
+        cost["no push"] = float(shape_cost(frame.keypoints[0][None], goal)[0])
+        prediction_error = float(np.linalg.norm(plan.keypoints[plan.best] - chosen_sim[1:], axis=-1).mean())
+        np.savez_compressed(
+            self.out / "starts" / f"{index:03d}.npz", start=frame.keypoints[0], goal=goal,
+            predicted=plan.keypoints[plan.best], simulated_chosen=chosen_sim, simulated_random=simulated["random"],
+            chosen_path=trajectories[plan.best], random_path=trajectories[random_index],
+        )  # fmt: skip
+        return {
+            "index": index,
+            "seed": seed,
+            "chosen": plan.best,
+            "random": random_index,
+            "predicted_cost_chosen_m": float(plan.costs[plan.best]),
+            "predicted_cost_random_m": float(plan.costs[random_index]),
+            "simulated_cost_m": cost,
+            "chosen_beats_random": cost["chosen"] < cost["random"],
+            "chosen_beats_no_push": cost["chosen"] < cost["no push"],
+            "prediction_error_m": prediction_error,
+            "planning_s": plan.seconds,
+            "goal_push": _push_record(goal_push),
+            "chosen_push": _push_record(pushes[plan.best]),
+        }
+
+    def run(self, progress: bool = True) -> dict[str, Any]:
+        from tqdm import tqdm
+
+        (self.out / "starts").mkdir(parents=True, exist_ok=True)
+        settings = self.out / "config.json"
+        saved = {"config": asdict(self.config), "bundle": str(self.bundle.path)}
+        if settings.is_file() and json.loads(settings.read_text())["config"] != saved["config"]:
+            raise ConfigError(f"{settings}: this folder holds a run with other settings; use another --out")
+        _write_json(settings, saved)
+        rows = []
+        for index in tqdm(range(self.config.starts), desc="starts", unit="start", disable=not progress):
+            path = self.out / "starts" / f"{index:03d}.json"
+            if not path.is_file():
+                started = time.perf_counter()
+                try:
+                    row = self.one(index)
+                except PhysicsError as error:  # a failed simulation is a result too, not a crash
+                    row = {"index": index, "failed": str(error)}
+                row["wall_s"] = time.perf_counter() - started
+                _write_json(path, row)
+            rows.append(json.loads(path.read_text()))
+        results = summarize(rows, self.config, self.bundle.path)
+        _write_json(self.out / RESULTS, results)
+        (self.out / REPORT).write_text(markdown(results))
+        plot(self.out, [r for r in rows if "failed" not in r])
+        return results
+
+
+def _push_record(push: Push) -> dict[str, Any]:
+    return {"origin": push.origin.tolist(), "direction": push.direction.tolist(), "speed": push.speed}
+
+
+def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) -> dict[str, Any]:
+    done = [r for r in rows if "failed" not in r]
+    results: dict[str, Any] = {
+        "config": asdict(config),
+        "bundle": str(bundle),
+        "starts": len(rows),
+        "failed": [r for r in rows if "failed" in r],
+        "chosen_beats_random": sum(r["chosen_beats_random"] for r in done),
+        "chosen_beats_no_push": sum(r["chosen_beats_no_push"] for r in done),
+        "rows": rows,
+    }
+    if done:
+        results["mean_simulated_cost_m"] = {
+            k: float(np.mean([r["simulated_cost_m"][k] for r in done])) for k in ("chosen", "random", "no push")
+        }
+        results["mean_prediction_error_m"] = float(np.mean([r["prediction_error_m"] for r in done]))
+        results["median_planning_s"] = float(np.median([r["planning_s"] for r in done]))
+    return results
+
+
+def markdown(results: dict[str, Any]) -> str:
+    c = results["config"]
+    done = [r for r in results["rows"] if "failed" not in r]
+    lines = [
+        "# Planning a push with the model, executed in MuJoCo",
+        "",
+        f"Bundle `{results['bundle']}`, mode {c['mode']}, {c['candidates']} candidate pushes x {c['steps']} steps "
+        f"per start, {results['starts']} seeded start scenes (seed {c['seed']}). Cost: mean distance (mm) of the "
+        "bag's final keypoints to the goal shape (the shape a hidden push gives), in the simulator.",
+        "",
+        f"**The chosen push beats a random candidate on {results['chosen_beats_random']}/{len(done)} starts** "
+        f"and doing nothing on {results['chosen_beats_no_push']}/{len(done)}; "
+        f"median planning time {results['median_planning_s']:.2f} s "
+        f"({c['candidates'] * c['steps'] / results['median_planning_s']:,.0f} scene-steps/s)."
+        if done
+        else "No start finished.",
+        "",
+        "| start | chosen (mm) | random (mm) | no push (mm) | chosen beats random | predicted chosen (mm) "
+        "| prediction error of chosen (mm) | planning (s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results["rows"]:
+        if "failed" in r:
+            lines.append(f"| {r['index']} | failed: {r['failed']} | | | | | | |")
+            continue
+        s = r["simulated_cost_m"]
+        lines.append(f"| {r['index']} | {s['chosen'] * 1000:.1f} | {s['random'] * 1000:.1f} | "
+                     f"{s['no push'] * 1000:.1f} | {'yes' if r['chosen_beats_random'] else 'no'} | "
+                     f"{r['predicted_cost_chosen_m'] * 1000:.1f} | {r['prediction_error_m'] * 1000:.1f} | "
+                     f"{r['planning_s']:.2f} |")  # fmt: skip
+    if done:
+        m = results["mean_simulated_cost_m"]
+        lines += [f"| mean | {m['chosen'] * 1000:.1f} | {m['random'] * 1000:.1f} | {m['no push'] * 1000:.1f} | "
+                  f"{results['chosen_beats_random']}/{len(done)} | | "
+                  f"{results['mean_prediction_error_m'] * 1000:.1f} | |"]  # fmt: skip
+    lines += ["", f"![plans]({FIGURE})", ""]
+    return "\n".join(lines)
+
+
+def plot(out: Path, rows: list[dict[str, Any]], panels: int = 4) -> None:
+    """Top views of the first starts: start, goal, predicted and simulated final shapes; costs per start."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    shown = rows[:panels]
+    fig, axes = plt.subplots(1, len(shown) + 1, figsize=(4 * (len(shown) + 1), 4), squeeze=False)
+    for ax, row in zip(axes[0], shown, strict=False):
+        data = np.load(out / "starts" / f"{row['index']:03d}.npz")
+        for key, style, label in (("start", dict(c="0.6", marker="o", s=12), "start"),
+                                  ("goal", dict(c="tab:green", marker="*", s=60), "goal")):  # fmt: skip
+            ax.scatter(data[key][:, 0], data[key][:, 1], label=label, **style)
+        ax.scatter(*data["predicted"][-1][:, :2].T, c="tab:blue", marker="x", s=25, label="chosen: predicted")
+        ax.scatter(*data["simulated_chosen"][-1][:, :2].T, c="tab:orange", marker="+", s=40, label="chosen: simulated")
+        ax.scatter(*data["simulated_random"][-1][:, :2].T, c="tab:red", marker=".", s=20, label="random: simulated")
+        for path, color in ((data["chosen_path"], "tab:orange"), (data["random_path"], "tab:red")):
+            ax.annotate("", xy=path[-1, :2], xytext=path[0, :2], arrowprops=dict(arrowstyle="->", color=color))
+        s = row["simulated_cost_m"]
+        ax.set_title(f"start {row['index']}: chosen {s['chosen'] * 1000:.1f} mm, random {s['random'] * 1000:.1f} mm",
+                     fontsize=9)  # fmt: skip
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    axes[0][0].legend(fontsize=7, loc="lower left")
+    ax = axes[0][-1]
+    index = np.arange(len(rows))
+    for offset, key, color in ((-0.25, "chosen", "tab:orange"), (0.0, "random", "tab:red"),
+                               (0.25, "no push", "0.6")):  # fmt: skip
+        ax.bar(index + offset, [r["simulated_cost_m"][key] * 1000 for r in rows], 0.25, color=color, label=key)
+    ax.set_xlabel("start")
+    ax.set_ylabel("simulated distance to goal (mm)")
+    ax.set_title("cost in the simulator per start", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / FIGURE, dpi=110)
+    plt.close(fig)

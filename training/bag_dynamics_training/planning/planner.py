@@ -1,0 +1,117 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""Choose the candidate action whose predicted rollout best reaches a goal.
+
+One scene, N candidate trajectories of the controlled object: the bundle's
+predictor rolls them out as one batch, a goal cost scores each final state,
+the cheapest wins. The node's ``predict_rollouts`` service does the same
+rollout step over ROS; this module is what a planner in Python calls.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.model.bundle import Bundle
+from bag_dynamics_training.model.predictor import MODES
+
+
+class PlanningError(BagDynamicsError):
+    """A planning request does not fit the bundle (shapes, counts, mode)."""
+
+
+@dataclass(frozen=True)
+class State:
+    """One scene at rest or in motion: K keypoints and M spheres, metres (REP 103)."""
+
+    keypoints: np.ndarray  # float32 (K, 3)
+    grasped: np.ndarray  # bool (K,)
+    spheres: np.ndarray  # float32 (M, 3)
+    sphere_radii: np.ndarray  # float32 (M,)
+    previous_keypoints: np.ndarray  # float32 (K, 3): one time step earlier (the same at rest)
+    previous_spheres: np.ndarray  # float32 (M, 3)
+
+    def __post_init__(self) -> None:
+        k, m = self.keypoints.shape[0], self.spheres.shape[0]
+        shapes = {"keypoints": (self.keypoints, (k, 3)), "grasped": (self.grasped, (k,)),
+                  "spheres": (self.spheres, (m, 3)), "sphere_radii": (self.sphere_radii, (m,)),
+                  "previous_keypoints": (self.previous_keypoints, (k, 3)),
+                  "previous_spheres": (self.previous_spheres, (m, 3))}  # fmt: skip
+        for name, (array, shape) in shapes.items():
+            if array.shape != shape:
+                raise PlanningError(f"State.{name} has shape {array.shape}, expected {shape}")
+
+    @classmethod
+    def at_rest(cls, keypoints: np.ndarray, grasped: np.ndarray, spheres: np.ndarray, radii: np.ndarray) -> State:
+        return cls(keypoints, grasped, spheres, radii, keypoints, spheres)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Every candidate's predicted rollout and cost; ``best`` is the cheapest."""
+
+    keypoints: np.ndarray  # float32 (N, T, K, 3)
+    spheres: np.ndarray  # float32 (N, T, M, 3)
+    costs: np.ndarray  # float64 (N,)
+    best: int
+    seconds: float  # wall time of the batched rollout
+
+
+def shape_cost(keypoints: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """Mean keypoint distance (m) of final shapes (N, K, 3) to a goal shape (K, 3)."""
+    return np.linalg.norm(keypoints - goal[None], axis=-1).mean(axis=-1)
+
+
+class Planner:
+    def __init__(self, bundle: Bundle, mode: str = "mixed-horizon") -> None:
+        if mode not in MODES:
+            raise PlanningError(f"unknown mode {mode!r}: modes are {', '.join(MODES)}")
+        self.bundle = bundle
+        self.mode = MODES[mode]
+        self.connectivity = bundle.connectivity
+
+    def rollouts(
+        self, state: State, trajectories: np.ndarray, radius: float, steps: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """(keypoints (N, T, K, 3), spheres (N, T, M, 3)) under N trajectories (N, >= T + 1, 3)."""
+        k = self.bundle.spec.num_keypoints
+        if state.keypoints.shape[0] != k:
+            raise PlanningError(f"the state has {state.keypoints.shape[0]} keypoints, the bundle's task {k}")
+        if trajectories.ndim != 3 or trajectories.shape[2] != 3 or trajectories.shape[1] < steps + 1:
+            raise PlanningError(f"trajectories must be (N, >= {steps + 1}, 3), got {trajectories.shape}")
+        n, m = trajectories.shape[0], state.spheres.shape[0]
+
+        def batch(array: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.broadcast_to(array[None], (n, *array.shape)).copy())
+
+        with torch.inference_mode():
+            kp, sp = self.bundle.predictor.rollout(
+                self.mode, steps, batch(state.keypoints.astype(np.float32)), batch(state.grasped.astype(bool)),
+                self.connectivity, batch(state.spheres.astype(np.float32)),
+                batch(state.sphere_radii.astype(np.float32)), torch.ones(n, m, dtype=torch.bool),
+                torch.from_numpy(np.ascontiguousarray(trajectories[:, : steps + 1], dtype=np.float32)),
+                torch.full((n,), float(radius)), batch(state.previous_keypoints.astype(np.float32)),
+                batch(state.previous_spheres.astype(np.float32)),
+            )  # fmt: skip
+        return kp.numpy(), sp.numpy()
+
+    def warm_up(self, state: State, trajectories: np.ndarray, radius: float) -> None:
+        """Two short rollouts of the batch's shapes: TorchScript's profiling
+        executor optimises a graph on its second call with given shapes, and
+        a planning time should not include that."""
+        steps = min(trajectories.shape[1] - 1, 6)  # 6: the h=5 anchor and the h=1 chain both run
+        for _ in range(2):
+            self.rollouts(state, trajectories, radius, steps)
+
+    def plan(self, state: State, trajectories: np.ndarray, radius: float, steps: int, goal: np.ndarray) -> Plan:
+        """Roll every candidate out and score its final keypoints against the goal shape (K, 3)."""
+        start = time.perf_counter()
+        kp, sp = self.rollouts(state, trajectories, radius, steps)
+        seconds = time.perf_counter() - start
+        costs = shape_cost(kp[:, -1], goal).astype(np.float64)
+        return Plan(kp, sp, costs, int(np.argmin(costs)), seconds)
