@@ -180,17 +180,23 @@ def _plot(result: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     rows = result["rows"]
     fig, ax = plt.subplots(figsize=(7.5, 4))
-    for r in rows:
-        ax.scatter(r["gflop_per_pass"], r["test_error_m"] * 1000, color="tab:blue")
-        ax.annotate(r["variant"], (r["gflop_per_pass"], r["test_error_m"] * 1000), fontsize=7,
-                    xytext=(3, 3), textcoords="offset points")  # fmt: skip
+    # Labels alternate above and below their points: variants of equal cost would overlap.
+    for i, r in enumerate(sorted(rows, key=lambda r: r["gflop_per_pass"])):
+        chosen = r["variant"] == result.get("chosen")
+        ax.scatter(r["gflop_per_pass"], r["test_error_m"] * 1000, color="tab:red" if chosen else "tab:blue")
+        ax.annotate(r["variant"] + (" (chosen)" if chosen else ""), (r["gflop_per_pass"], r["test_error_m"] * 1000),
+                    fontsize=7, xytext=(4, 6 if i % 2 else -11), textcoords="offset points")  # fmt: skip
     ax.axhline(rows[0]["zero_motion_m"] * 1000, color="0.55", ls="--", label="zero-motion")
     ax.axhline(rows[0]["damped_velocity_m"] * 1000, color="tab:purple", ls="--", label="damped-velocity")
-    ax.set_xlim(0, 1.3 * max(r["gflop_per_pass"] for r in rows))
-    ax.ticklabel_format(axis="x", useOffset=False)
+    ax.set_xscale("log")
+    ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+    ax.set_xticks([0.01, 0.03, 0.1, 0.3, 1.0])
+    ax.set_xlim(0.7 * min(r["gflop_per_pass"] for r in rows), 2.5 * max(r["gflop_per_pass"] for r in rows))
     ax.set_xlabel("GFLOP per pass (31 keypoints, 5 spheres)")
     ax.set_ylabel("test single-step keypoint error (mm)")
     ax.set_ylim(bottom=0)
