@@ -69,3 +69,13 @@ def processes() -> Iterator[ProcessPool]:
         yield pool
     finally:
         pool.stop_all()
+
+
+@pytest.fixture(scope="module")
+def module_processes() -> Iterator[ProcessPool]:
+    """Child processes shared by the tests of one module (a node that only serves requests)."""
+    pool = ProcessPool()
+    try:
+        yield pool
+    finally:
+        pool.stop_all()

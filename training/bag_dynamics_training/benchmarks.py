@@ -120,6 +120,7 @@ def model(args: argparse.Namespace) -> None:
             previous_spheres=spheres,
         )
 
+    figures: dict[str, dict[tuple[int, str], float]] = {}
     for title, model_config in models.items():
         torch.manual_seed(0)
         modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(model_config) for m in ("apm", "ppm")
@@ -133,13 +134,22 @@ def model(args: argparse.Namespace) -> None:
             ppm(*scene(1).inputs())
         pass_flops = counter.get_total_flops()
         print(f"\n== {title}: one pass (36 nodes, 1,296 edges) {pass_flops / 1e9:.3f} GFLOP (matmuls)")
-        for threads in (1, 2):
-            _model_figures(threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops)
+        figures[title] = {}
+        for threads in args.threads:
+            for name, value in _model_figures(
+                threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops
+            ).items():
+                figures[title][(threads, name)] = value
+    (paper, paper_figures), (default_title, default_figures) = figures.items()
+    print(f"\n== {default_title} against the {paper}, same run (speed-up, higher is faster)")
+    for key in paper_figures:
+        print(f"  {key[0]} thread(s), {key[1]}: {paper_figures[key] / default_figures[key]:.2f}x")
 
 
 def _model_figures(
     threads: int, repeats: int, predictor: object, ppm: object, config: object, scene: object, pass_flops: int
-) -> None:
+) -> dict[str, float]:
+    """Print this model's figures at ``threads``; return the times (ms) by name."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -151,22 +161,23 @@ def _model_figures(
     gemm_ms = _median_ms(lambda: a @ a, repeats)
     peak = 2 * 1024**3 / (gemm_ms / 1000) / 1e9
     print(f"\n{threads} thread(s): fp32 GEMM 1024^3 {peak:.1f} GFLOP/s")
+    times: dict[str, float] = {}
     with torch.inference_mode():
         for b in (1, 32):
             s = scene(b)
-            ms = _median_ms(lambda s=s: predictor.step(1, 1, *s.inputs()), repeats)
+            ms = times[f"forward of {b} scene(s)"] = _median_ms(lambda s=s: predictor.step(1, 1, *s.inputs()), repeats)
             print(f"  forward (PPM) of {b:>2} scene(s): {ms:8.2f} ms, {b * pass_flops / ms / 1e6:6.1f} GFLOP/s "
                   f"({100 * b * pass_flops / ms / 1e6 / peak:.0f}% of GEMM peak)")  # fmt: skip
         one = scene(1)
         trajectory = torch.cumsum(torch.full((1, 61, 3), 0.005), dim=1)
-        ms = _median_ms(lambda: predictor.rollout(
+        ms = times["60-step mixed-horizon rollout"] = _median_ms(lambda: predictor.rollout(
             3, 60, *one.inputs()[:6], trajectory, one.action_radius, one.previous_keypoints, one.previous_spheres),
                         max(3, repeats // 4))  # fmt: skip
         print(f"  60-step mixed-horizon rollout, 1 scene (120 passes): {ms:8.1f} ms")
         for b in (16, 64):
             many = scene(b)
             paths = torch.cumsum(0.01 * torch.randn(b, 61, 3, generator=torch.Generator().manual_seed(1)), dim=1)
-            ms = _median_ms(lambda many=many, paths=paths: predictor.rollout(
+            ms = times[f"planner {b} x 60 steps"] = _median_ms(lambda many=many, paths=paths: predictor.rollout(
                 3, 60, *many.inputs()[:6], paths, many.action_radius, many.previous_keypoints, many.previous_spheres),
                 3, warmup=1)  # fmt: skip
             print(f"  planner: {b} candidate action sequences x 60 steps: {ms:8.1f} ms, "
@@ -185,11 +196,12 @@ def _model_figures(
     with FlopCounterMode(display=False) as counter:
         train_step()
     step_flops = counter.get_total_flops()
-    ms = _median_ms(train_step, max(3, repeats // 4))
+    ms = times["training step"] = _median_ms(train_step, max(3, repeats // 4))
     achieved = step_flops / ms / 1e6
     print(f"  training step (PPM, 32 scenes): {ms:8.1f} ms, {step_flops / 1e9:.2f} GFLOP, {achieved:.1f} GFLOP/s "
           f"({100 * achieved / peak:.0f}% of GEMM peak)")  # fmt: skip
     ppm.eval()
+    return times
 
 
 def _simulate_one(spacing: float, job: int) -> tuple[float, float, int]:

@@ -14,6 +14,7 @@ EXECUTABLE = (
     ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "lib" / "bag_dynamics_predictor" / "predictor_node"
 )
 K = SMALL_SPEC.num_keypoints
+SERVICE_NAMESPACE = "/bag_dynamics_services"
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +41,16 @@ def node(processes, ros_domain, bundle):
     return process
 
 
+@pytest.fixture(scope="module")
+def service_node(module_processes, ros_domain, bundle):
+    """One node for the tests of a module that only call its services (no topics, no parameters)."""
+    # A namespace of its own: the other tests' nodes run beside it under /bag_dynamics.
+    process = start_node(module_processes, f"bundle_path:={bundle}", "max_steps:=20", "max_input_age:=5.0",
+                         namespace=SERVICE_NAMESPACE)  # fmt: skip
+    wait_for_line(process, "loaded bundle", timeout=60)
+    return process
+
+
 @pytest.fixture
 def history_node(processes, ros_domain, history_bundle):
     process = start_node(processes, f"bundle_path:={history_bundle}", "max_steps:=20", "max_input_age:=5.0")
@@ -50,7 +61,7 @@ def history_node(processes, ros_domain, history_bundle):
 class Client:
     """A test-side node: publishes clouds and actions, calls the service."""
 
-    def __init__(self, context):
+    def __init__(self, context, namespace: str = "/bag_dynamics"):
         import rclpy
         from bag_dynamics_msgs.msg import Action, Rollout
         from bag_dynamics_msgs.srv import PredictRollout, PredictRollouts
@@ -61,15 +72,15 @@ class Client:
         self.node = rclpy.create_node("predictor_test_client", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self.client = self.node.create_client(PredictRollout, "/bag_dynamics/predict_rollout")
-        self.batch_client = self.node.create_client(PredictRollouts, "/bag_dynamics/predict_rollouts")
-        self.keypoints_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/keypoints", 10)
-        self.spheres_pub = self.node.create_publisher(PointCloud2, "/bag_dynamics/spheres", 10)
-        self.action_pub = self.node.create_publisher(Action, "/bag_dynamics/action", 10)
+        self.client = self.node.create_client(PredictRollout, f"{namespace}/predict_rollout")
+        self.batch_client = self.node.create_client(PredictRollouts, f"{namespace}/predict_rollouts")
+        self.keypoints_pub = self.node.create_publisher(PointCloud2, f"{namespace}/keypoints", 10)
+        self.spheres_pub = self.node.create_publisher(PointCloud2, f"{namespace}/spheres", 10)
+        self.action_pub = self.node.create_publisher(Action, f"{namespace}/action", 10)
         self.rollouts, self.finals = [], []
         subs = [
-            self.node.create_subscription(Rollout, "/bag_dynamics/rollout", self.rollouts.append, 10),
-            self.node.create_subscription(PoseArray, "/bag_dynamics/predicted_keypoints", self.finals.append, 10),
+            self.node.create_subscription(Rollout, f"{namespace}/rollout", self.rollouts.append, 10),
+            self.node.create_subscription(PoseArray, f"{namespace}/predicted_keypoints", self.finals.append, 10),
         ]
         assert self.client.wait_for_service(timeout_sec=30), "predict_rollout is not offered"
         assert self.batch_client.wait_for_service(timeout_sec=30), "predict_rollouts is not offered"
@@ -102,6 +113,13 @@ class Client:
 @pytest.fixture
 def client(node, rclpy_context):
     c = Client(rclpy_context)
+    yield c
+    c.close()
+
+
+@pytest.fixture
+def service_client(service_node, rclpy_context):
+    c = Client(rclpy_context, SERVICE_NAMESPACE)
     yield c
     c.close()
 

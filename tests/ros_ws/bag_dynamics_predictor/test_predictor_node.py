@@ -71,8 +71,8 @@ def request(steps=10, mode=3, **kw):
 @pytest.mark.dds
 @pytest.mark.parametrize(("mode", "name"), [(1, "one-stage"), (2, "two-stage"), (3, "mixed-horizon"),
                                             (0, "mixed-horizon")])  # fmt: skip
-def test_service_predicts_in_each_mode(client, mode, name):
-    response = client.call(request(steps=10, mode=mode))
+def test_service_predicts_in_each_mode(service_client, mode, name):
+    response = service_client.call(request(steps=10, mode=mode))
     assert response.success, response.message
     assert response.message == f"predicted 10 steps ({name})"
     rollout = response.rollout
@@ -86,7 +86,7 @@ def test_service_predicts_in_each_mode(client, mode, name):
 
 
 @pytest.mark.dds
-def test_each_mode_is_the_bundles_own_rollout(client, bundle):
+def test_each_mode_is_the_bundles_own_rollout(service_client, bundle):
     """The node's answer in each mode equals the bundle's predictor run offline on
     the same scene, and the three modes differ (the fixture's APM splits the nodes)."""
     import torch
@@ -102,7 +102,7 @@ def test_each_mode_is_the_bundles_own_rollout(client, bundle):
              torch.from_numpy(sp.radii[None]), torch.ones(1, 1, dtype=torch.bool))  # fmt: skip
     finals = {}
     for mode in (1, 2, 3):
-        response = client.call(request(steps=10, mode=mode))
+        response = service_client.call(request(steps=10, mode=mode))
         got = np.array([[p.position.x, p.position.y, p.position.z] for p in response.rollout.keypoints[-1].poses])
         with torch.inference_mode():
             expected, _ = predictor.rollout(mode, 10, *scene, trajectory, torch.tensor([0.03]), scene[0], scene[3])
@@ -134,16 +134,16 @@ BAD_REQUESTS = {
 
 
 @pytest.mark.dds
-def test_every_bad_request_is_refused_with_a_reason(client):
+def test_every_bad_request_is_refused_with_a_reason(service_client):
     for case, (kwargs, message) in BAD_REQUESTS.items():
-        response = client.call(request(**kwargs))
+        response = service_client.call(request(**kwargs))
         assert not response.success, case
         assert message in response.message, (case, response.message)
     bad = request()
     bad.keypoints = bad.spheres  # a sphere cloud where keypoints belong: wrong fields
-    response = client.call(bad)
+    response = service_client.call(bad)
     assert not response.success and "field 'grasped' is missing" in response.message
-    assert client.call(request()).success  # and the node is still serving
+    assert service_client.call(request()).success  # and the node is still serving
 
 
 def batch(trajectories, steps=10, mode=3, **kw):
@@ -171,7 +171,7 @@ def candidates(n=5, points=11):
 
 
 @pytest.mark.dds
-def test_batched_rollouts_equal_one_by_one(client):
+def test_batched_rollouts_equal_one_by_one(service_client):
     """Each of N candidates' rollouts, predicted as one batch, is the rollout the
     single service gives for that action, in every mode; the candidates' one-stage rollouts differ."""
     from bag_dynamics_predictor.rollout_adapter import pose_array_points
@@ -179,7 +179,7 @@ def test_batched_rollouts_equal_one_by_one(client):
 
     trajectories = candidates(5)  # more than one chunk of the predictor (4 scenes)
     for mode, name in ((1, "one-stage"), (2, "two-stage"), (3, "mixed-horizon")):
-        response = client.call(batch(trajectories, mode=mode))
+        response = service_client.call(batch(trajectories, mode=mode))
         assert response.success, response.message
         assert response.message == f"predicted 5 candidates x 10 steps ({name})"
         assert len(response.rollouts) == 5
@@ -187,7 +187,7 @@ def test_batched_rollouts_equal_one_by_one(client):
         for points, rollout in zip(trajectories, response.rollouts, strict=True):
             single = request(mode=mode)
             single.action.positions = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points]
-            expected = client.call(single)
+            expected = service_client.call(single)
             assert expected.success, expected.message
             assert rollout.mode == mode and rollout.header == expected.rollout.header
             for got_steps, want_steps in ((rollout.keypoints, expected.rollout.keypoints),
@@ -202,7 +202,7 @@ def test_batched_rollouts_equal_one_by_one(client):
 
 
 @pytest.mark.dds
-def test_every_bad_batched_request_is_refused_with_a_reason(client):
+def test_every_bad_batched_request_is_refused_with_a_reason(service_client):
     from bag_dynamics_msgs.srv import PredictRollouts
 
     good = candidates(3)
@@ -223,10 +223,10 @@ def test_every_bad_batched_request_is_refused_with_a_reason(client):
         "keypoints": (batch(good, keypoints=31), "keypoint cloud has 31 points, the bundle's task has 6"),
     }
     for case, (req, message) in cases.items():
-        response = client.call(req)
+        response = service_client.call(req)
         assert not response.success and not response.rollouts, case
         assert response.message == message or message in response.message, (case, response.message)
-    assert client.call(batch(good)).success  # and the node is still serving
+    assert service_client.call(batch(good)).success  # and the node is still serving
 
 
 @pytest.mark.dds
