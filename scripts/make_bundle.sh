@@ -31,9 +31,12 @@ DEVICE="${DEVICE:-cpu}"
 SEED="${SEED:-0}"
 WORKERS="${WORKERS:-$(nproc)}"
 # The default models: PPM_CONFIG (training/configs/default.json, the variant
-# the task-1 ablation chose) and APM_CONFIG (training/configs/apm.json): motion
-# history, normalized inputs and targets, Adam at 1e-3; all recorded in the
-# bundle. CONFIG=/dev/null (for both) gives the paper's reference settings.
+# the task-1 ablations chose: models/task1/ablation and ablation_size) and
+# APM_CONFIG (training/configs/apm.json, the same sizes): motion history,
+# normalized inputs and targets, half the paper's latent sizes, 2 processing
+# steps, Adam at 1e-3; all recorded in the bundle. paper_size.json and
+# apm_paper_size.json are the same at the paper's sizes (5 steps);
+# CONFIG=/dev/null (for both) gives the paper's reference settings.
 PPM_CONFIG="${CONFIG:-${PPM_CONFIG:-$ROOT/training/configs/default.json}}"
 APM_CONFIG="${CONFIG:-${APM_CONFIG:-$ROOT/training/configs/apm.json}}"
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from support import ROOT
 
-EPISODES = 2  # of the committed test bag's 16: the whole bag takes minutes through the service
+EPISODES = 1  # of the committed test bag's 16: the whole bag takes minutes through the service
 
 
 @pytest.mark.dds

@@ -179,6 +179,8 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) 
         "starts": len(rows),
         "failed": [r for r in rows if "failed" in r],
         "chosen_beats_random": sum(r["chosen_beats_random"] for r in done),
+        # The random draw may pick the chosen candidate itself (1 in N): a tie, neither a win nor a loss.
+        "random_is_chosen": sum(r["chosen"] == r["random"] for r in done),
         "chosen_beats_no_push": sum(r["chosen_beats_no_push"] for r in done),
         "rows": rows,
     }
@@ -202,6 +204,7 @@ def markdown(results: dict[str, Any]) -> str:
         "bag's final keypoints to the goal shape (the shape a hidden push gives), in the simulator.",
         "",
         f"**The chosen push beats a random candidate on {results['chosen_beats_random']}/{len(done)} starts** "
+        f"(on {results['random_is_chosen']} of them the random draw was the chosen candidate itself: a tie) "
         f"and doing nothing on {results['chosen_beats_no_push']}/{len(done)}; "
         f"median planning time {results['median_planning_s']:.2f} s "
         f"({c['candidates'] * c['steps'] / results['median_planning_s']:,.0f} scene-steps/s)."
@@ -218,7 +221,7 @@ def markdown(results: dict[str, Any]) -> str:
             continue
         s = r["simulated_cost_m"]
         lines.append(f"| {r['index']} | {s['chosen'] * 1000:.1f} | {s['random'] * 1000:.1f} | "
-                     f"{s['no push'] * 1000:.1f} | {'yes' if r['chosen_beats_random'] else 'no'} | "
+                     f"{s['no push'] * 1000:.1f} | {_verdict(r)} | "
                      f"{r['predicted_cost_chosen_m'] * 1000:.1f} | {r['prediction_error_m'] * 1000:.1f} | "
                      f"{r['planning_s']:.2f} |")  # fmt: skip
     if done:
@@ -228,6 +231,12 @@ def markdown(results: dict[str, Any]) -> str:
                   f"{results['mean_prediction_error_m'] * 1000:.1f} | |"]  # fmt: skip
     lines += ["", f"![plans]({FIGURE})", ""]
     return "\n".join(lines)
+
+
+def _verdict(row: dict[str, Any]) -> str:
+    if row["chosen"] == row["random"]:
+        return "tie (same candidate)"
+    return "yes" if row["chosen_beats_random"] else "no"
 
 
 def plot(out: Path, rows: list[dict[str, Any]], panels: int = 4) -> None:

@@ -351,28 +351,19 @@ class PredictorNode(LifecycleNode):
     def _on_request(
         self, request: PredictRollout.Request, response: PredictRollout.Response
     ) -> PredictRollout.Response:
-        self.counters.add("requests")
-        try:
+        def predict() -> str:
             mode, clouds = self._request_state(request, request.action.time_step)
             response.rollout, kp, sp, radii = self._predict_one(*clouds, request.action, request.steps, mode)
-        except BagDynamicsError as error:
-            self.counters.add("refused_requests")
-            response.success, response.message = False, str(error)
-            return response
-        except Exception as error:  # never down: an unforeseen failure is an answer, not a crash
-            response.success, response.message = False, self._internal_error("request", error)
-            return response
-        if self.get_parameter("service_markers").value:
-            self.markers_pub.publish(rollout_markers(response.rollout.header, kp, sp, radii, self.pairs))
-        response.success = True
-        response.message = f"predicted {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
-        return response
+            if self.get_parameter("service_markers").value:
+                self.markers_pub.publish(rollout_markers(response.rollout.header, kp, sp, radii, self.pairs))
+            return f"predicted {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
+
+        return self._answer("request", response, predict)
 
     def _on_batch_request(
         self, request: PredictRollouts.Request, response: PredictRollouts.Response
     ) -> PredictRollouts.Response:
-        self.counters.add("requests")
-        try:
+        def predict() -> str:
             most = self.get_parameter("max_candidates").value
             if not 1 <= len(request.actions) <= most:
                 raise RequestError(f"a request needs 1 .. {most} actions (max_candidates), got {len(request.actions)}")
@@ -381,18 +372,31 @@ class PredictorNode(LifecycleNode):
                 raise RequestError(f"candidate actions must share one time_step, got {sorted(time_steps)}")
             mode, clouds = self._request_state(request, request.actions[0].time_step)
             response.rollouts, _, _, _ = self._predict(*clouds, request.actions, request.steps, mode, batch=True)
+            self.counters.add("candidate_rollouts", len(response.rollouts))
+            return (
+                f"predicted {len(response.rollouts)} candidates x {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
+            )
+
+        return self._answer("batch request", response, predict)
+
+    def _answer(self, what: str, response: Any, predict: Callable[[], str]) -> Any:
+        """
+        Fill ``response`` by ``predict``, which returns the success message.
+
+        A refusal or an unforeseen failure is an answer with ``success``
+        false and the reason, never a crash.
+        """
+        self.counters.add("requests")
+        try:
+            message = predict()
         except BagDynamicsError as error:
             self.counters.add("refused_requests")
             response.success, response.message = False, str(error)
             return response
-        except Exception as error:  # never down: an unforeseen failure is an answer, not a crash
-            response.success, response.message = False, self._internal_error("batch request", error)
+        except Exception as error:  # never down
+            response.success, response.message = False, self._internal_error(what, error)
             return response
-        self.counters.add("candidate_rollouts", len(response.rollouts))
-        response.success = True
-        response.message = (
-            f"predicted {len(response.rollouts)} candidates x {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
-        )
+        response.success, response.message = True, message
         return response
 
     def _request_state(
