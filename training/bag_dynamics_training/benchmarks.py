@@ -137,7 +137,7 @@ def model(args: argparse.Namespace) -> None:
         figures[title] = {}
         for threads in args.threads:
             for name, value in _model_figures(
-                threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops
+                threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops, args.candidates
             ).items():
                 figures[title][(threads, name)] = value
     (paper, paper_figures), (default_title, default_figures) = figures.items()
@@ -147,7 +147,14 @@ def model(args: argparse.Namespace) -> None:
 
 
 def _model_figures(
-    threads: int, repeats: int, predictor: object, ppm: object, config: object, scene: object, pass_flops: int
+    threads: int,
+    repeats: int,
+    predictor: object,
+    ppm: object,
+    config: object,
+    scene: object,
+    pass_flops: int,
+    candidates: list[int],
 ) -> dict[str, float]:
     """Print this model's figures at ``threads``; return the times (ms) by name."""
     import torch
@@ -174,12 +181,12 @@ def _model_figures(
             3, 60, *one.inputs()[:6], trajectory, one.action_radius, one.previous_keypoints, one.previous_spheres),
                         max(3, repeats // 4))  # fmt: skip
         print(f"  60-step mixed-horizon rollout, 1 scene (120 passes): {ms:8.1f} ms")
-        for b in (16, 64):
+        for b in candidates:
             many = scene(b)
             paths = torch.cumsum(0.01 * torch.randn(b, 61, 3, generator=torch.Generator().manual_seed(1)), dim=1)
             ms = times[f"planner {b} x 60 steps"] = _median_ms(lambda many=many, paths=paths: predictor.rollout(
                 3, 60, *many.inputs()[:6], paths, many.action_radius, many.previous_keypoints, many.previous_spheres),
-                3, warmup=1)  # fmt: skip
+                max(1, repeats // 8), warmup=1)  # fmt: skip
             print(f"  planner: {b} candidate action sequences x 60 steps: {ms:8.1f} ms, "
                   f"{b * 60 / ms * 1000:,.0f} scene-steps/s")  # fmt: skip
     batch = scene(32)
