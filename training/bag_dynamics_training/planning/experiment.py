@@ -204,7 +204,7 @@ def markdown(results: dict[str, Any]) -> str:
         "bag's final keypoints to the goal shape (the shape a hidden push gives), in the simulator.",
         "",
         f"**The chosen push beats a random candidate on {results['chosen_beats_random']}/{len(done)} starts** "
-        f"(on {results['random_is_chosen']} of them the random draw was the chosen candidate itself: a tie) "
+        f"(on {results['random_is_chosen']} other(s) the random draw was the chosen candidate itself: a tie) "
         f"and doing nothing on {results['chosen_beats_no_push']}/{len(done)}; "
         f"median planning time {results['median_planning_s']:.2f} s "
         f"({c['candidates'] * c['steps'] / results['median_planning_s']:,.0f} scene-steps/s)."
