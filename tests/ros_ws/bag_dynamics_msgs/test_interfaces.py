@@ -36,6 +36,12 @@ def test_every_generated_type_imports():
         "message": "string",
         "rollout": "bag_dynamics_msgs/Rollout",
     }
+    assert srv.PredictRollouts.Response.get_fields_and_field_types() == {
+        "success": "boolean",
+        "message": "string",
+        "rollouts": "sequence<bag_dynamics_msgs/Rollout>",
+    }
+    assert srv.PredictRollouts.Request.get_fields_and_field_types()["actions"] == "sequence<bag_dynamics_msgs/Action>"
 
 
 def _action():
