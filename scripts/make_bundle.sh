@@ -13,6 +13,10 @@
 # PPM h=1 ablation (inputs, noise, sizes) on the same bags into $OUT/ablation
 # and then trains the variant it chose (the cheapest within 5% of the best).
 set -euo pipefail
+# The whole job is one function, read before it runs: bash reads a script as it goes, so editing
+# this file under a running job would otherwise make it run garbage (seen here: a job died after
+# its training with "ns: command not found").
+main() {
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 bash "$ROOT/scripts/setup.sh"
 # shellcheck disable=SC1091
@@ -68,3 +72,6 @@ done
 bagdyn evaluate --bundle "$OUT/bundle" --split "train=${bags}_train" --split "valid=${bags}_valid" \
   --split "test=${bags}_test" --out "$OUT/report"
 cat "$OUT/report/report.md"
+}
+main "$@"
+exit
