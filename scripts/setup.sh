@@ -68,7 +68,8 @@ if [[ -d "$ws/install" && "$(cat "$ws/install/.setup-stamp" 2>/dev/null)" == "$w
 else
   start=$SECONDS
   log "colcon build of ros_ws"
-  rm -f "$ws/install/.setup-stamp"
+  rm -f "$ws/install/.setup-stamp" "$ws/install/.clean-build"
+  clean=0; [[ -d "$ws/build" || -d "$ws/install" ]] || clean=1  # nothing built before: a build from clean sources
   (
     cd "$ws"
     export VIRTUAL_ENV="$VENV" PATH="$VENV/bin:$PATH"
@@ -77,5 +78,7 @@ else
       --event-handlers console_cohesion- summary+ status-
   )
   echo "$ws_stamp" > "$ws/install/.setup-stamp"
+  # tests/workspace/test_setup_and_build.py checks this install instead of building the sources again.
+  [[ $clean == 1 ]] && echo "$ws_stamp" > "$ws/install/.clean-build"
   log "ros_ws built in $((SECONDS - start)) s"
 fi

@@ -17,7 +17,11 @@ from bag_dynamics_training.synthetic import random_trajectory
 from bag_dynamics_training.tasks import task
 from support import ROOT, SMALL_SPEC
 
+from .conftest import SERVICE_NAMESPACE
+
 REPLAY = ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "lib" / "bag_dynamics_predictor" / "replay"
+# Both tools talk to the module's one node (it serves them in turn; replay's topic latency step uses its topics).
+AT_NODE = ["--ros-args", "-r", f"__ns:={SERVICE_NAMESPACE}", "--"]
 
 
 @pytest.fixture
@@ -32,10 +36,10 @@ def test_bag(tmp_path):
 
 
 @pytest.mark.dds
-def test_replay_through_the_node_equals_offline_evaluation(node, bundle, test_bag, tmp_path):
+def test_replay_through_the_node_equals_offline_evaluation(service_node, bundle, test_bag, tmp_path):
     out = tmp_path / "replay_report"
-    result = subprocess.run([str(REPLAY), str(test_bag), "--out", str(out), "--steps", "5", "--latency-repeats", "3"],
-                            capture_output=True, text=True, timeout=300)  # fmt: skip
+    result = subprocess.run([str(REPLAY), *AT_NODE, str(test_bag), "--out", str(out), "--steps", "5",
+                             "--latency-repeats", "3"], capture_output=True, text=True, timeout=300)  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr
     replayed = json.loads((out / "results.json").read_text())
 
@@ -86,9 +90,9 @@ def test_replay_without_a_node_fails_clearly(ros_domain, test_bag, tmp_path):
 
 
 @pytest.mark.dds
-def test_example_client_prints_the_nodes_prediction(node, test_bag):
+def test_example_client_prints_the_nodes_prediction(service_node, test_bag):
     client = REPLAY.with_name("example_client")
-    result = subprocess.run([str(client), str(test_bag), "--episode", "1", "--steps", "4"],
+    result = subprocess.run([str(client), *AT_NODE, str(test_bag), "--episode", "1", "--steps", "4"],
                             capture_output=True, text=True, timeout=120)  # fmt: skip
     assert result.returncode == 0, result.stdout + result.stderr
     assert "predicted 4 steps (mixed-horizon): keypoints move" in result.stdout and "mean error" in result.stdout

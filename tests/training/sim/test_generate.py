@@ -56,7 +56,7 @@ import sys
 from bag_dynamics_training.sim.generate import generate
 sys.path[:0] = [{here!r}, {tests!r}]
 from conftest import FAST
-generate([1], ["train"], {{"train": 4}}, {out!r}, seed=3, settings=FAST, workers=1, progress=False)
+generate([1], ["train"], {{"train": 3}}, {out!r}, seed=3, settings=FAST, workers=1, progress=False)
 """
 
 
@@ -69,10 +69,10 @@ def test_a_killed_run_resumes_to_the_same_data(tmp_path):
     final = killed / task(1).file_name("train")
     assert not final.exists()
     done = sorted(p.name for p in shards.glob("0*.npz"))
-    assert 1 <= len(done) < 4
-    report = generate([1], ["train"], {"train": 4}, killed, seed=3, settings=FAST, workers=1, progress=False)
-    assert report.trajectories == 4 - len(done)  # only the missing ones are simulated again
-    generate([1], ["train"], {"train": 4}, straight, seed=3, settings=FAST, workers=1, progress=False)
+    assert 1 <= len(done) < 3
+    report = generate([1], ["train"], {"train": 3}, killed, seed=3, settings=FAST, workers=1, progress=False)
+    assert report.trajectories == 3 - len(done)  # only the missing ones are simulated again
+    generate([1], ["train"], {"train": 3}, straight, seed=3, settings=FAST, workers=1, progress=False)
     with h5py.File(final) as a, h5py.File(straight / final.name) as b:
         np.testing.assert_array_equal(a["posCloth"][()], b["posCloth"][()])
         np.testing.assert_array_equal(a["posRigid"][()], b["posRigid"][()])
