@@ -40,3 +40,4 @@ def test_training_resolves_for_python_3_12(tmp_path):
     resolved = dict(line.split("==", 1) for line in result.stdout.splitlines() if "==" in line)
     assert resolved["torch"] == "2.13.0" and resolved["mujoco"] == "4.0.1", resolved
     assert {"rosbags", "mcap", "h5py", "numpy"} <= set(resolved), sorted(resolved)
+    assert resolved["ray"] == "2.61.0", resolved

@@ -211,38 +211,58 @@ def _model_figures(
     return times
 
 
-def _simulate_one(spacing: float, job: int) -> tuple[float, float, int]:
-    """(wall seconds, simulated seconds, vertices) of one pushing trajectory."""
+def _simulate_warm(spacing: float, trajectories: int, first: int, barrier: object | None) -> dict[str, float]:
+    """Build and settle a simulator, wait for every process to be ready, then
+    time ``trajectories`` pushing trajectories: start-up and settling are
+    not part of the throughput."""
     from bag_dynamics_training.sim.bag_mesh import BagShape
     from bag_dynamics_training.sim.episode import SimSettings, Simulator
+    from bag_dynamics_training.sim.world import BagWorld
     from bag_dynamics_training.tasks import task
 
-    simulator = Simulator(SimSettings(shape=BagShape(spacing=spacing)))
-    simulator.settled("soft")
-    start = time.perf_counter()
-    simulator.trajectory(task(1), "train", job, 12345)
-    s = simulator.settings
-    return time.perf_counter() - start, s.preroll_s + (s.frames - 1) * 0.1, simulator.mesh.num_vertices
+    settings = SimSettings(shape=BagShape(spacing=spacing))
+    simulator = Simulator(settings)
+    simulator.trajectory(task(1), "train", 10_000 + first, 12345)  # settles and caches the rest states
+    if barrier is not None:
+        barrier.wait()
+    steps, wall, cpu = BagWorld.steps_taken, time.perf_counter(), time.process_time()
+    for j in range(trajectories):
+        simulator.trajectory(task(1), "train", first + j, 12345)
+    return {
+        "wall": time.perf_counter() - wall,
+        "cpu": time.process_time() - cpu,
+        "simulated": (BagWorld.steps_taken - steps) * settings.physics.timestep,
+        "recorded": trajectories * (settings.frames - 1) * 0.1,
+        "vertices": simulator.mesh.num_vertices,
+    }
 
 
 def simulator(args: argparse.Namespace) -> None:
-    """Real-time factor per core and trajectories per hour, 1 and 2 processes."""
+    """Real-time factor per process and throughput, 1 and 2 processes, warm
+    (after each process has settled its bag): physics seconds (every step,
+    the rest-finding pre-roll included) per wall second, and per CPU second;
+    a CPU-bound process has the two equal, so where two processes fall short
+    of twice one, the CPU figures say whether they waited for a core or ran
+    slower side by side (caches and memory bandwidth shared)."""
     import multiprocessing
 
+    n = args.trajectories
     for spacing in args.spacing:
-        wall, simulated, vertices = zip(*[_simulate_one(spacing, j) for j in range(args.trajectories)], strict=True)
-        rtf = sum(simulated) / sum(wall)
-        print(
-            f"spacing {spacing} m ({vertices[0]} vertices), 1 process: {rtf:.2f}x real time, "
-            f"{3600 / (sum(wall) / len(wall)):.0f} trajectories/hour"
-        )
+        one = _simulate_warm(spacing, n, 0, None)
+        print(f"spacing {spacing} m ({one['vertices']:.0f} vertices), 1 process: "
+              f"{one['simulated'] / one['wall']:.2f}x real time ({one['simulated'] / one['cpu']:.2f}x per CPU "
+              f"second), {3600 * n / one['wall']:.0f} trajectories/hour; recorded data "
+              f"{one['recorded'] / one['wall']:.2f}x real time")  # fmt: skip
         context = multiprocessing.get_context("spawn")
-        start = time.perf_counter()
-        with context.Pool(2) as pool:
-            results = pool.starmap(_simulate_one, [(spacing, j) for j in range(2 * args.trajectories)])
-        elapsed = time.perf_counter() - start
-        per_process = sum(r[1] for r in results) / sum(r[0] for r in results)
-        print(
-            f"  2 processes: {per_process:.2f}x real time per process, {len(results) * 3600 / elapsed:.0f} "
-            f"trajectories/hour in all ({len(results) / elapsed / (args.trajectories / sum(wall)):.2f}x one process)"
-        )
+        with context.Manager() as manager:
+            barrier = manager.Barrier(2)
+            with context.Pool(2) as pool:
+                both = pool.starmap(_simulate_warm, [(spacing, n, 100 * (i + 1), barrier) for i in range(2)])
+        wall = max(r["wall"] for r in both)
+        rate = 2 * n / wall
+        per_process = [r["simulated"] / r["wall"] for r in both]
+        per_cpu = [r["simulated"] / r["cpu"] for r in both]
+        print(f"  2 processes: {min(per_process):.2f}-{max(per_process):.2f}x real time per process "
+              f"({min(per_cpu):.2f}-{max(per_cpu):.2f}x per CPU second), {3600 * rate:.0f} trajectories/hour "
+              f"in all: {rate / (n / one['wall']):.2f}x one process (physics seconds: "
+              f"{sum(r['simulated'] for r in both) / wall / (one['simulated'] / one['wall']):.2f}x)")  # fmt: skip

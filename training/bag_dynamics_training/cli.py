@@ -9,7 +9,8 @@
     bagdyn train --train BAG... --valid BAG... --module apm|ppm --horizon H --run RUN_DIR
     bagdyn export --runs RUNS_DIR --out BUNDLE     (RUNS_DIR/{apm,ppm}_h{1,5})
     bagdyn evaluate --bundle BUNDLE --split NAME=BAG[,BAG] ... --out REPORT
-    bagdyn benchmark reader|model
+    bagdyn zoo --tasks 1-20 --counts 64 8 16 --out ZOO [--address RAY] [--publish REPO]
+    bagdyn benchmark reader|model|simulator
 
 Errors in the data are reported as one line naming the file and the problem,
 with exit status 2.
@@ -131,6 +132,27 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _zoo(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.sim.bag_mesh import BagShape
+    from bag_dynamics_training.sim.episode import SimSettings
+    from bag_dynamics_training.zoo.config import ZooConfig, load_train_config, parse_tasks
+    from bag_dynamics_training.zoo.engine import Zoo
+
+    config = ZooConfig(counts=tuple(args.counts), seed=args.seed, ppm=load_train_config(args.ppm_config),
+                       apm=load_train_config(args.apm_config), ppm_epochs=args.ppm_epochs, apm_epochs=args.apm_epochs,
+                       batches=args.batches, steps=args.steps,
+                       sim=SimSettings(shape=BagShape(spacing=args.spacing)))  # fmt: skip
+    zoo = Zoo(config, args.out, parse_tasks(args.tasks), publish_root=args.publish)
+    result = zoo.run(address=args.address, cpus=args.cpus, progress=not args.quiet)
+    for index in result.skipped:
+        print(f"task {index}: already published with these settings (skipped)")
+    for index in result.done:
+        print(f"task {index}: done ({Path(args.out) / f'task{index}' / 'report' / 'report.md'})")
+    for index, error in result.failed.items():
+        print(f"task {index}: FAILED {error} (log: {Path(args.out) / f'task{index}' / 'logs'})", file=sys.stderr)
+    return 1 if result.failed else 0
+
+
 def _export(args: argparse.Namespace) -> int:
     from bag_dynamics_training.model.export import export_runs
 
@@ -159,6 +181,9 @@ def _benchmark(args: argparse.Namespace) -> int:
 
     benchmarks.run(args.what, args)
     return 0
+
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 
 def schema_topics() -> tuple[str, str, str]:
@@ -248,6 +273,24 @@ def build_parser() -> argparse.ArgumentParser:
     ablation.add_argument("--seed", type=int, help="seed of every variant (default: the config's, 0)")
     ablation.add_argument("--workers", type=int, default=1, help="runs trained at once, one torch thread each")
     ablation.set_defaults(handler=_ablate)
+
+    zoo = commands.add_parser("zoo", help="every stage of many tasks, run by Ray (locally or on a cluster); resumed")
+    zoo.add_argument("--tasks", nargs="+", required=True, help="task indices or ranges: 1-20, or 1 3 7, or 2,4")
+    zoo.add_argument("--counts", nargs=3, type=int, default=[64, 8, 16], help="trajectories: train valid test")
+    zoo.add_argument("--out", type=Path, required=True, help="zoo folder, task<N>/ per task (resumed)")
+    zoo.add_argument("--ppm-config", type=Path, default=CONFIG_DIR / "default.json", help="PPM TrainConfig JSON")
+    zoo.add_argument("--apm-config", type=Path, default=CONFIG_DIR / "apm.json", help="APM TrainConfig JSON")
+    zoo.add_argument("--ppm-epochs", type=int, default=12, help="PPM epoch cap (default 12)")
+    zoo.add_argument("--apm-epochs", type=int, default=5, help="APM epoch cap (default 5)")
+    zoo.add_argument("--batches", type=int, default=60, help="batch cap per epoch; 0: all (default 60)")
+    zoo.add_argument("--steps", type=int, default=60, help="long-horizon evaluation steps (default 60)")
+    zoo.add_argument("--spacing", type=float, default=0.02, help="mesh resolution in metres")
+    zoo.add_argument("--seed", type=int, default=0, help="base seed of simulation and training")
+    zoo.add_argument("--address", help="a running Ray cluster (e.g. auto or ray://HEAD:10001); default: a local Ray")
+    zoo.add_argument("--cpus", type=int, help="local Ray: CPUs to use (default: all)")
+    zoo.add_argument("--publish", type=Path, help="repository root: copy each finished task in, write models/README.md")
+    zoo.add_argument("--quiet", action="store_true", help="no progress bar")
+    zoo.set_defaults(handler=_zoo)
 
     export = commands.add_parser("export", help="export four trained runs as a TorchScript bundle")
     export.add_argument("--runs", type=Path, required=True, help="folder holding apm_h1, ppm_h1, apm_h5, ppm_h5")

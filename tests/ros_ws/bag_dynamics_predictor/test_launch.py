@@ -27,7 +27,7 @@ def test_launch_file_starts_the_node_under_its_namespace_with_the_params_file():
     arguments = {ast.literal_eval(c.args[0]): c for c in _calls(tree, "DeclareLaunchArgument") if c.args
                  and isinstance(c.args[0], ast.Constant)}  # fmt: skip
     assert ast.literal_eval(_keywords(arguments["namespace"])["default_value"]) == "bag_dynamics"
-    assert {"params_file", "bundle_path", "use_sim_time"} <= set(arguments)
+    assert {"params_file", "task", "bundle_path", "use_sim_time"} <= set(arguments)
     assert "predictor.yaml" in ast.unparse(_keywords(arguments["params_file"])["default_value"])
     (node,) = _calls(tree, "Node")
     kw = _keywords(node)

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from support import SMALL_SPEC, wait_for_line
+from support import ROOT, SMALL_SPEC, wait_for_line
 
 from .conftest import EXECUTABLE, Client, K, start_node
 
@@ -281,6 +281,32 @@ def test_parameter_changes_are_checked(client):
     assert client.call(request(mode=0)).rollout.mode == 1
 
 
+INSTALLED_BUNDLES = ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "share" / "bag_dynamics_predictor"
+INSTALLED_BUNDLES = INSTALLED_BUNDLES / "bundles"
+
+
+@pytest.mark.dds
+def test_task_parameter_selects_an_installed_bundle(processes, ros_domain):
+    installed = sorted(int(p.name.removeprefix("task")) for p in INSTALLED_BUNDLES.glob("task*"))
+    chosen = max(installed)  # not the default task 1
+    process = start_node(processes, f"task:={chosen}")
+    lines = wait_for_line(process, "loaded bundle", timeout=60)
+    assert f"bundles/task{chosen}: task {chosen} (" in lines[-1]
+
+
+@pytest.mark.dds
+def test_task_without_an_installed_bundle_is_refused(processes, ros_domain):
+    installed = sorted(int(p.name.removeprefix("task")) for p in INSTALLED_BUNDLES.glob("task*"))
+    missing = [i for i in range(1, 21) if i not in installed]
+    if not missing:
+        pytest.skip("every task has an installed bundle")
+    process = start_node(processes, f"task:={missing[0]}")
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 1
+    listed = ", ".join(map(str, installed))
+    assert f"parameter task is {missing[0]}: no bundle is installed for it (installed tasks: {listed})" in output
+
+
 @pytest.mark.dds
 @pytest.mark.parametrize("damage", ["missing", "hash"])
 def test_refuses_to_start_on_a_bad_bundle(processes, ros_domain, bundle, tmp_path, damage):
@@ -291,9 +317,9 @@ def test_refuses_to_start_on_a_bad_bundle(processes, ros_domain, bundle, tmp_pat
     else:
         path = tmp_path / "b"
         shutil.copytree(bundle, path)
-        with (path / "ppm_h1.pt").open("ab") as f:
+        with (path / "predictor.pt").open("ab") as f:
             f.write(b"x")
-        expected = "ppm_h1.pt: sha256 is"
+        expected = "predictor.pt: sha256 is"
     process = start_node(processes, f"bundle_path:={path}")
     output, _ = process.communicate(timeout=60)
     assert process.returncode == 1

@@ -115,7 +115,12 @@ def test_manifest_describes_the_bundle(tmp_path):
     assert manifest["modules"]["apm_h5"]["config"]["horizon"] == 5
     assert manifest["keypoint_spec"]["keypoint_indices"] == list(SMALL_SPEC.keypoint_indices)
     assert manifest["versions"]["torch"] == torch.__version__
-    assert set(manifest["files"]) == {"apm_h1.pt", "ppm_h1.pt", "apm_h5.pt", "ppm_h5.pt", "predictor.pt"}
+    # One file holds every module once: no per-module copies of the weights.
+    assert set(manifest["files"]) == {"predictor.pt"} and sorted(p.name for p in bundle.iterdir()) == [
+        "manifest.json",
+        "predictor.pt",
+    ]
+    assert manifest["modules"]["ppm_h5"]["attribute"] == "ppm5"
     loaded = load_bundle(bundle)
     assert loaded.task_index == 3 and loaded.spec == SMALL_SPEC
     assert torch.equal(loaded.connectivity, torch.from_numpy(SMALL_SPEC.connectivity()))
@@ -125,10 +130,10 @@ def _tamper(bundle: Path, change: str) -> None:
     manifest_path = bundle / MANIFEST
     manifest = json.loads(manifest_path.read_text())
     if change == "file":
-        with (bundle / "ppm_h5.pt").open("ab") as f:
+        with (bundle / "predictor.pt").open("ab") as f:
             f.write(b"\0")
     elif change == "missing":
-        (bundle / "apm_h1.pt").unlink()
+        (bundle / "predictor.pt").unlink()
     elif change == "format":
         manifest["format"] = 99
     elif change == "field":
@@ -144,9 +149,9 @@ def _tamper(bundle: Path, change: str) -> None:
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ("file", r"ppm_h5.pt: sha256 is .*, the manifest says"),
-        ("missing", r"apm_h1.pt: missing \(listed in the manifest\)"),
-        ("format", "field 'format' is 99, expected 2"),
+        ("file", r"predictor.pt: sha256 is .*, the manifest says"),
+        ("missing", r"predictor.pt: missing \(listed in the manifest\)"),
+        ("format", "field 'format' is 99, expected 3"),
         ("field", "field 'keypoint_spec' is missing"),
         ("files", "field 'files' must list exactly"),
         ("json", "manifest.json: not readable JSON"),
@@ -189,3 +194,15 @@ def test_single_frame_apm_beside_history_ppms_makes_a_history_bundle(tmp_path):
     # The PPMs read the previous state, the APM does not.
     assert not torch.allclose(one_stage[0], one_stage[1])
     assert torch.equal(apm[0], apm[1])
+
+
+def test_a_module_of_the_bundle_equals_the_exported_one(tmp_path):
+    bundle_path, modules = _export(tmp_path / "bundle")
+    bundle = load_bundle(bundle_path)
+    scene = make_scene(3, 2)
+    with torch.no_grad():
+        for key in (("apm", 5), ("ppm", 1)):
+            loaded = bundle.module(*key)(*scene.inputs())
+            eager = modules[key](*scene.inputs())
+            for a, b in zip(loaded, eager, strict=True):
+                torch.testing.assert_close(a, b)

@@ -6,8 +6,8 @@ A bundle is a folder::
 
     manifest.json     task and its parameters, keypoint spec, horizons, configs,
                       training data and metrics, versions, sha256 of each file
-    apm_h1.pt  ppm_h1.pt  apm_h5.pt  ppm_h5.pt   TorchScript modules
-    predictor.pt      TorchScript Predictor (step, rollout, forward)
+    predictor.pt      TorchScript Predictor (step, rollout, forward), holding
+                      the four modules (APM and PPM at h=1 and h=5) once each
 
 :func:`export_bundle` writes it into a staging folder and renames it when
 complete; :func:`load_bundle` refuses a bundle whose manifest is malformed or
@@ -40,9 +40,11 @@ from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import Predictor
 from bag_dynamics_training.tasks import Task
 
-BUNDLE_FORMAT = 2  # 2: previous state inputs, normalization, APM thresholds
+BUNDLE_FORMAT = 3  # 2: previous state inputs, normalization, APM thresholds; 3: one file, no module copies
 MANIFEST = "manifest.json"
-MODULE_FILES = {("apm", 1): "apm_h1.pt", ("ppm", 1): "ppm_h1.pt", ("apm", 5): "apm_h5.pt", ("ppm", 5): "ppm_h5.pt"}
+MODULES = (("apm", 1), ("ppm", 1), ("apm", 5), ("ppm", 5))
+# The predictor's attribute holding each module (scripted submodules stay reachable after loading).
+MODULE_ATTRIBUTES = {("apm", 1): "apm1", ("ppm", 1): "ppm1", ("apm", 5): "apm5", ("ppm", 5): "ppm5"}
 PREDICTOR_FILE = "predictor.pt"
 PREDICTOR_METHODS = ["step", "rollout"]
 
@@ -102,7 +104,7 @@ def export_bundle(
     """Script the four modules and the predictor into a bundle at ``out``;
     ``thresholds`` are the APM decision thresholds per horizon (default 0.5)."""
     out = Path(out)
-    missing = sorted(set(MODULE_FILES) - set(modules))
+    missing = sorted(set(MODULES) - set(modules))
     if missing:
         raise BundleError(f"{out}: modules {missing} are missing; a bundle needs APM and PPM at h=1 and h=5")
     if out.exists():
@@ -116,16 +118,13 @@ def export_bundle(
     staging.mkdir()
     try:
         eval_modules = {key: module.eval() for key, module in modules.items()}
-        for key, name in MODULE_FILES.items():
-            with _torchscript():
-                torch.jit.save(script(eval_modules[key]), str(staging / name))
         predictor = Predictor(
             eval_modules[("apm", 1)], eval_modules[("ppm", 1)], eval_modules[("apm", 5)], eval_modules[("ppm", 5)],
             torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1], moving_threshold_h5=thresholds[5],
         ).eval()  # fmt: skip
         with _torchscript():
             torch.jit.save(script(predictor), str(staging / PREDICTOR_FILE))
-        files = [*MODULE_FILES.values(), PREDICTOR_FILE]
+        files = [PREDICTOR_FILE]
         manifest = {
             "format": BUNDLE_FORMAT,
             "task": task_record(task),
@@ -139,8 +138,13 @@ def export_bundle(
             # The damped-velocity baseline fitted on the training data: factor per horizon 0..H.
             "baselines": baselines or {},
             "modules": {
-                f"{m}_h{h}": {"file": name, "module": m, "horizon": h, "config": to_dict(configs[(m, h)])}
-                for (m, h), name in MODULE_FILES.items()
+                f"{m}_h{h}": {
+                    "attribute": MODULE_ATTRIBUTES[(m, h)],
+                    "module": m,
+                    "horizon": h,
+                    "config": to_dict(configs[(m, h)]),
+                }
+                for m, h in MODULES
             },
             "predictor": {"file": PREDICTOR_FILE, "methods": ["forward", *PREDICTOR_METHODS]},
             "training": training or {},
@@ -175,7 +179,7 @@ class Bundle:
         baselines = self.manifest.get("baselines") or {}
         if "damping" not in baselines:
             return None
-        return baselines["damping"], f"training data of bundle {self.path.name}"
+        return baselines["damping"], "the bundle's training data"
 
     @property
     def needs_history(self) -> bool:
@@ -187,8 +191,10 @@ class Bundle:
         return torch.from_numpy(self.spec.connectivity())
 
     def module(self, module: str, horizon: int, device: str = "cpu") -> torch.jit.ScriptModule:
+        """One of the predictor's four modules, as scripted (not frozen)."""
         with _torchscript():
-            return torch.jit.load(str(self.path / MODULE_FILES[(module, horizon)]), map_location=device)
+            predictor = torch.jit.load(str(self.path / PREDICTOR_FILE), map_location=device)
+        return getattr(predictor, MODULE_ATTRIBUTES[(module, horizon)])
 
 
 def read_manifest(path: Path | str) -> dict[str, Any]:
@@ -211,7 +217,7 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
         if key not in manifest:
             raise BundleError(f"{manifest_path}: field '{key}' is missing")
     files = manifest["files"]
-    expected = {*MODULE_FILES.values(), PREDICTOR_FILE}
+    expected = {PREDICTOR_FILE}
     if not isinstance(files, dict) or set(files) != expected:
         raise BundleError(f"{manifest_path}: field 'files' must list exactly {sorted(expected)}")
     for name, digest in files.items():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.keypoints import KeypointSpec
-from bag_dynamics_training.model.bundle import MODULE_FILES, BundleError, export_bundle
+from bag_dynamics_training.model.bundle import MODULES, BundleError, export_bundle
 from bag_dynamics_training.model.evaluate import fit_damping
 from bag_dynamics_training.model.train import SPEC_FILE, SUMMARY_FILE, load_best
 from bag_dynamics_training.tasks import TASKS
@@ -27,7 +27,7 @@ def export_runs(runs: Path | str, out: Path | str) -> Path:
     modules, configs, training = {}, {}, {}
     specs: dict[Path, KeypointSpec] = {}
     tasks = set()
-    for module, horizon in MODULE_FILES:
+    for module, horizon in MODULES:
         run = runs / run_name(module, horizon)
         modules[(module, horizon)], configs[(module, horizon)] = load_best(run)
         summary_path = run / SUMMARY_FILE

@@ -14,7 +14,7 @@ from bag_dynamics_training.model.evaluate import evaluate
 
 
 def evaluate_bundle_on_bags(bundle_path: Path | str, splits: dict[str, list[Path]], out: Path | str,
-                            *, steps: int = 60) -> Path:  # fmt: skip
+                            *, steps: int = 60, progress: bool = True) -> Path:  # fmt: skip
     bundle = load_bundle(bundle_path)
     episodes = {}
     for split, bags in splits.items():
@@ -27,7 +27,7 @@ def evaluate_bundle_on_bags(bundle_path: Path | str, splits: dict[str, list[Path
             episodes[split] += contents.episodes
     out = Path(out)
     results = evaluate(bundle.predictor, bundle.spec, episodes, out, steps=steps, title=f"task {bundle.task_index}",
-                       damping=bundle.damping, progress=True)  # fmt: skip
+                       damping=bundle.damping, progress=progress)  # fmt: skip
     (out / "report.md").write_text(markdown(results, bundle.manifest))
     return out
 

@@ -14,10 +14,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.bundle import Bundle
+from bag_dynamics_training.model.candidates import rollout_candidates
 from bag_dynamics_training.model.predictor import MODES
 
 
@@ -84,21 +84,11 @@ class Planner:
             raise PlanningError(f"the state has {state.keypoints.shape[0]} keypoints, the bundle's task {k}")
         if trajectories.ndim != 3 or trajectories.shape[2] != 3 or trajectories.shape[1] < steps + 1:
             raise PlanningError(f"trajectories must be (N, >= {steps + 1}, 3), got {trajectories.shape}")
-        n, m = trajectories.shape[0], state.spheres.shape[0]
-
-        def batch(array: np.ndarray) -> torch.Tensor:
-            return torch.from_numpy(np.broadcast_to(array[None], (n, *array.shape)).copy())
-
-        with torch.inference_mode():
-            kp, sp = self.bundle.predictor.rollout(
-                self.mode, steps, batch(state.keypoints.astype(np.float32)), batch(state.grasped.astype(bool)),
-                self.connectivity, batch(state.spheres.astype(np.float32)),
-                batch(state.sphere_radii.astype(np.float32)), torch.ones(n, m, dtype=torch.bool),
-                torch.from_numpy(np.ascontiguousarray(trajectories[:, : steps + 1], dtype=np.float32)),
-                torch.full((n,), float(radius)), batch(state.previous_keypoints.astype(np.float32)),
-                batch(state.previous_spheres.astype(np.float32)),
-            )  # fmt: skip
-        return kp.numpy(), sp.numpy()
+        scene = (state.keypoints, state.grasped, state.spheres, state.sphere_radii, state.previous_keypoints,
+                 state.previous_spheres)  # fmt: skip
+        radii = np.full(trajectories.shape[0], float(radius), np.float32)
+        return rollout_candidates(self.bundle.predictor, self.connectivity, self.mode, steps, scene,
+                                  trajectories[:, : steps + 1], radii)  # fmt: skip
 
     def warm_up(self, state: State, trajectories: np.ndarray, radius: float) -> None:
         """Two short rollouts of the batch's shapes: TorchScript's profiling

@@ -106,7 +106,23 @@ def settings_record(settings: SimSettings) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(settings)))
 
 
-def generate(
+@dataclass
+class Plan:
+    """What :func:`prepare` found to do in an output folder: the trajectories
+    still to simulate (each with its shard folder) and the task files to
+    assemble once their shards exist."""
+
+    out: Path
+    settings: SimSettings
+    seed: int
+    counts: dict[str, int]
+    mesh_vertices: int
+    spec: KeypointSpec
+    jobs: list[tuple[Job, str]]
+    targets: list[tuple[Task, str, Path, Path]]  # task, split, task file, shard folder
+
+
+def prepare(
     tasks: Sequence[int],
     splits: Sequence[str],
     counts: dict[str, int],
@@ -114,9 +130,9 @@ def generate(
     *,
     seed: int = 0,
     settings: SimSettings | None = None,
-    workers: int = 1,
-    progress: bool = True,
-) -> Report:
+) -> Plan:
+    """Check an output folder against the settings and seed, write the files
+    beside the data and list the trajectories not yet simulated."""
     out = Path(out)
     settings = settings or SimSettings()
     for split in splits:
@@ -155,32 +171,63 @@ def generate(
             for index in range(counts[split]):
                 if not (shard_dir / f"{index:05d}.npz").exists():
                     jobs.append((Job(t.index, split, index, seed), str(shard_dir)))
+    return Plan(out, settings, seed, dict(counts), mesh.num_vertices, mesh.spec, jobs, targets)
 
+
+def simulate_job(settings: SimSettings, job: Job, shard_dir: str) -> tuple[Job, int]:
+    """Simulate one trajectory into its shard, with this process's simulator
+    (built once per settings): the unit of work a process pool or a cluster
+    engine runs."""
+    if _SIMULATOR is None or _SIMULATOR.settings != settings:
+        _init_worker(settings)
+    return _run_job(job, shard_dir)
+
+
+def generate(
+    tasks: Sequence[int],
+    splits: Sequence[str],
+    counts: dict[str, int],
+    out: Path | str,
+    *,
+    seed: int = 0,
+    settings: SimSettings | None = None,
+    workers: int = 1,
+    progress: bool = True,
+) -> Report:
+    plan = prepare(tasks, splits, counts, out, seed=seed, settings=settings)
+    jobs = plan.jobs
     failures: Counter = Counter()
     bar = tqdm(total=len(jobs), desc="trajectories", unit="traj", disable=not progress)
     if jobs:
         if workers <= 1:
-            _init_worker(settings)
+            _init_worker(plan.settings)
             results = map(_run_star, jobs)
             _consume(results, failures, bar)
         else:
             context = multiprocessing.get_context("spawn")
-            with context.Pool(workers, initializer=_init_worker, initargs=(settings,)) as pool:
+            with context.Pool(workers, initializer=_init_worker, initargs=(plan.settings,)) as pool:
                 _consume(pool.imap_unordered(_run_star, jobs), failures, bar)
     bar.close()
+    report = assemble(plan)
+    report.trajectories, report.failures = len(jobs), failures
+    return report
 
+
+def assemble(plan: Plan) -> Report:
+    """Write each task file whose shards all exist (and remove them); stamp
+    the statistics on files written without them. Raises if a shard is missing."""
     files = []
     statistics: dict[str, dict[str, float]] = {}
-    for _, split, final, shard_dir in targets:
+    for _, split, final, shard_dir in plan.targets:
         if not final.exists():
-            loaded = [_load_shard(shard_dir / f"{i:05d}.npz") for i in range(counts[split])]
+            loaded = [_load_shard(shard_dir / f"{i:05d}.npz") for i in range(plan.counts[split])]
             attrs = {
                 "generator": "bag_dynamics_training.sim",
-                "spacing": settings.shape.spacing,
-                "vertices": mesh.num_vertices,
+                "spacing": plan.settings.shape.spacing,
+                "vertices": plan.mesh_vertices,
                 "resampled_failures": sum(f for _, f in loaded),
-                "seed": seed,
-                **data_statistics([tr for tr, _ in loaded], mesh.spec),
+                "seed": plan.seed,
+                **data_statistics([tr for tr, _ in loaded], plan.spec),
             }
             write_task_file(final, [tr for tr, _ in loaded], attrs=attrs)
             shutil.rmtree(shard_dir)
@@ -188,13 +235,14 @@ def generate(
             with TaskFile(final) as f:
                 stamped = "bag_moved_share" in f.file.attrs
             if not stamped:
-                stamp_statistics(final, mesh.spec)
+                stamp_statistics(final, plan.spec)
         files.append(final)
         with TaskFile(final) as f:
             statistics[final.name] = {k: float(v) for k, v in f.file.attrs.items() if k in STATISTICS}
-    if not any(p for p in shards.iterdir() if p.name != SETTINGS_FILE):
+    shards = plan.out / SHARDS
+    if shards.is_dir() and not any(p for p in shards.iterdir() if p.name != SETTINGS_FILE):
         shutil.rmtree(shards)
-    return Report(files=files, trajectories=len(jobs), failures=failures, statistics=statistics)
+    return Report(files=files, trajectories=0, failures=Counter(), statistics=statistics)
 
 
 MOVED = 0.005  # m: a trajectory whose bag moved less than this (net, away from the handles) showed nothing
@@ -250,4 +298,4 @@ def _consume(results: object, failures: Counter, bar: tqdm) -> None:
         bar.set_postfix(resampled=sum(failures.values()))
 
 
-__all__ = ["DEFAULT_COUNTS", "SPLITS", "Job", "Report", "generate"]
+__all__ = ["DEFAULT_COUNTS", "SPLITS", "Job", "Plan", "Report", "assemble", "generate", "prepare", "simulate_job"]

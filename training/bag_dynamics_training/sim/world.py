@@ -48,6 +48,8 @@ MATERIALS = {"soft": Material(young=2e5, thickness=0.0015), "stiff": Material(yo
 class PhysicsConfig:
     timestep: float = 0.00625  # 16 steps per 0.1 s frame
     iterations: int = 300
+    tolerance: float = 1e-8  # the solver's (MuJoCo's default): it stops early below this
+    ls_iterations: int = 50  # line-search iterations per solver iteration (MuJoCo's default)
     vertex_radius: float = 0.003
     bag_mass: float = 0.15
     sphere_density: float = 300.0  # kg/m^3: light foam-like spheres the bag can hold
@@ -55,7 +57,8 @@ class PhysicsConfig:
     friction: float = 0.8
 
     def __post_init__(self) -> None:
-        if self.timestep <= 0 or self.iterations < 1 or self.vertex_radius <= 0 or self.bag_mass <= 0:
+        if (self.timestep <= 0 or self.iterations < 1 or self.vertex_radius <= 0 or self.bag_mass <= 0
+                or self.tolerance < 0 or self.ls_iterations < 1):  # fmt: skip
             raise ConfigError(f"bad physics config {self}")
 
 
@@ -96,7 +99,8 @@ def scene_xml(spec: SceneSpec) -> str:
                     f' rgba="0.9 0.3 0.2 1"/></body>')  # fmt: skip
     m = spec.material
     return f"""<mujoco model="bag_world">
-  <option timestep="{p.timestep}" integrator="discrete" solver="CG" iterations="{p.iterations}"/>
+  <option timestep="{p.timestep}" integrator="discrete" solver="CG" iterations="{p.iterations}"
+          tolerance="{p.tolerance}" ls_iterations="{p.ls_iterations}"/>
   <worldbody>
     <geom name="table" type="plane" size="2 2 0.01" friction="{p.friction}"/>
     <body name="hand_left" mocap="true" pos="0 0 0"/>
@@ -115,6 +119,8 @@ def scene_xml(spec: SceneSpec) -> str:
 
 class BagWorld:
     """A live simulation of one scene."""
+
+    steps_taken = 0  # physics steps of every world in this process (for benchmarks)
 
     def __init__(self, spec: SceneSpec) -> None:
         self.spec = spec
@@ -232,6 +238,7 @@ class BagWorld:
     def step(self, n: int = 1) -> None:
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
+        BagWorld.steps_taken += n
         self.sync()
 
     def bag_state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -39,6 +39,7 @@ import time
 import traceback
 from collections import deque
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -69,7 +70,8 @@ from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cl
 from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, RequestError, RolloutAdapter
 
 PACKAGE = "bag_dynamics_predictor"
-DEFAULT_BUNDLE = "bundles/task1"  # in the package's share/: the committed bundle
+BUNDLES = "bundles"  # in the package's share/: the committed bundles, bundles/task<N>
+DEFAULT_TASK = 1
 QOS_CHOICES = ("sensor_data", "reliable")
 HISTORY = 64  # clouds kept per topic: a few seconds of a fast sensor
 # The previous state must lie within this share of a time step of where it should.
@@ -85,11 +87,30 @@ def stamp_seconds(msg: PointCloud2 | Action) -> float:
     return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
 
 
-def default_bundle() -> str:
+def installed_bundles() -> dict[int, Path]:
+    """Task index -> bundle folder of every bundle installed with the package."""
     try:
-        return f"{get_package_share_directory(PACKAGE)}/{DEFAULT_BUNDLE}"
+        share = Path(get_package_share_directory(PACKAGE)) / BUNDLES
     except PackageNotFoundError:
-        return ""
+        return {}
+    found = {}
+    for folder in share.glob("task*"):
+        suffix = folder.name.removeprefix("task")
+        if suffix.isdigit() and (folder / "manifest.json").is_file():
+            found[int(suffix)] = folder
+    return dict(sorted(found.items()))
+
+
+def installed_bundle(task: int) -> Path:
+    """The installed bundle of ``task``; refuses a task none is installed for, naming those that are."""
+    bundles = installed_bundles()
+    if task not in bundles:
+        installed = ", ".join(map(str, bundles)) or "none"
+        raise BagDynamicsError(
+            f"parameter task is {task}: no bundle is installed for it (installed tasks: {installed}); "
+            "set bundle_path to a bundle folder, or make one with bagdyn zoo"
+        )
+    return bundles[task]
 
 
 class PredictorNode(LifecycleNode):
@@ -124,7 +145,9 @@ class PredictorNode(LifecycleNode):
             declare(name, value, description, read_only=True,
                     floating_point_range=[FloatingPointRange(from_value=1e-6, to_value=top)])  # fmt: skip
 
-        declare("bundle_path", "", "model bundle folder; empty: the installed committed bundle", read_only=True)
+        declare("task", DEFAULT_TASK, "task 1..20 whose installed bundle is loaded (when bundle_path is empty)",
+                read_only=True, integer_range=[IntegerRange(from_value=1, to_value=20, step=1)])  # fmt: skip
+        declare("bundle_path", "", "model bundle folder; empty: the installed bundle of parameter task", read_only=True)
         declare("mode", "mixed-horizon", f"default rollout mode: {', '.join(MODES)}")
         declare("max_steps", 120, "largest rollout (steps) a request or action may ask for",
                 integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])  # fmt: skip
@@ -167,9 +190,9 @@ class PredictorNode(LifecycleNode):
 
     # --- lifecycle -------------------------------------------------------------------------------
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
-        bundle_path = self.get_parameter("bundle_path").value or default_bundle()
         device = self.get_parameter("device").value
         try:
+            bundle_path = self.get_parameter("bundle_path").value or installed_bundle(self.get_parameter("task").value)
             if device == "cuda" and not torch.cuda.is_available():
                 raise BagDynamicsError("parameter device is 'cuda' but torch sees no CUDA device")
             adapter = RolloutAdapter(load_bundle(bundle_path, device), device, self.limits)

@@ -19,6 +19,7 @@ from bag_dynamics_msgs.msg import Action, Rollout
 from bag_dynamics_training.bags.schema import HANDLE_RADIUS
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.bundle import Bundle
+from bag_dynamics_training.model.candidates import rollout_candidates
 from bag_dynamics_training.model.predictor import MODES
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import PointCloud2
@@ -154,28 +155,11 @@ class RolloutAdapter:
         if trajectories.ndim != 3 or trajectories.shape[1:] != (steps + 1, 3) or radii.shape != trajectories.shape[:1]:
             raise RequestError(f"trajectories must be (N, {steps + 1}, 3) with N radii, "
                                f"got {trajectories.shape} and {radii.shape}")  # fmt: skip
-        d = self.device
-        n, m, k = trajectories.shape[0], scene.spheres.shape[0], self.num_keypoints
-
-        def repeat(array: np.ndarray, *shape: int) -> torch.Tensor:
-            return torch.from_numpy(np.broadcast_to(array.reshape(1, *shape), (n, *shape)).copy()).to(d)
-
-        with torch.inference_mode():
-            kp, sp = self.predictor.rollout(
-                mode,
-                steps,
-                repeat(scene.keypoints, k, 3),
-                repeat(scene.grasped, k),
-                self.connectivity,
-                repeat(scene.spheres, m, 3),
-                repeat(scene.radii, m),
-                torch.ones(n, m, dtype=torch.bool, device=d),
-                torch.from_numpy(np.ascontiguousarray(trajectories, dtype=np.float32)).to(d),
-                torch.from_numpy(np.where(radii > 0, radii, HANDLE_RADIUS).astype(np.float32)).to(d),
-                repeat(scene.previous_keypoints, k, 3),
-                repeat(scene.previous_spheres, m, 3),
-            )
-        return kp.cpu().numpy(), sp.cpu().numpy()
+        state = (scene.keypoints, scene.grasped, scene.spheres, scene.radii, scene.previous_keypoints,
+                 scene.previous_spheres)  # fmt: skip
+        action_radii = np.where(radii > 0, radii, HANDLE_RADIUS)
+        return rollout_candidates(self.predictor, self.connectivity, mode, steps, state, trajectories, action_radii,
+                                  self.device)  # fmt: skip
 
     def rollout_message(
         self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float

@@ -4,7 +4,8 @@
 # "/**": whatever namespace and name the node is given.
 /**:
   ros__parameters:
-    bundle_path: ""            # empty: the installed committed bundle (share/bag_dynamics_predictor/bundles/task1)
+    task: 1                    # the installed bundle to load: share/bag_dynamics_predictor/bundles/task<N>
+    bundle_path: ""            # a bundle folder; empty: the installed bundle of task
     mode: mixed-horizon        # one-stage | two-stage | mixed-horizon
     max_steps: 120             # largest rollout a request or action may ask for
     max_input_age: 1.0         # s a received cloud stays usable for an action

@@ -4,6 +4,7 @@ r"""
 Launch predictor_node under a namespace with the installed parameters file.
 
     ros2 launch bag_dynamics_predictor predictor.launch.py
+    ros2 launch bag_dynamics_predictor predictor.launch.py task:=3
     ros2 launch bag_dynamics_predictor predictor.launch.py namespace:=robot1 \
         params_file:=/path/to/my.yaml bundle_path:=/path/to/bundle \
         keypoints_topic:=/camera/bag_keypoints
@@ -20,6 +21,7 @@ from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 PACKAGE = "bag_dynamics_predictor"
 INPUTS = ("keypoints", "spheres", "action")
@@ -34,7 +36,10 @@ def generate_launch_description() -> LaunchDescription:
             default_value=os.path.join(share, "config", "predictor.yaml"),
             description="parameters file (keys under /**: any node name)",
         ),
-        DeclareLaunchArgument("bundle_path", default_value="", description="model bundle; empty: the installed one"),
+        DeclareLaunchArgument("task", default_value="1", description="task whose installed bundle is loaded"),
+        DeclareLaunchArgument(
+            "bundle_path", default_value="", description="model bundle; empty: the task's installed one"
+        ),
         DeclareLaunchArgument("use_sim_time", default_value="false", description="use /clock for freshness"),
         *(
             DeclareLaunchArgument(f"{name}_topic", default_value=name, description=f"topic the {name} come from")
@@ -48,7 +53,11 @@ def generate_launch_description() -> LaunchDescription:
         namespace=LaunchConfiguration("namespace"),
         parameters=[
             LaunchConfiguration("params_file"),
-            {"bundle_path": LaunchConfiguration("bundle_path"), "use_sim_time": LaunchConfiguration("use_sim_time")},
+            {
+                "task": ParameterValue(LaunchConfiguration("task"), value_type=int),
+                "bundle_path": LaunchConfiguration("bundle_path"),
+                "use_sim_time": LaunchConfiguration("use_sim_time"),
+            },
         ],
         remappings=[(name, LaunchConfiguration(f"{name}_topic")) for name in INPUTS],
         output="screen",

@@ -1,0 +1,206 @@
+"""The zoo on a local Ray with 2 CPUs: a tiny zoo (2 tasks, short coarse
+trajectories, a few training steps) run straight through, and run again with
+one Ray worker killed mid-stage and then the whole run killed; the resumed
+run must give the same data, weights and evaluation, redo nothing that was
+finished, and publish every task with a summary."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from bag_dynamics_training.bags.read import read_bag
+from bag_dynamics_training.errors import ConfigError
+from bag_dynamics_training.model.bundle import load_bundle
+from bag_dynamics_training.zoo.config import ZooConfig, load_train_config, parse_tasks
+from bag_dynamics_training.zoo.publish import bundle_dir, models_dir
+from bag_dynamics_training.zoo.stages import RUNS, TaskFolder
+from support import FAST_SIM, ROOT
+
+TASKS = (1, 7)
+COUNTS = {"train": 2, "valid": 1, "test": 1}
+TINY_MODEL = {
+    "learning_rate": 1e-3,
+    "batch_size": 8,
+    "noise_std": 0.0,
+    "noise_units": "step",
+    "model": {
+        "encoder_node": [8],
+        "encoder_edge": [8],
+        "encoder_global": [8],
+        "core_node": [8],
+        "core_edge": [8],
+        "core_global": [8],
+        "processing_steps": 1,
+        "predict_displacement": True,
+        "motion_history": True,
+    },
+}
+
+RUN = """
+import sys
+sys.path.insert(0, {tests!r})
+from pathlib import Path
+from bag_dynamics_training.zoo.config import ZooConfig, load_train_config
+from bag_dynamics_training.zoo.engine import Zoo
+from support import FAST_SIM
+tiny = load_train_config(Path({tiny!r}))
+config = ZooConfig(counts=(2, 1, 1), ppm=tiny, apm=tiny, ppm_epochs=2, apm_epochs=2, batches=2, steps=5, sim=FAST_SIM)
+publish = Path({publish!r}) if {publish!r} else None
+result = Zoo(config, {out!r}, {tasks!r}, publish_root=publish).run(cpus=2, progress=False)
+print("RESULT", result.done, result.failed, result.skipped, flush=True)
+sys.exit(1 if result.failed else 0)
+"""
+
+
+def _command(out: Path, tiny: Path, publish: Path | None = None) -> list[str]:
+    script = RUN.format(
+        tests=str(ROOT / "tests"), tiny=str(tiny), out=str(out), tasks=list(TASKS), publish=str(publish or "")
+    )
+    return [sys.executable, "-c", script]
+
+
+def _run(command: list[str]) -> str:
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600, start_new_session=True)
+    assert done.returncode == 0, done.stdout + done.stderr
+    return done.stdout
+
+
+def _kill_group(process: subprocess.Popen) -> None:
+    try:
+        os.killpg(process.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    process.wait(timeout=30)
+
+
+def _wait(condition, process: subprocess.Popen, what: str, timeout: float = 300.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if process.poll() is not None:
+            raise AssertionError(f"the zoo ended ({process.returncode}) before {what}:\n{process.stdout.read()}")
+        assert time.monotonic() < deadline, f"no {what} within {timeout} s"
+        time.sleep(0.05)
+
+
+def _pids(log: Path) -> list[int]:
+    return [int(p) for p in re.findall(r"^--- \S+, pid (\d+),", log.read_text(), re.M)] if log.is_file() else []
+
+
+def _assert_same_task(a: TaskFolder, b: TaskFolder) -> None:
+    for h5 in sorted(a.data.glob("*.h5")):
+        with h5py.File(h5) as fa, h5py.File(b.data / h5.name) as fb:
+            assert set(fa) == set(fb)
+            for key in fa:
+                np.testing.assert_array_equal(fa[key][()], fb[key][()], err_msg=f"{h5.name}:{key}")
+    for split in COUNTS:
+        ea, eb = read_bag(a.bag(split)).episodes, read_bag(b.bag(split)).episodes
+        assert len(ea) == len(eb) == COUNTS[split]
+        for x, y in zip(ea, eb, strict=True):
+            np.testing.assert_array_equal(x.keypoints, y.keypoints)
+            np.testing.assert_array_equal(x.spheres, y.spheres)
+    for module, horizon in RUNS:
+        wa = torch.load(a.run(module, horizon) / "best.pt", weights_only=True)
+        wb = torch.load(b.run(module, horizon) / "best.pt", weights_only=True)
+        assert wa.keys() == wb.keys()
+        for key in wa:
+            assert torch.equal(wa[key], wb[key]), f"{module} h={horizon} {key}"
+    ra, rb = (json.loads((f.report / "results.json").read_text()) for f in (a, b))
+    for key in ("single_step", "long_horizon", "single_step_paired", "long_horizon_paired"):
+        assert ra[key] == rb[key], key
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(1200)
+def test_a_zoo_resumed_after_a_killed_worker_and_a_killed_run_equals_a_straight_one(tmp_path):
+    tiny = tmp_path / "tiny.json"
+    tiny.write_text(json.dumps(TINY_MODEL))
+    straight, resumed, repo = tmp_path / "straight", tmp_path / "resumed", tmp_path / "repo"
+    _run(_command(straight, tiny))
+
+    process = subprocess.Popen(
+        _command(resumed, tiny, repo),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+    try:
+        # A Ray worker killed mid-trajectory: Ray runs the stage again on another worker.
+        first = TaskFolder.of(resumed, TASKS[0])
+        _wait(lambda: bool(_pids(first.log("simulate"))), process, "a simulation started")
+        os.kill(_pids(first.log("simulate"))[0], signal.SIGKILL)
+        # Then the whole run (driver, Ray and its workers) killed once the first task trains.
+        _wait(lambda: (first.run("ppm", 1) / "checkpoint.pt").is_file(), process, "a training checkpoint")
+    finally:
+        _kill_group(process)
+    assert not first.done()
+    simulated_before = len(_pids(first.log("simulate")))
+    output = _run(_command(resumed, tiny, repo))
+    assert f"RESULT {list(TASKS)} {{}} []" in output
+
+    trajectories = sum(COUNTS.values())
+    for index in TASKS:
+        a, b = TaskFolder.of(straight, index), TaskFolder.of(resumed, index)
+        _assert_same_task(a, b)
+        budget = json.loads((b.root / "budget.json").read_text())
+        assert budget["trajectories"] == COUNTS and budget["epochs"] == {f"{m}_h{h}": 2 for m, h in RUNS}
+        assert budget["seconds"]["simulate"] > 0 and budget["cpu_seconds"] > 0
+        assert "evaluate finished" in (b.root / "zoo.log").read_text()
+        # Published: the bundle where the node installs bundles from, the report and test bag under models/.
+        assert load_bundle(bundle_dir(repo, index)).task_index == index
+        assert (models_dir(repo, index) / "report" / "report.md").is_file()
+        assert len(read_bag(models_dir(repo, index) / "test_bag").episodes) == COUNTS["test"]
+    # Nothing finished was simulated again: the resumed run simulated no trajectory of the first task
+    # (the killed one was retried within the first run: its worker's header, then the retry's).
+    assert len(_pids(first.log("simulate"))) == simulated_before
+    assert trajectories <= simulated_before <= trajectories + 1
+    summary = (repo / "models" / "README.md").read_text()
+    for index in TASKS:
+        assert re.search(rf"^\| {index} \| ", summary, re.M), summary
+    assert "two-stage is better on" in summary
+    assert (repo / "models" / "zoo_long_horizon_per_action.png").stat().st_size > 0
+
+    # Run again: every task is published with these settings, so none is made again.
+    output = _run(_command(resumed, tiny, repo))
+    assert f"RESULT [] {{}} {list(TASKS)}" in output
+
+
+def test_tasks_parse_as_ranges_and_lists():
+    assert parse_tasks(["1-3", "7", "9,11"]) == [1, 2, 3, 7, 9, 11]
+    assert parse_tasks(["1-20"]) == list(range(1, 21))
+    for bad, message in (
+        (["0-2"], r"\[0\] are not tasks"),
+        (["3-1"], "empty range"),
+        (["x"], "is not N or N-M"),
+        (["21"], r"\[21\] are not tasks"),
+    ):
+        with pytest.raises(ConfigError, match=message):
+            parse_tasks(bad)
+
+
+def test_a_zoo_refuses_to_resume_with_other_settings(tmp_path):
+    ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)
+    ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)  # the same settings resume
+    with pytest.raises(ConfigError, match=r"zoo.json: the zoo was started with other settings \(counts, runs differ"):
+        ZooConfig(sim=FAST_SIM, steps=5, counts=(4, 1, 1), ppm_epochs=3).save_or_check(tmp_path)
+
+
+def test_zoo_settings_are_checked():
+    with pytest.raises(ConfigError, match="counts must be 3 numbers >= 1"):
+        ZooConfig(counts=(2, 0, 1))
+    with pytest.raises(ConfigError, match="steps 60 exceeds the trajectories' 10 steps"):
+        ZooConfig(sim=FAST_SIM)
+    with pytest.raises(ConfigError, match="not readable JSON"):
+        bad = ROOT / "pyproject.toml"
+        load_train_config(bad)

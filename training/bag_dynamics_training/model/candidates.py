@@ -1,0 +1,48 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""One scene rolled out under N candidate action trajectories as one batch:
+what a planner asks of a bundle's predictor (the node's predict_rollouts
+service and :mod:`bag_dynamics_training.planning` both call this)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+
+def rollout_candidates(
+    predictor: torch.jit.ScriptModule,
+    connectivity: torch.Tensor,
+    mode: int,
+    steps: int,
+    scene: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    trajectories: np.ndarray,
+    action_radii: np.ndarray,
+    device: str | torch.device = "cpu",
+) -> tuple[np.ndarray, np.ndarray]:
+    """``scene`` is (keypoints (K, 3), grasped (K,), spheres (M, 3), sphere radii (M,), previous
+    keypoints (K, 3), previous spheres (M, 3)); ``trajectories`` (N, steps + 1, 3) and ``action_radii``
+    (N,). Returns (keypoints (N, T, K, 3), spheres (N, T, M, 3)) as float32 arrays."""
+    keypoints, grasped, spheres, radii, previous_keypoints, previous_spheres = scene
+    n, m = trajectories.shape[0], spheres.shape[0]
+
+    def repeat(array: np.ndarray, dtype: type) -> torch.Tensor:
+        array = np.asarray(array, dtype=dtype)
+        return torch.from_numpy(np.broadcast_to(array[None], (n, *array.shape)).copy()).to(device)
+
+    with torch.inference_mode():
+        kp, sp = predictor.rollout(
+            mode,
+            steps,
+            repeat(keypoints, np.float32),
+            repeat(grasped, np.bool_),
+            connectivity.to(device),
+            repeat(spheres, np.float32),
+            repeat(radii, np.float32),
+            torch.ones(n, m, dtype=torch.bool, device=device),
+            torch.from_numpy(np.ascontiguousarray(trajectories, dtype=np.float32)).to(device),
+            torch.from_numpy(np.asarray(action_radii, dtype=np.float32)).to(device),
+            repeat(previous_keypoints, np.float32),
+            repeat(previous_spheres, np.float32),
+        )
+    return kp.cpu().numpy(), sp.cpu().numpy()

@@ -1,0 +1,131 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""What a zoo is made with, recorded in ``<out>/zoo.json``: a resumed zoo
+refuses other settings (its finished tasks would not be comparable)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from bag_dynamics_training.errors import ConfigError
+from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict, to_dict
+from bag_dynamics_training.sim.episode import SimSettings
+from bag_dynamics_training.sim.generate import settings_record
+from bag_dynamics_training.tasks import SPLITS, TASKS
+
+CONFIG_FILE = "zoo.json"
+CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+
+def load_train_config(path: Path | None) -> TrainConfig:
+    """A TrainConfig from a JSON file of its fields ('model': ModelConfig fields); None or empty: the defaults."""
+    text = path.read_text() if path else ""
+    try:
+        fields = json.loads(text) if text.strip() else {}
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{path}: not readable JSON ({error})") from error
+    model = from_dict(ModelConfig, fields.pop("model", {}))
+    return from_dict(TrainConfig, {**fields, "model": model})
+
+
+@dataclass(frozen=True)
+class ZooConfig:
+    """Budget and models of every task of a zoo; the defaults are the committed bundles' (scripts/make_bundle.sh)."""
+
+    counts: tuple[int, int, int] = (64, 8, 16)  # trajectories per split: train, valid, test
+    seed: int = 0
+    ppm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIGS / "default.json"))
+    apm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIGS / "apm.json"))
+    ppm_epochs: int = 12
+    apm_epochs: int = 5
+    batches: int = 60  # per epoch; 0: all
+    steps: int = 60  # long-horizon evaluation
+    sim: SimSettings = field(default_factory=SimSettings)
+
+    def __post_init__(self) -> None:
+        if len(self.counts) != len(SPLITS) or min(self.counts) < 1:
+            raise ConfigError(f"counts must be {len(SPLITS)} numbers >= 1 (train valid test), got {self.counts}")
+        checks = {
+            "ppm_epochs": self.ppm_epochs >= 1,
+            "apm_epochs": self.apm_epochs >= 1,
+            "batches": self.batches >= 0,
+            "steps": self.steps >= 1,
+        }
+        for name, ok in checks.items():
+            if not ok:
+                raise ConfigError(f"{name} is out of range: {getattr(self, name)!r}")
+        if self.steps > self.sim.frames - 1:
+            raise ConfigError(f"steps {self.steps} exceeds the trajectories' {self.sim.frames - 1} steps")
+
+    @property
+    def split_counts(self) -> dict[str, int]:
+        return dict(zip(SPLITS, self.counts, strict=True))
+
+    def train_config(self, module: str, horizon: int) -> TrainConfig:
+        """The run of one module at one horizon: one torch thread (one core per run)."""
+        base, epochs = (self.ppm, self.ppm_epochs) if module == "ppm" else (self.apm, self.apm_epochs)
+        return dataclasses.replace(
+            base,
+            module=module,
+            horizon=horizon,
+            seed=self.seed,
+            max_epochs=epochs,
+            max_batches_per_epoch=self.batches,
+            threads=1,
+            device="cpu",
+        )
+
+    def record(self) -> dict[str, Any]:
+        return {
+            "counts": list(self.counts),
+            "seed": self.seed,
+            "runs": {f"{m}_h{h}": to_dict(self.train_config(m, h)) for m in ("apm", "ppm") for h in (1, 5)},
+            "steps": self.steps,
+            "sim": settings_record(self.sim),
+        }
+
+    def save_or_check(self, out: Path) -> None:
+        """Write ``zoo.json`` into a new zoo; refuse to resume one made with other settings."""
+        path = out / CONFIG_FILE
+        record = json.loads(json.dumps(self.record()))
+        if path.is_file():
+            try:
+                saved = json.loads(path.read_text())
+            except json.JSONDecodeError as error:
+                raise ConfigError(f"{path}: not readable JSON ({error})") from error
+            if saved != record:
+                changed = sorted(k for k in set(saved) | set(record) if saved.get(k) != record.get(k))
+                raise ConfigError(
+                    f"{path}: the zoo was started with other settings ({', '.join(changed)} differ); "
+                    "use another output folder"
+                )
+            return
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(record, indent=1))
+        tmp.replace(path)
+
+
+def parse_tasks(items: list[str]) -> list[int]:
+    """``["1-3", "7", "9,11"]`` -> ``[1, 2, 3, 7, 9, 11]`` (sorted, unique); refuses unknown tasks."""
+    indices: set[int] = set()
+    for item in items:
+        for part in filter(None, item.split(",")):
+            match = re.fullmatch(r"(\d+)(?:-(\d+))?", part.strip())
+            if not match:
+                raise ConfigError(f"tasks: {part!r} is not N or N-M")
+            first, last = int(match[1]), int(match[2] or match[1])
+            if first > last:
+                raise ConfigError(f"tasks: {part!r} is an empty range")
+            indices.update(range(first, last + 1))
+    unknown = sorted(indices - set(TASKS))
+    if unknown:
+        raise ConfigError(f"tasks: {unknown} are not tasks of the dataset (1..{max(TASKS)})")
+    if not indices:
+        raise ConfigError("tasks: none given")
+    return sorted(indices)

@@ -1,0 +1,249 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""The zoo's engine: every stage of every task is a Ray task needing one CPU
+(one torch thread), on a local Ray that the run starts (the default) or on a
+running cluster (``address``) whose nodes share the output folder.
+
+The driver keeps at most as many Ray tasks in flight as the cluster has CPUs,
+and submits the next stage of the earliest task first (trainings before more
+simulation), so tasks finish one after another instead of all at the end. A
+worker that dies is retried by Ray; a killed run continues when it is started
+again, because each stage skips what is done (:mod:`.stages`). Per task it
+keeps ``zoo.log`` (stages started and finished) and ``budget.json``
+(trajectories, epochs and seconds per stage, summed over resumed runs).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.model.train import SUMMARY_FILE
+from bag_dynamics_training.zoo import stages
+from bag_dynamics_training.zoo.config import ZooConfig
+from bag_dynamics_training.zoo.publish import BUDGET_FILE, publish, published_with
+from bag_dynamics_training.zoo.stages import RUNS, TaskFolder
+
+RETRIES = 3  # a stage whose worker died is run again this often (then the task fails)
+
+
+class ZooError(BagDynamicsError):
+    """A zoo could not run (Ray would not start, or a task failed)."""
+
+
+@dataclass
+class TaskState:
+    """Where one task stands in this run."""
+
+    folder: TaskFolder
+    shards: deque = field(default_factory=deque)  # (Job, shard folder) not yet submitted
+    running: int = 0  # stages in flight
+    stage: str = "simulate"  # simulate, data, train, evaluate, publish, done, failed
+    runs_left: set = field(default_factory=set)
+    error: str = ""
+    budget: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def finished(self) -> bool:
+        return self.stage in ("done", "failed")
+
+    def log(self, text: str) -> None:
+        self.folder.root.mkdir(parents=True, exist_ok=True)
+        with (self.folder.root / "zoo.log").open("a") as f:
+            f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {text}\n")
+
+    def add_budget(self, stage: str, result: dict) -> None:
+        seconds = self.budget.setdefault("seconds", {})
+        seconds[stage] = round(seconds.get(stage, 0.0) + float(result.get("seconds", 0.0)), 1)
+        if "failures" in result:
+            self.budget["resampled_failures"] = self.budget.get("resampled_failures", 0) + int(result["failures"])
+        self.budget["cpu_seconds"] = round(sum(seconds.values()), 1)
+        self.save_budget()
+
+    def save_budget(self) -> None:
+        # Epochs from the runs themselves: a run finished by an earlier (killed) zoo reported to no driver.
+        epochs = {}
+        for module, horizon in RUNS:
+            summary = self.folder.run(module, horizon) / SUMMARY_FILE
+            if summary.is_file():
+                epochs[f"{module}_h{horizon}"] = int(json.loads(summary.read_text())["epochs"])
+        self.budget["epochs"] = epochs
+        path = self.folder.root / BUDGET_FILE
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text(json.dumps(self.budget, indent=1))
+        os.replace(tmp, path)
+
+
+@dataclass
+class ZooResult:
+    done: list[int]
+    failed: dict[int, str]
+    skipped: list[int]  # already published with these settings
+
+
+class Zoo:
+    """One zoo run over ``tasks`` into ``out``; ``publish_root`` (a repository
+    root) receives each finished task and the summary of all published ones."""
+
+    def __init__(
+        self, config: ZooConfig, out: Path | str, tasks: Sequence[int], publish_root: Path | None = None
+    ) -> None:
+        self.config, self.out, self.tasks = config, Path(out).resolve(), list(tasks)
+        self.publish_root = publish_root.resolve() if publish_root else None
+
+    def run(self, *, address: str | None = None, cpus: int | None = None, progress: bool = True) -> ZooResult:
+        import ray
+
+        self.config.save_or_check(self.out)
+        skipped = [i for i in self.tasks if self.publish_root and published_with(self.publish_root, i, self.config)]
+        states = [self._state(i) for i in self.tasks if i not in skipped]
+        if not states:
+            return ZooResult(done=[], failed={}, skipped=skipped)
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        try:
+            if address:
+                ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+            else:
+                ray.init(
+                    num_cpus=cpus or os.cpu_count() or 1,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                    logging_level="ERROR",
+                    object_store_memory=200 * 1024**2,
+                )
+        except Exception as error:  # Ray raises many types (ConnectionError, RuntimeError, ValueError)
+            raise ZooError(f"cannot start Ray{f' at {address}' if address else ''}: {error}") from error
+        try:
+            capacity = max(1, int(ray.cluster_resources().get("CPU", 1)))
+            self._drive(states, capacity, ray, progress)
+        finally:
+            ray.shutdown()
+        return ZooResult(
+            done=[s.folder.index for s in states if s.stage == "done"],
+            failed={s.folder.index: s.error for s in states if s.stage == "failed"},
+            skipped=skipped,
+        )
+
+    def _state(self, index: int) -> TaskState:
+        folder = TaskFolder.of(self.out, index)
+        state = TaskState(folder)
+        budget = folder.root / BUDGET_FILE
+        state.budget = json.loads(budget.read_text()) if budget.is_file() else {}
+        state.budget["trajectories"] = self.config.split_counts
+        if folder.done():
+            state.stage = "publish"
+        elif folder.data_done():
+            state.stage = "train"
+        else:
+            plan = stages.simulation_plan(self.config, folder)
+            state.shards.extend(plan.jobs)
+            if not plan.jobs:
+                state.stage = "data"
+        state.runs_left = {key for key in RUNS if not folder.run_done(*key)}
+        if state.stage == "train" and not state.runs_left:
+            state.stage = "evaluate"
+        return state
+
+    def _work(self, state: TaskState) -> list[tuple[str, Callable, tuple]]:
+        """The stages of ``state`` that may start now (besides its simulation shards)."""
+        c, f = self.config, state.folder
+        if state.running:
+            return [] if state.stage != "train" else self._runs(state)
+        if state.stage == "data":
+            return [("data", stages.make_data, (c, f))]
+        if state.stage == "train":
+            return self._runs(state)
+        if state.stage == "evaluate":
+            return [("evaluate", stages.export_and_evaluate, (c, f))]
+        return []
+
+    def _runs(self, state: TaskState) -> list[tuple[str, Callable, tuple]]:
+        work = [
+            (f"train_{m}_h{h}", stages.train_run, (self.config, state.folder, m, h))
+            for m, h in RUNS
+            if (m, h) in state.runs_left
+        ]
+        state.runs_left = set()  # submitted; a failure fails the task
+        return work
+
+    def _drive(self, states: list[TaskState], capacity: int, ray: Any, progress: bool) -> None:
+        remote = {
+            fn: ray.remote(num_cpus=1, max_retries=RETRIES)(fn)
+            for fn in (stages.simulate, stages.make_data, stages.train_run, stages.export_and_evaluate)
+        }
+        units = sum(
+            len(s.shards) + (s.stage in ("simulate", "data")) + len(s.runs_left) + (s.stage != "publish")
+            for s in states
+        )
+        bar = tqdm(total=units, desc="zoo", unit="stage", disable=not progress)
+        in_flight: dict[Any, tuple[TaskState, str]] = {}
+
+        def submit(state: TaskState, stage: str, fn: Callable, args: tuple) -> None:
+            state.running += 1
+            state.log(f"{stage} started")
+            in_flight[remote[fn].remote(*args)] = (state, stage)
+
+        while True:
+            for state in states:
+                if state.stage == "publish":
+                    self._publish(state)
+            for state in states:  # the next stage of the earliest task first
+                for stage, fn, args in self._work(state) if not state.finished else []:
+                    submit(state, stage, fn, args)
+            for state in states:  # then simulation, in task order, up to the cluster's CPUs
+                while state.shards and state.stage == "simulate" and len(in_flight) < capacity:
+                    job, shard_dir = state.shards.popleft()
+                    submit(state, "simulate", stages.simulate, (self.config, state.folder, job, shard_dir))
+            if not in_flight:
+                break
+            ready, _ = ray.wait(list(in_flight), num_returns=1)
+            state, stage = in_flight.pop(ready[0])
+            state.running -= 1
+            try:
+                result = ray.get(ready[0])
+            except Exception as error:  # a stage's own error, or its worker died RETRIES times
+                cause = getattr(error, "cause", None) or error
+                state.stage, state.error = "failed", f"{stage}: {type(cause).__name__}: {cause}"
+                state.shards.clear()
+                state.log(f"FAILED {state.error} (see logs/{stage.split('_')[0]}*.log)")
+                tqdm.write(f"task {state.folder.index} failed: {state.error}")
+                continue
+            bar.update()
+            state.add_budget(stage, result)
+            state.log(f"{stage} finished in {result.get('seconds', 0.0):.1f} s")
+            self._advance(state)
+            bar.set_postfix_str(", ".join(f"{s.folder.index}:{s.stage}" for s in states if not s.finished)[:60])
+        bar.close()
+
+    def _advance(self, state: TaskState) -> None:
+        if state.stage == "failed" or state.running:
+            return
+        nxt = {"simulate": "data", "data": "train", "train": "evaluate", "evaluate": "publish"}
+        if state.stage == "simulate" and state.shards:
+            return
+        if state.stage in nxt:
+            state.stage = nxt[state.stage]
+            if state.stage == "train":
+                state.runs_left = {key for key in RUNS if not state.folder.run_done(*key)}
+                if not state.runs_left:
+                    state.stage = "evaluate"
+
+    def _publish(self, state: TaskState) -> None:
+        state.save_budget()
+        if self.publish_root:
+            from bag_dynamics_training.zoo.summary import write_summary
+
+            where = publish(state.folder, self.publish_root)
+            write_summary(self.publish_root)  # at once, so a zoo stopped later keeps what it finished
+            state.log(f"published to {where}")
+        state.stage = "done"
+        state.log("done")

@@ -1,0 +1,250 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""The summary of every published task (``models/task<N>/report/results.json``):
+``models/README.md`` with a table of each task's single-step and 60-step
+errors per mode beside the baselines, the paper's three questions answered
+across tasks, and the paper's three figures with the baselines:
+single-step error per split with the spread over tasks, per stiffness, and
+the long-horizon error per action with bands over tasks."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bag_dynamics_training.tasks import task
+from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS
+
+SUMMARY = "README.md"
+SINGLE = ("zero-motion", "damped-velocity", "one-stage", "two-stage")
+LONG = ("zero-motion", "damped-velocity", "one-stage", "two-stage", "mixed-horizon")
+COLOURS = {
+    "zero-motion": "0.6",
+    "constant-velocity": "0.4",
+    "damped-velocity": "0.25",
+    "one-stage": "tab:blue",
+    "two-stage": "tab:orange",
+    "mixed-horizon": "tab:green",
+}
+
+
+def load_results(root: Path) -> dict[int, dict[str, Any]]:
+    """Task index -> results.json of every published task, in task order."""
+    found = {}
+    for report in (root / MODELS).glob("task*/report/results.json"):
+        index = int(report.parents[1].name.removeprefix("task"))
+        found[index] = json.loads(report.read_text())
+    return dict(sorted(found.items()))
+
+
+def _test(results: dict) -> dict:
+    return results["single_step"]["test"]
+
+
+def _long(results: dict) -> dict:
+    return next(iter(results["long_horizon"].values()))
+
+
+def _mm(value: float) -> str:
+    return f"{value * 1000:.2f}"
+
+
+def _questions(all_results: dict[int, dict]) -> list[str]:
+    if not all_results:
+        return ["No task is published yet."]
+    one = np.array([_test(r)["one-stage"]["keypoints"]["mean"] for r in all_results.values()])
+    two = np.array([_test(r)["two-stage"]["keypoints"]["mean"] for r in all_results.values()])
+    zero = np.array([_test(r)["zero-motion"]["keypoints"]["mean"] for r in all_results.values()])
+    lines = [
+        f"1. **Two-stage vs one-stage, single step (test)**: two-stage is better on {int((two < one).sum())} of "
+        f"{len(one)} tasks; mean over tasks {_mm(two.mean())} vs {_mm(one.mean())} mm (zero-motion "
+        f"{_mm(zero.mean())}). The paper reports two-stage better on every task: "
+        f"{'we agree' if (two < one).all() else 'we agree on some tasks only' if (two < one).any() else 'we disagree'}."
+    ]
+    by_stiffness: dict[str, list[tuple[float, float, float]]] = {}
+    for index, r in all_results.items():
+        t = _test(r)
+        by_stiffness.setdefault(task(index).stiffness, []).append(
+            (
+                t["one-stage"]["keypoints"]["mean"],
+                t["two-stage"]["keypoints"]["mean"],
+                t["zero-motion"]["keypoints"]["mean"],
+            )
+        )
+    parts = [
+        f"{s} ({len(v)} tasks): one-stage {_mm(np.mean([x[0] for x in v]))}, two-stage "
+        f"{_mm(np.mean([x[1] for x in v]))}, zero-motion {_mm(np.mean([x[2] for x in v]))} mm"
+        for s, v in sorted(by_stiffness.items())
+    ]
+    note = "" if len(by_stiffness) > 1 else " Only one stiffness is published so far."
+
+    lines.append(f"2. **Soft vs stiff, single step (test)**: {'; '.join(parts)}.{note}")
+    per_action: dict[str, list[tuple[float, float, float]]] = {}
+    for r in all_results.values():
+        for action, models in r["long_horizon"].items():
+            per_action.setdefault(action, []).append(
+                (
+                    models["mixed-horizon"]["mean_over_steps"],
+                    models["two-stage"]["mean_over_steps"],
+                    models["zero-motion"]["mean_over_steps"],
+                )
+            )
+    parts = []
+    for action, v in sorted(per_action.items()):
+        mixed, twol, zl = (np.array([x[i] for x in v]) for i in range(3))
+        parts.append(
+            f"{action}: mixed-horizon better on {int((mixed < twol).sum())} of {len(v)} tasks (mean "
+            f"{_mm(mixed.mean())} vs two-stage {_mm(twol.mean())}, zero-motion {_mm(zl.mean())} mm)"
+        )
+    lines.append(
+        "3. **Mixed-horizon vs two-stage over 60 steps (mean over steps 1-60)**: "
+        + "; ".join(parts)
+        + ". The paper reports mixed-horizon better for every action."
+    )
+    return lines
+
+
+def _budget(root: Path, index: int) -> str:
+    path = root / MODELS / f"task{index}" / BUDGET_FILE
+    if not path.is_file():
+        return "see the task's README"
+    b = json.loads(path.read_text())
+    counts = b.get("trajectories", {})
+    epochs = b.get("epochs", {})
+    return (
+        f"{'/'.join(str(counts.get(s, '?')) for s in ('train', 'valid', 'test'))} traj., "
+        f"epochs {'/'.join(str(epochs.get(k, '?')) for k in ('ppm_h1', 'ppm_h5', 'apm_h1', 'apm_h5'))}, "
+        f"{b.get('cpu_seconds', 0) / 3600:.1f} CPU h"
+    )
+
+
+def markdown(root: Path, all_results: dict[int, dict]) -> str:
+    lines = [
+        "# The model zoo",
+        "",
+        f"{len(all_results)} of 20 tasks published (bundles in `{'ros_ws/src/bag_dynamics_predictor/bundles'}`, "
+        "reports and test bags in `models/task<N>/`), made by `bagdyn zoo` (or `scripts/make_bundle.sh`, the "
+        "same stages). Errors are mean keypoint errors per frame in mm on each task's test split; 60 steps is "
+        "the mean over steps 1-60 of a rollout from frame 0 (at rest, so the velocity baselines equal "
+        "zero-motion there). Baselines beside every figure: zero-motion and damped constant velocity (fitted "
+        "on the task's training split).",
+        "",
+        "## The paper's three questions",
+        "",
+        *_questions(all_results),
+        "",
+        "## Every task",
+        "",
+        "| task | action | stiffness | single: zero | damped | one-stage | two-stage | best / zero | "
+        "60 steps: zero | two-stage | mixed-horizon | mixed / zero | budget |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for index, r in all_results.items():
+        t, lh = _test(r), _long(r)
+        s = {m: t[m]["keypoints"]["mean"] for m in SINGLE}
+        best = min(s["one-stage"], s["two-stage"])
+        long = {m: lh[m]["mean_over_steps"] for m in LONG}
+        lines.append(
+            f"| {index} | {task(index).action.name.lower()} | {task(index).stiffness} | "
+            + " | ".join(_mm(s[m]) for m in SINGLE)
+            + f" | {best / s['zero-motion']:.2f} | "
+            + " | ".join(_mm(long[m]) for m in ("zero-motion", "two-stage", "mixed-horizon"))
+            + f" | {long['mixed-horizon'] / long['zero-motion']:.2f} | {_budget(root, index)} |"
+        )
+    lines += [
+        "",
+        "## Figures",
+        "",
+        "![single step per split](zoo_single_step_per_split.png)",
+        "",
+        "![single step per stiffness](zoo_single_step_per_stiffness.png)",
+        "",
+        "![long horizon per action](zoo_long_horizon_per_action.png)",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _bars(ax: Any, groups: dict[str, dict[str, list[float]]], ylabel: str) -> None:
+    names = list(groups)
+    width = 0.8 / len(SINGLE)
+    for i, model in enumerate(SINGLE):
+        values = [np.array(groups[g].get(model, [np.nan])) * 1000 for g in names]
+        means = [np.nanmean(v) for v in values]
+        spread = [np.nanstd(v) for v in values]
+        x = np.arange(len(names)) + (i - (len(SINGLE) - 1) / 2) * width
+        ax.bar(x, means, width, yerr=spread, capsize=3, label=model, color=COLOURS[model])
+    ax.set_xticks(np.arange(len(names)), [f"{g}\n({len(next(iter(groups[g].values())))} tasks)" for g in names])
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=8)
+
+
+def plot(out: Path, all_results: dict[int, dict]) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    per_split: dict[str, dict[str, list[float]]] = {}
+    per_stiffness: dict[str, dict[str, list[float]]] = {}
+    for index, r in all_results.items():
+        for split, models in r["single_step"].items():
+            for m in SINGLE:
+                per_split.setdefault(split, {}).setdefault(m, []).append(models[m]["keypoints"]["mean"])
+        for m in SINGLE:
+            per_stiffness.setdefault(task(index).stiffness, {}).setdefault(m, []).append(
+                _test(r)[m]["keypoints"]["mean"]
+            )
+    for name, groups, title in (
+        ("per_split", per_split, "Single-step error per split (bars: spread over tasks)"),
+        ("per_stiffness", per_stiffness, "Single-step error per stiffness (test)"),
+    ):
+        fig, ax = plt.subplots(figsize=(7, 4))
+        if groups:
+            _bars(ax, groups, "mean keypoint error (mm)")
+        ax.set_title(title, fontsize=10)
+        path = out / f"zoo_single_step_{name}.png"
+        fig.tight_layout()
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    actions: dict[str, dict[str, list[list[float]]]] = {}
+    for r in all_results.values():
+        for action, models in r["long_horizon"].items():
+            for m in LONG:
+                actions.setdefault(action, {}).setdefault(m, []).append(models[m]["keypoints_mean"])
+    fig, axes = plt.subplots(1, max(1, len(actions)), figsize=(4 * max(1, len(actions)), 3.6), squeeze=False)
+    for ax, (action, models) in zip(axes[0], sorted(actions.items()), strict=False):
+        for m in LONG:
+            curves = np.array(models[m]) * 1000
+            steps = np.arange(1, curves.shape[1] + 1)
+            ax.plot(steps, curves.mean(0), label=m, color=COLOURS[m])
+            ax.fill_between(steps, curves.min(0), curves.max(0), color=COLOURS[m], alpha=0.15)
+        ax.set_title(f"{action} ({len(models['two-stage'])} tasks; bands: min-max)", fontsize=9)
+        ax.set_xlabel("step (0.1 s)")
+        ax.set_ylabel("mean keypoint error (mm)")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "zoo_long_horizon_per_action.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return [*paths, path]
+
+
+def write_summary(root: Path | str) -> Path:
+    """Write ``models/README.md`` and the three figures from every published task."""
+    root = Path(root)
+    out = root / MODELS
+    out.mkdir(parents=True, exist_ok=True)
+    all_results = load_results(root)
+    plot(out, all_results)
+    path = out / SUMMARY
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(markdown(root, all_results))
+    os.replace(tmp, path)
+    return path
