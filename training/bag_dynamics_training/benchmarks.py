@@ -247,6 +247,16 @@ def simulator(args: argparse.Namespace) -> None:
     import multiprocessing
 
     n = args.trajectories
+    if args.candidate:
+        from bag_dynamics_training.sim.compare import compare, physics_candidate, table
+        from bag_dynamics_training.sim.episode import SimSettings
+
+        base = SimSettings()
+        result = compare(base, physics_candidate(base, args.candidate), tasks=(1, 3, 7, 9), per_task=n)
+        print(f"candidate {' '.join(args.candidate)} against the current settings, tasks 1 3 7 9, {n} test "
+              "trajectories each (same seeds; one process, CPU seconds):")  # fmt: skip
+        print(table(result))
+        return
     for spacing in args.spacing:
         one = _simulate_warm(spacing, n, 0, None)
         print(f"spacing {spacing} m ({one['vertices']:.0f} vertices), 1 process: "

@@ -275,7 +275,12 @@ def build_parser() -> argparse.ArgumentParser:
     ablation.set_defaults(handler=_ablate)
 
     zoo = commands.add_parser("zoo", help="every stage of many tasks, run by Ray (locally or on a cluster); resumed")
-    zoo.add_argument("--tasks", nargs="+", required=True, help="task indices or ranges: 1-20, or 1 3 7, or 2,4")
+    zoo.add_argument(
+        "--tasks",
+        nargs="+",
+        required=True,
+        help="task indices or ranges, worked on in this order: 1-20, or 11 13 1-20, or 2,4",
+    )
     zoo.add_argument("--counts", nargs=3, type=int, default=[64, 8, 16], help="trajectories: train valid test")
     zoo.add_argument("--out", type=Path, required=True, help="zoo folder, task<N>/ per task (resumed)")
     zoo.add_argument("--ppm-config", type=Path, default=CONFIG_DIR / "default.json", help="PPM TrainConfig JSON")
@@ -333,6 +338,9 @@ def build_parser() -> argparse.ArgumentParser:
                            help="model: candidate action sequences per planner batch (60 steps each)")  # fmt: skip
     benchmark.add_argument("--spacing", type=float, nargs="+", default=[0.02], help="simulator: mesh resolutions")
     benchmark.add_argument("--trajectories", type=int, default=2, help="simulator: trajectories per process")
+    benchmark.add_argument("--candidate", nargs="+", metavar="FIELD=VALUE",
+                           help="simulator: compare PhysicsConfig changes (e.g. timestep=0.0125) with the current "
+                           "settings on the same seeds, instead of timing")  # fmt: skip
     benchmark.set_defaults(handler=_benchmark)
     return parser
 

@@ -119,3 +119,14 @@ def test_pushes_are_aimed_at_the_bag_or_through_a_sphere_at_it(simulator):
         assert along > 0 and miss < (0.05 if not towards_bag else shape.depth / 2)
         # Fast enough to reach the bag's far side of the footprint within the recording.
         assert speed * duration >= np.linalg.norm(start) - max(shape.depth, shape.width) / 2
+
+
+def test_positions_synced_once_per_frame_record_what_syncing_every_substep_records(simulator, monkeypatch):
+    """The recording syncs positions once per frame, not after every substep: the same trajectory, bit for bit."""
+    once, _ = simulator.trajectory(task(1), "test", 2, 0)
+    step = BagWorld.step
+    monkeypatch.setattr(BagWorld, "step", lambda self, n=1, *, sync=True: step(self, n, sync=True))
+    every, _ = simulator.trajectory(task(1), "test", 2, 0)
+    np.testing.assert_array_equal(once.cloth, every.cloth)
+    np.testing.assert_array_equal(once.rigid, every.rigid)
+    np.testing.assert_array_equal(once.cloth_velocity, every.cloth_velocity)

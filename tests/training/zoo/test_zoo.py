@@ -178,6 +178,7 @@ def test_a_zoo_resumed_after_a_killed_worker_and_a_killed_run_equals_a_straight_
 
 def test_tasks_parse_as_ranges_and_lists():
     assert parse_tasks(["1-3", "7", "9,11"]) == [1, 2, 3, 7, 9, 11]
+    assert parse_tasks(["11", "13", "1-3", "2,13"]) == [11, 13, 1, 2, 3]  # the order given: the order of work
     assert parse_tasks(["1-20"]) == list(range(1, 21))
     for bad, message in (
         (["0-2"], r"\[0\] are not tasks"),

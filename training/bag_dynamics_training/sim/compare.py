@@ -80,6 +80,8 @@ def compare(base: SimSettings, candidate: SimSettings, tasks: Sequence[int], per
                 "task": x.task_index,
                 "index": x.index,
                 **d,
+                # A trajectory that failed once more in one run is another sample, not a deviation.
+                "same_attempt": x.failures == y.failures,
                 "base_cpu_s": x.cpu_s,
                 "candidate_cpu_s": y.cpu_s,
                 "base_failures": x.failures,
@@ -90,3 +92,39 @@ def compare(base: SimSettings, candidate: SimSettings, tasks: Sequence[int], per
             for x, y, d in zip(a, b, deviations, strict=True)
         ],
     }
+
+
+def physics_candidate(base: SimSettings, changes: Sequence[str]) -> SimSettings:
+    """``base`` with ``PhysicsConfig`` fields changed, from ``["timestep=0.0125", "iterations=50"]``."""
+    import dataclasses
+
+    from bag_dynamics_training.errors import ConfigError
+
+    names = [f.name for f in dataclasses.fields(base.physics)]
+    values = {}
+    for change in changes:
+        name, _, text = change.partition("=")
+        if name not in names or not text:
+            raise ConfigError(f"--candidate {change!r}: expected FIELD=VALUE with a PhysicsConfig field "
+                              f"({', '.join(names)})")  # fmt: skip
+        current = getattr(base.physics, name)
+        try:
+            values[name] = type(current)(text)
+        except (TypeError, ValueError) as error:
+            raise ConfigError(f"--candidate {change!r}: {error}") from error
+    return dataclasses.replace(base, physics=dataclasses.replace(base.physics, **values))
+
+
+def table(result: dict) -> str:
+    """The comparison as lines: speed, then per trajectory the deviation beside the motion."""
+    lines = [
+        f"current {result['base_rtf']:.2f}x real time per CPU second, candidate {result['candidate_rtf']:.2f}x: "
+        f"{result['speedup']:.2f}x faster per trajectory",
+        "task index  deviation mean / last (mm)  motion (mm)  frame-0 speed current / candidate (mm/s)  note",
+    ]
+    for r in result["per_trajectory"]:
+        note = "" if r["same_attempt"] else "re-sampled differently (another trajectory)"
+        lines.append(f"{r['task']:>4} {r['index']:>5}  {1000 * r['mean']:10.2f} / {1000 * r['last']:6.2f}  "
+                     f"{1000 * r['motion']:11.1f}  {r['base_frame0_mm_s']:10.2f} / {r['candidate_frame0_mm_s']:.2f}"
+                     f"  {note}")  # fmt: skip
+    return "\n".join(lines)

@@ -246,9 +246,10 @@ class Simulator:
         start = world.time
         for frame in range(s.frames):
             if frame:
-                for _ in range(s.substeps):
+                for substep in range(s.substeps):
                     motion(min(world.time - start + dt, duration))
-                    world.step()
+                    # Positions are read once per frame: syncing them after every substep cost a fifth of it.
+                    world.step(sync=substep == s.substeps - 1)
             self._check(world)
             record.frame(frame, world)
         return record.trajectory(task)

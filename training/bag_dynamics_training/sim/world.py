@@ -235,11 +235,14 @@ class BagWorld:
         self.data.eq_active[ids] = 1
         self.grasped[side] = True
 
-    def step(self, n: int = 1) -> None:
+    def step(self, n: int = 1, *, sync: bool = True) -> None:
+        """``n`` physics steps; ``sync=False`` leaves the positions one step
+        behind (mj_step recomputes them itself), for steps nothing reads between."""
         for _ in range(n):
             mujoco.mj_step(self.model, self.data)
         BagWorld.steps_taken += n
-        self.sync()
+        if sync:
+            self.sync()
 
     def bag_state(self) -> tuple[np.ndarray, np.ndarray]:
         """(qpos, qvel) of the bag's vertex joints only (spheres excluded)."""

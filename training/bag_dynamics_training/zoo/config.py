@@ -112,8 +112,9 @@ class ZooConfig:
 
 
 def parse_tasks(items: list[str]) -> list[int]:
-    """``["1-3", "7", "9,11"]`` -> ``[1, 2, 3, 7, 9, 11]`` (sorted, unique); refuses unknown tasks."""
-    indices: set[int] = set()
+    """``["11", "1-3", "2,7"]`` -> ``[11, 1, 2, 3, 7]``: unique, in the order given (the order the zoo
+    works in); refuses unknown tasks."""
+    indices: dict[int, None] = {}
     for item in items:
         for part in filter(None, item.split(",")):
             match = re.fullmatch(r"(\d+)(?:-(\d+))?", part.strip())
@@ -122,10 +123,10 @@ def parse_tasks(items: list[str]) -> list[int]:
             first, last = int(match[1]), int(match[2] or match[1])
             if first > last:
                 raise ConfigError(f"tasks: {part!r} is an empty range")
-            indices.update(range(first, last + 1))
-    unknown = sorted(indices - set(TASKS))
+            indices.update(dict.fromkeys(range(first, last + 1)))
+    unknown = sorted(set(indices) - set(TASKS))
     if unknown:
         raise ConfigError(f"tasks: {unknown} are not tasks of the dataset (1..{max(TASKS)})")
     if not indices:
         raise ConfigError("tasks: none given")
-    return sorted(indices)
+    return list(indices)

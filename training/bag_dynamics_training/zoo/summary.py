@@ -53,57 +53,67 @@ def _mm(value: float) -> str:
     return f"{value * 1000:.2f}"
 
 
+def _mean_std(values: np.ndarray) -> str:
+    return f"{_mm(values.mean())} ± {_mm(values.std())}"
+
+
 def _questions(all_results: dict[int, dict]) -> list[str]:
+    """The paper's three questions (its Sec. V), answered from every published task's test split."""
     if not all_results:
         return ["No task is published yet."]
-    one = np.array([_test(r)["one-stage"]["keypoints"]["mean"] for r in all_results.values()])
-    two = np.array([_test(r)["two-stage"]["keypoints"]["mean"] for r in all_results.values()])
-    zero = np.array([_test(r)["zero-motion"]["keypoints"]["mean"] for r in all_results.values()])
-    lines = [
-        f"1. **Two-stage vs one-stage, single step (test)**: two-stage is better on {int((two < one).sum())} of "
-        f"{len(one)} tasks; mean over tasks {_mm(two.mean())} vs {_mm(one.mean())} mm (zero-motion "
-        f"{_mm(zero.mean())}). The paper reports two-stage better on every task: "
-        f"{'we agree' if (two < one).all() else 'we agree on some tasks only' if (two < one).any() else 'we disagree'}."
-    ]
-    by_stiffness: dict[str, list[tuple[float, float, float]]] = {}
-    for index, r in all_results.items():
-        t = _test(r)
-        by_stiffness.setdefault(task(index).stiffness, []).append(
-            (
-                t["one-stage"]["keypoints"]["mean"],
-                t["two-stage"]["keypoints"]["mean"],
-                t["zero-motion"]["keypoints"]["mean"],
-            )
-        )
-    parts = [
-        f"{s} ({len(v)} tasks): one-stage {_mm(np.mean([x[0] for x in v]))}, two-stage "
-        f"{_mm(np.mean([x[1] for x in v]))}, zero-motion {_mm(np.mean([x[2] for x in v]))} mm"
-        for s, v in sorted(by_stiffness.items())
-    ]
-    note = "" if len(by_stiffness) > 1 else " Only one stiffness is published so far."
 
-    lines.append(f"2. **Soft vs stiff, single step (test)**: {'; '.join(parts)}.{note}")
-    per_action: dict[str, list[tuple[float, float, float]]] = {}
+    def single(model: str, indices: list[int] | None = None) -> np.ndarray:
+        chosen = indices if indices is not None else list(all_results)
+        return np.array([_test(all_results[i])[model]["keypoints"]["mean"] for i in chosen])
+
+    one, two, zero = single("one-stage"), single("two-stage"), single("zero-motion")
+    wins = int((two < one).sum())
+    lower_mean, lower_spread = two.mean() < one.mean(), two.std() < one.std()
+    verdict = ("we agree" if lower_mean and lower_spread and wins == len(one) else
+               "we agree on the mean" if lower_mean else "we disagree")  # fmt: skip
+    lines = [
+        f"1. **Does the APM help (two-stage vs one-stage, single step)?** Over {len(one)} tasks (mean ± std over "
+        f"tasks): two-stage {_mean_std(two)} mm, one-stage {_mean_std(one)} mm, zero-motion {_mean_std(zero)} mm; "
+        f"two-stage is better on {wins} of {len(one)} tasks. The paper: two-stage lowers the mean error and the "
+        f"inter-task variance. Here: {verdict}."
+    ]
+    by_stiffness: dict[str, list[int]] = {}
+    for index in all_results:
+        by_stiffness.setdefault(task(index).stiffness, []).append(index)
+    parts = []
+    for stiffness, indices in sorted(by_stiffness.items()):
+        best = np.minimum(single("one-stage", indices), single("two-stage", indices))
+        two_s, zero_s = single("two-stage", indices), single("zero-motion", indices)
+        parts.append(f"{stiffness} ({len(indices)} tasks): best mode {_mean_std(best)} mm, two-stage "
+                     f"{_mean_std(two_s)}, zero-motion {_mean_std(zero_s)}")  # fmt: skip
+    if len(by_stiffness) > 1:
+        soft = np.minimum(single("one-stage", by_stiffness["soft"]), single("two-stage", by_stiffness["soft"]))
+        stiff = np.minimum(single("one-stage", by_stiffness["stiff"]), single("two-stage", by_stiffness["stiff"]))
+        gap, spread = stiff.mean() - soft.mean(), max(soft.std(), stiff.std())
+        note = (f" The paper: soft tasks have the smaller error, by less than the inter-task spread. Here the soft "
+                f"ones are {'smaller' if gap > 0 else 'larger'} by {_mm(abs(gap))} mm, "
+                f"{'less' if abs(gap) < spread else 'more'} than the spread ({_mm(spread)} mm): "
+                f"{'we agree' if gap > 0 and abs(gap) < spread else 'we disagree'}.")  # fmt: skip
+    else:
+        note = " Only one stiffness is published so far: no comparison yet."
+    lines.append("2. **Soft vs stiff bag (single step)?** " + "; ".join(parts) + "." + note)
+    per_action: dict[str, list[dict]] = {}
     for r in all_results.values():
         for action, models in r["long_horizon"].items():
-            per_action.setdefault(action, []).append(
-                (
-                    models["mixed-horizon"]["mean_over_steps"],
-                    models["two-stage"]["mean_over_steps"],
-                    models["zero-motion"]["mean_over_steps"],
-                )
-            )
+            per_action.setdefault(action, []).append({m: models[m]["mean_over_steps"] for m in LONG})
     parts = []
-    for action, v in sorted(per_action.items()):
-        mixed, twol, zl = (np.array([x[i] for x in v]) for i in range(3))
-        parts.append(
-            f"{action}: mixed-horizon better on {int((mixed < twol).sum())} of {len(v)} tasks (mean "
-            f"{_mm(mixed.mean())} vs two-stage {_mm(twol.mean())}, zero-motion {_mm(zl.mean())} mm)"
-        )
+    for action, rows in sorted(per_action.items()):
+        mixed, twol, onel, zl = (np.array([row[m] for row in rows]) for m in
+                                 ("mixed-horizon", "two-stage", "one-stage", "zero-motion"))  # fmt: skip
+        parts.append(f"{action} ({len(rows)} tasks): mixed-horizon {_mm(mixed.mean())}, two-stage {_mm(twol.mean())}, "
+                     f"one-stage {_mm(onel.mean())}, zero-motion {_mm(zl.mean())} mm; mixed-horizon better than "
+                     f"two-stage on {int((mixed < twol).sum())}, two-stage better than one-stage on "
+                     f"{int((twol < onel).sum())}")  # fmt: skip
     lines.append(
-        "3. **Mixed-horizon vs two-stage over 60 steps (mean over steps 1-60)**: "
-        + "; ".join(parts)
-        + ". The paper reports mixed-horizon better for every action."
+        "3. **Does mixed-horizon help over 60 steps (mean over steps 1-60)?** " + "; ".join(parts) + ". The paper: "
+        "two-stage beats one-stage for every action, and mixed-horizon beats two-stage over the longer term (by "
+        "much when opening, marginally when pushing). Where a count above is below its task count, we disagree "
+        "for those tasks."
     )
     return lines
 
@@ -140,8 +150,8 @@ def markdown(root: Path, all_results: dict[int, dict]) -> str:
         "## Every task",
         "",
         "| task | action | stiffness | single: zero | damped | one-stage | two-stage | best / zero | "
-        "60 steps: zero | two-stage | mixed-horizon | mixed / zero | budget |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "60 steps: zero | one-stage | two-stage | mixed-horizon | mixed / zero | budget |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for index, r in all_results.items():
         t, lh = _test(r), _long(r)
@@ -152,7 +162,7 @@ def markdown(root: Path, all_results: dict[int, dict]) -> str:
             f"| {index} | {task(index).action.name.lower()} | {task(index).stiffness} | "
             + " | ".join(_mm(s[m]) for m in SINGLE)
             + f" | {best / s['zero-motion']:.2f} | "
-            + " | ".join(_mm(long[m]) for m in ("zero-motion", "two-stage", "mixed-horizon"))
+            + " | ".join(_mm(long[m]) for m in ("zero-motion", "one-stage", "two-stage", "mixed-horizon"))
             + f" | {long['mixed-horizon'] / long['zero-motion']:.2f} | {_budget(root, index)} |"
         )
     lines += [
