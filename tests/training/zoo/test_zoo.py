@@ -205,3 +205,16 @@ def test_zoo_settings_are_checked():
     with pytest.raises(ConfigError, match="not readable JSON"):
         bad = ROOT / "pyproject.toml"
         load_train_config(bad)
+
+
+def test_the_command_refuses_bad_tasks_and_settings_naming_them(tmp_path, capsys):
+    from bag_dynamics_training.cli import main
+
+    assert main(["zoo", "--tasks", "3-25", "--out", str(tmp_path / "zoo")]) == 2
+    assert "bagdyn zoo: tasks: [21, 22, 23, 24, 25] are not tasks of the dataset (1..20)" in capsys.readouterr().err
+    assert main(["zoo", "--tasks", "1", "--counts", "4", "0", "1", "--out", str(tmp_path / "zoo")]) == 2
+    assert "counts must be 3 numbers >= 1" in capsys.readouterr().err
+    ZooConfig(counts=(4, 1, 1)).save_or_check(tmp_path / "zoo")
+    assert main(["zoo", "--tasks", "1", "--out", str(tmp_path / "zoo")]) == 2  # the defaults are 64 8 16
+    assert "the zoo was started with other settings (counts differ)" in capsys.readouterr().err
+    assert not (tmp_path / "zoo" / "task1").exists()  # nothing was started
