@@ -63,3 +63,41 @@ def test_bad_shapes_are_refused():
         BagShape(spacing=0.08)
     with pytest.raises(ConfigError, match="does not fit"):
         BagShape(handle_radius=0.2)
+
+
+def test_keypoints_among_equally_near_vertices_are_chosen_the_same_way_everywhere():
+    """numpy's argsort is free to order exact ties differently on different CPUs (it did: AVX-512 and AVX2
+    machines picked neighbouring vertices); the choice is the lowest index, or a committed spec's vertex."""
+    import numpy as np
+    from bag_dynamics_training.sim.bag_mesh import _nearest
+
+    points = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 2.0]])
+    assert _nearest(points, (0.0, 0.0, 0.0), set(), set()) == 0
+    assert _nearest(points, (0.0, 0.0, 0.0), {0}, set()) == 1
+    assert _nearest(points, (0.0, 0.0, 0.0), set(), {2}) == 2
+    assert _nearest(points, (0.0, 0.0, 0.0), set(), {3}) == 0  # preferred, but not among the nearest
+
+
+def test_a_mesh_that_no_longer_fits_its_committed_spec_is_refused(monkeypatch):
+    import dataclasses
+
+    import pytest
+    from bag_dynamics_training.errors import ConfigError
+    from bag_dynamics_training.sim import bag_mesh
+
+    committed = bag_mesh.committed_spec(664)
+    assert committed is not None and bag_mesh.build_bag().spec == committed
+
+    # Keypoint 2 committed at a vertex far from its target (a changed generator would look like this).
+    def move(v: int) -> int:
+        return {86: 0}.get(v, v)
+
+    moved = dataclasses.replace(
+        committed,
+        keypoint_indices=tuple(map(move, committed.keypoint_indices)),
+        edges=tuple((move(a), move(b)) for a, b in committed.edges),
+        groups={k: tuple(map(move, v)) for k, v in committed.groups.items()},
+    )
+    monkeypatch.setattr(bag_mesh, "committed_spec", lambda vertices: moved)
+    with pytest.raises(ConfigError, match=r"664-vertex mesh no longer fits its committed keypoint spec \(keypoint 2"):
+        bag_mesh.build_bag()

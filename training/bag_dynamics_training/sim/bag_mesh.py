@@ -151,21 +151,43 @@ def build_bag(shape: BagShape = BagShape()) -> BagMesh:
         handle_keypoints.append([rails["in"][round(arcs * f)] for f in (0.25, 0.5, 0.75)])
 
     points = np.asarray(vertices, dtype=np.float64)
-    spec = _keypoints(points, shape, handle_keypoints)
+    committed = committed_spec(len(points))
+    spec = _keypoints(points, shape, handle_keypoints, set(committed.keypoint_indices) if committed else set())
+    if committed is not None and spec != committed:
+        raise ConfigError(f"the {len(points)}-vertex mesh no longer fits its committed keypoint spec "
+                          f"({spec.difference(committed)}): the mesh generator changed")  # fmt: skip
     return BagMesh(shape, points, np.asarray(faces, np.int64), grasps[0], grasps[1], spec)
 
 
-def _nearest(points: np.ndarray, target: tuple[float, float, float], taken: set[int]) -> int:
-    order = np.argsort(np.linalg.norm(points - np.asarray(target), axis=1))
-    return int(next(i for i in order if int(i) not in taken))
+TIE = 1e-9  # m: vertices this much farther from a keypoint's target than the nearest are as near
 
 
-def _keypoints(points: np.ndarray, shape: BagShape, handles: list[list[int]]) -> KeypointSpec:
+def committed_spec(vertices: int) -> KeypointSpec | None:
+    """The keypoint spec committed bundles of this mesh resolution were trained on, if any."""
+    import json
+    from importlib import resources
+
+    text = resources.files("bag_dynamics_training.resources").joinpath("generated_keypoints.json").read_text()
+    spec = json.loads(text).get(str(vertices))
+    return None if spec is None else KeypointSpec.from_dict(spec, f"generated_keypoints.json: {vertices}")
+
+
+def _nearest(points: np.ndarray, target: tuple[float, float, float], taken: set[int], prefer: set[int]) -> int:
+    """The free vertex nearest ``target``; among equally near ones (a symmetric mesh has many) one in
+    ``prefer``, else the lowest index, so the choice is the same on every CPU (an unstable sort's is not)."""
+    distance = np.linalg.norm(points - np.asarray(target), axis=1)
+    free = np.array([i for i in range(len(points)) if i not in taken])
+    nearest = free[distance[free] <= distance[free].min() + TIE]
+    preferred = [int(i) for i in nearest if int(i) in prefer]
+    return preferred[0] if preferred else int(nearest.min())
+
+
+def _keypoints(points: np.ndarray, shape: BagShape, handles: list[list[int]], prefer: set[int]) -> KeypointSpec:
     w, d, h = shape.width, shape.depth, shape.height
     taken: set[int] = set()
 
     def pick(target: tuple[float, float, float]) -> int:
-        index = _nearest(points, target, taken)
+        index = _nearest(points, target, taken, prefer)
         taken.add(index)
         return index
 
