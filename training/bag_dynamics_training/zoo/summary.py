@@ -128,7 +128,7 @@ def _budget(root: Path, index: int) -> str:
     return (
         f"{'/'.join(str(counts.get(s, '?')) for s in ('train', 'valid', 'test'))} traj., "
         f"epochs {'/'.join(str(epochs.get(k, '?')) for k in ('ppm_h1', 'ppm_h5', 'apm_h1', 'apm_h5'))}, "
-        f"{b.get('cpu_seconds', 0) / 3600:.1f} CPU h"
+        + (f"{b['cpu_seconds'] / 3600:.1f} CPU h" if "cpu_seconds" in b else "time: see the task's README")
     )
 
 
