@@ -23,7 +23,7 @@ from bag_dynamics_training.bags.read import read_bag
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.zoo.config import ZooConfig, load_train_config, parse_tasks
-from bag_dynamics_training.zoo.publish import bundle_dir, models_dir
+from bag_dynamics_training.zoo.publish import README_MARK, bundle_dir, models_dir, publish
 from bag_dynamics_training.zoo.stages import RUNS, TaskFolder
 from support import FAST_SIM, ROOT
 
@@ -161,6 +161,9 @@ def test_a_zoo_resumed_after_a_killed_worker_and_a_killed_run_equals_a_straight_
         assert load_bundle(bundle_dir(repo, index)).task_index == index
         assert (models_dir(repo, index) / "report" / "report.md").is_file()
         assert len(read_bag(models_dir(repo, index) / "test_bag").episodes) == COUNTS["test"]
+        readme = (models_dir(repo, index) / "README.md").read_text()
+        assert readme.startswith(README_MARK) and f"# Task {index} (" in readme
+        assert "train 2 trajectories" in readme and "## What the numbers say" in readme
     # Nothing finished was simulated again: the resumed run simulated no trajectory of the first task
     # (the killed one was retried within the first run: its worker's header, then the retry's).
     assert len(_pids(first.log("simulate"))) == simulated_before
@@ -174,6 +177,10 @@ def test_a_zoo_resumed_after_a_killed_worker_and_a_killed_run_equals_a_straight_
     # Run again: every task is published with these settings, so none is made again.
     output = _run(_command(resumed, tiny, repo))
     assert f"RESULT [] {{}} {list(TASKS)}" in output
+    # Publishing again replaces the zoo's own files, never a README written by hand.
+    (models_dir(repo, TASKS[0]) / "README.md").write_text("# by hand\n")
+    publish(TaskFolder.of(resumed, TASKS[0]), repo)
+    assert (models_dir(repo, TASKS[0]) / "README.md").read_text() == "# by hand\n"
 
 
 def test_tasks_parse_as_ranges_and_lists():

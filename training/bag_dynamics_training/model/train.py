@@ -30,6 +30,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from bag_dynamics_training.atomic import write_json, write_text
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.dataset.samples import HorizonSamples
 from bag_dynamics_training.errors import ConfigError, DatasetError
@@ -189,9 +190,7 @@ def _check_config(run_dir: Path, config: TrainConfig) -> None:
         changed = sorted(k for k, v in to_dict(config).items() if saved[k] != v and k not in RESUMABLE_CHANGES)
         if changed:
             raise ConfigError(f"{path}: the run was started with other {changed}; use a new run folder")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(to_dict(config), indent=1))
-    os.replace(tmp, path)
+    write_json(path, to_dict(config))
 
 
 def fit_normalization(model: SceneGraphModel, samples: HorizonSamples, config: TrainConfig) -> None:
@@ -213,9 +212,7 @@ def _truncate_metrics(path: Path, epochs: int) -> None:
     lines = [line for line in path.read_text().splitlines() if line.strip()]
     kept = [line for line in lines if json.loads(line)["epoch"] < epochs]
     if len(kept) != len(lines):
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text("".join(line + "\n" for line in kept))
-        os.replace(tmp, path)
+        write_text(path, "".join(line + "\n" for line in kept))
 
 
 THRESHOLDS = tuple(round(0.05 * i, 2) for i in range(1, 20))

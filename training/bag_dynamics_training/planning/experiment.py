@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.bags.convert import episode_frames
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import load_bundle
@@ -63,12 +63,6 @@ class PlanningConfig:
             raise ConfigError(f"steps must be 1 .. {FRAMES_PER_TRAJECTORY - 1}, got {self.steps}")
         if self.mode not in MODES:
             raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
-
-
-def _write_json(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
 
 
 class Experiment:
@@ -147,7 +141,7 @@ class Experiment:
         saved = {"config": asdict(self.config), "bundle": str(self.bundle.path)}
         if settings.is_file() and json.loads(settings.read_text())["config"] != saved["config"]:
             raise ConfigError(f"{settings}: this folder holds a run with other settings; use another --out")
-        _write_json(settings, saved)
+        write_json(settings, saved)
         rows = []
         for index in tqdm(range(self.config.starts), desc="starts", unit="start", disable=not progress):
             path = self.out / "starts" / f"{index:03d}.json"
@@ -158,10 +152,10 @@ class Experiment:
                 except PhysicsError as error:  # a failed simulation is a result too, not a crash
                     row = {"index": index, "failed": str(error)}
                 row["wall_s"] = time.perf_counter() - started
-                _write_json(path, row)
+                write_json(path, row)
             rows.append(json.loads(path.read_text()))
         results = summarize(rows, self.config, self.bundle.path)
-        _write_json(self.out / RESULTS, results)
+        write_json(self.out / RESULTS, results)
         (self.out / REPORT).write_text(markdown(results))
         plot(self.out, [r for r in rows if "failed" not in r])
         return results

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict, to_dict
 from bag_dynamics_training.sim.episode import SimSettings
@@ -106,9 +107,7 @@ class ZooConfig:
                 )
             return
         out.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(record, indent=1))
-        tmp.replace(path)
+        write_json(path, record)
 
 
 def parse_tasks(items: list[str]) -> list[int]:

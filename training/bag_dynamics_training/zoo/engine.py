@@ -26,6 +26,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.train import SUMMARY_FILE
 from bag_dynamics_training.zoo import stages
@@ -77,10 +78,7 @@ class TaskState:
             if summary.is_file():
                 epochs[f"{module}_h{horizon}"] = int(json.loads(summary.read_text())["epochs"])
         self.budget["epochs"] = epochs
-        path = self.folder.root / BUDGET_FILE
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text(json.dumps(self.budget, indent=1))
-        os.replace(tmp, path)
+        write_json(self.folder.root / BUDGET_FILE, self.budget)
 
 
 @dataclass

@@ -13,6 +13,7 @@ import shutil
 import uuid
 from pathlib import Path
 
+from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.stages import REPORT_FILE, RUNS, TaskFolder
@@ -53,7 +54,56 @@ def publish(folder: TaskFolder, root: Path) -> Path:
     budget = folder.root / BUDGET_FILE
     if budget.is_file():
         shutil.copy2(budget, models / BUDGET_FILE)
+    readme = models / "README.md"
+    if not readme.is_file() or readme.read_text().startswith(README_MARK):  # never over a README written by hand
+        write_text(readme, task_readme(folder))
     return models
+
+
+README_MARK = "<!-- written by bagdyn zoo; edits are overwritten when the task is published again -->"
+
+
+def task_readme(folder: TaskFolder) -> str:
+    """What a published task was made with and what its evaluation says, from its files."""
+    from bag_dynamics_training.hdf5_layout import TaskFile
+    from bag_dynamics_training.sim.generate import STATISTICS
+    from bag_dynamics_training.tasks import SPLITS, task
+
+    t = task(folder.index)
+    budget = json.loads((folder.root / BUDGET_FILE).read_text()) if (folder.root / BUDGET_FILE).is_file() else {}
+    lines = [README_MARK, f"# Task {t.index} ({t.describe().split(': ', 1)[1]})", ""]
+    data = []
+    for split in SPLITS:
+        path = folder.data / t.file_name(split)
+        if path.is_file():
+            with TaskFile(path) as f:
+                attrs = {k: float(f.file.attrs[k]) for k in STATISTICS if k in f.file.attrs}
+                data.append(f"{split} {len(f)} trajectories ({int(f.file.attrs.get('resampled_failures', 0))} "
+                            f"re-sampled), frame-0 mean speed {attrs.get('frame0_mean_speed_mm_s', float('nan')):.2f} "
+                            f"mm/s, bag moved in {100 * attrs.get('bag_moved_share', float('nan')):.0f}%")  # fmt: skip
+    seconds = budget.get("seconds", {})
+    train_s = sum(v for k, v in seconds.items() if k.startswith("train_"))
+    epochs = budget.get("epochs", {})
+    lines += [
+        f"Made by `bagdyn zoo` (stages and their logs in the zoo's `task{t.index}/`): "
+        + ("; ".join(data) if data else "data statistics not available")
+        + ".",
+        "",
+        f"Budget: epochs PPM h=1 / h=5 {epochs.get('ppm_h1', '?')} / {epochs.get('ppm_h5', '?')}, APM "
+        f"{epochs.get('apm_h1', '?')} / {epochs.get('apm_h5', '?')}; CPU time: simulation "
+        f"{seconds.get('simulate', 0) / 3600:.2f} h, conversion {seconds.get('data', 0) / 60:.1f} min, training "
+        f"{train_s / 3600:.2f} h (4 runs), export and evaluation {seconds.get('evaluate', 0) / 60:.1f} min "
+        "(`budget.json`; one core each, beside other stages).",
+        "",
+        f"The bundle is `{BUNDLES / f'task{t.index}'}`; `report/` is its evaluation (baselines beside every "
+        "figure, per episode), `test_bag/` its test split.",
+        "",
+    ]
+    report = (folder.report / REPORT_FILE).read_text()
+    if "## What the numbers say" in report:
+        said = report.split("## What the numbers say", 1)[1].split("\n## ", 1)[0].strip()
+        lines += ["## What the numbers say (test split)", "", said, ""]
+    return "\n".join(lines)
 
 
 def published_with(root: Path, index: int, config: ZooConfig) -> bool:

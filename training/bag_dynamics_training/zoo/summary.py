@@ -10,12 +10,12 @@ the long-horizon error per action with bands over tasks."""
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.tasks import task
 from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS
 
@@ -253,8 +253,4 @@ def write_summary(root: Path | str) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     all_results = load_results(root)
     plot(out, all_results)
-    path = out / SUMMARY
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(markdown(root, all_results))
-    os.replace(tmp, path)
-    return path
+    return write_text(out / SUMMARY, markdown(root, all_results))
