@@ -88,7 +88,7 @@ def stamp_seconds(msg: PointCloud2 | Action) -> float:
 
 
 def installed_bundles() -> dict[int, Path]:
-    """Task index -> bundle folder of every bundle installed with the package."""
+    """Map each task index to its bundle folder installed with the package."""
     try:
         share = Path(get_package_share_directory(PACKAGE)) / BUNDLES
     except PackageNotFoundError:
@@ -102,7 +102,7 @@ def installed_bundles() -> dict[int, Path]:
 
 
 def installed_bundle(task: int) -> Path:
-    """The installed bundle of ``task``; refuses a task none is installed for, naming those that are."""
+    """Find the installed bundle of ``task``; refuse a task none is installed for, naming those that are."""
     bundles = installed_bundles()
     if task not in bundles:
         installed = ", ".join(map(str, bundles)) or "none"
