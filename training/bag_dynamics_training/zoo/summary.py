@@ -94,6 +94,15 @@ def _questions(all_results: dict[int, dict]) -> list[str]:
                 f"ones are {'smaller' if gap > 0 else 'larger'} by {_mm(abs(gap))} mm, "
                 f"{'less' if abs(gap) < spread else 'more'} than the spread ({_mm(spread)} mm): "
                 f"{'we agree' if gap > 0 and abs(gap) < spread else 'we disagree'}.")  # fmt: skip
+        pairs = [i for i in by_stiffness["soft"] if i + 10 in all_results]
+        if pairs:
+            soft_p = np.minimum(single("one-stage", pairs), single("two-stage", pairs))
+            stiff_p = np.minimum(
+                single("one-stage", [i + 10 for i in pairs]), single("two-stage", [i + 10 for i in pairs])
+            )
+            note += (f" On the {len(pairs)} pairs of the same row with both stiffnesses (tasks "
+                     f"{', '.join(f'{i}/{i + 10}' for i in pairs)}): soft {_mm(soft_p.mean())} vs stiff "
+                     f"{_mm(stiff_p.mean())} mm, the soft one smaller on {int((soft_p < stiff_p).sum())}.")  # fmt: skip
     else:
         note = " Only one stiffness is published so far: no comparison yet."
     lines.append("2. **Soft vs stiff bag (single step)?** " + "; ".join(parts) + "." + note)
