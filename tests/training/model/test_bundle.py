@@ -206,3 +206,32 @@ def test_a_module_of_the_bundle_equals_the_exported_one(tmp_path):
             eager = modules[key](*scene.inputs())
             for a, b in zip(loaded, eager, strict=True):
                 torch.testing.assert_close(a, b)
+
+
+def test_a_rebuilt_bundle_keeps_its_modules_and_takes_the_current_rollout(tmp_path):
+    """rebuild_bundle wraps an old bundle's four modules in this version's Predictor: same weights,
+    normalization and thresholds, so one- and two-stage rollouts are unchanged, and the mixed-horizon one is
+    what an eager Predictor of the same modules computes now."""
+    from bag_dynamics_training.model.bundle import rebuild_bundle
+
+    torch.manual_seed(0)
+    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(SMALL_HISTORY).eval() for m in ("apm", "ppm")
+               for h in (1, 5)}  # fmt: skip
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=SMALL_HISTORY) for k in modules}
+    old = export_bundle(tmp_path / "old", task(1), SMALL_SPEC, modules, configs, thresholds={1: 0.4, 5: 0.6})
+    new = load_bundle(rebuild_bundle(old, tmp_path / "new"))
+    manifest = read_manifest(new.path)
+    assert manifest["apm_thresholds"] == {"h1": 0.4, "h5": 0.6} and "rebuilt_from" in manifest
+    scene_inputs, trajectory, radius, previous = _inputs()
+    args = [*map(torch.from_numpy, scene_inputs), torch.from_numpy(trajectory), torch.from_numpy(radius),
+            *map(torch.from_numpy, previous)]  # fmt: skip
+    connectivity = torch.from_numpy(SMALL_SPEC.connectivity())
+    eager = Predictor(modules["apm", 1], modules["ppm", 1], modules["apm", 5], modules["ppm", 5], connectivity,
+                      moving_threshold=0.4, moving_threshold_h5=0.6)  # fmt: skip
+    with torch.inference_mode():
+        for mode in (1, 2, 3):
+            rebuilt = new.predictor.rollout(mode, 12, *args)[0]
+            torch.testing.assert_close(rebuilt, load_bundle(old).predictor.rollout(mode, 12, *args)[0])
+            torch.testing.assert_close(rebuilt, eager.rollout(mode, 12, *args)[0], atol=2e-5, rtol=0)
+    with pytest.raises(BundleError, match="already exists"):
+        rebuild_bundle(old, tmp_path / "new")

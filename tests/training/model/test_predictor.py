@@ -55,12 +55,12 @@ def test_mixed_horizon_frames_come_from_anchors_with_their_history(config):
     with torch.no_grad():
         kp, sp = predictor.rollout(MIXED_HORIZON, 10, *inputs, trajectory, r, *previous)
         anchor5 = predictor.step(TWO_STAGE, 5, *inputs, trajectory[:, 0], trajectory[:, 5], r, *previous)
-        # Frame 4 (index 3) of the h=1 chain is the history of the anchor at frame 5.
-        frame4 = (kp[:, 3], sp[:, 3])
+        # The anchor at frame 5 takes the h=1 chain's last step (frame 3 -> 4) as its history, moved to it.
+        history5 = (anchor5[0] - (kp[:, 3] - kp[:, 2]), anchor5[1] - (sp[:, 3] - sp[:, 2]))
         frame6 = predictor.step(TWO_STAGE, 1, anchor5[0], g, c, anchor5[1], sr, sm, trajectory[:, 5],
-                                trajectory[:, 6], r, *frame4)  # fmt: skip
+                                trajectory[:, 6], r, *history5)  # fmt: skip
         anchor10 = predictor.step(TWO_STAGE, 5, anchor5[0], g, c, anchor5[1], sr, sm, trajectory[:, 5],
-                                  trajectory[:, 10], r, *frame4)  # fmt: skip
+                                  trajectory[:, 10], r, *history5)  # fmt: skip
         frame2 = predictor.step(TWO_STAGE, 1, kp[:, 0], g, c, sp[:, 0], sr, sm, trajectory[:, 1], trajectory[:, 2],
                                 r, *inputs[:1], inputs[3])  # fmt: skip
     torch.testing.assert_close(kp[:, 4], anchor5[0])
@@ -188,9 +188,10 @@ def test_rollouts_carry_their_own_history_forward():
     chain = [x0 + v0 * sum(0.5**k for k in range(1, t + 1)) for t in range(1, 8)]  # x1 .. x7, one-stage
     for t in range(7):
         torch.testing.assert_close(one[:, t], chain[t])
-    # Mixed: x1..x4 from the h=1 chain, x5 = x0 + 1.5 v0 (h=5 anchor), then h=1 from x5 with x4 as its history.
+    # Mixed: x1..x4 from the h=1 chain, x5 = x0 + 1.5 v0 (h=5 anchor), then h=1 from x5 with the chain's last
+    # step (x3 -> x4) as its velocity: the anchor's history is x5 - (x4 - x3), not x4.
     x5 = x0 + 1.5 * v0
-    x6 = x5 + 0.5 * (x5 - chain[3])
+    x6 = x5 + 0.5 * (chain[3] - chain[2])
     x7 = x6 + 0.5 * (x6 - x5)
     for t, expected in enumerate([*chain[:4], x5, x6, x7]):
         torch.testing.assert_close(mixed[:, t], expected)

@@ -250,3 +250,39 @@ def load_bundle(path: Path | str, device: str = "cpu", *, optimize: bool = True)
                 torch.jit.freeze(predictor, preserved_attrs=PREDICTOR_METHODS), other_methods=PREDICTOR_METHODS
             )
     return Bundle(path=path, manifest=manifest, spec=spec, predictor=predictor)
+
+
+def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
+    """A bundle at ``out`` whose predictor is this version's :class:`Predictor` around the four modules of
+    ``source`` (weights, normalization and thresholds unchanged): what an old bundle needs when the rollout
+    logic changed and its training runs are gone. The manifest is ``source``'s, with the new hash and versions."""
+    source, out = Path(source), Path(out)
+    manifest = read_manifest(source)
+    if out.exists():
+        raise BundleError(f"{out}: already exists")
+    with _torchscript():
+        old = torch.jit.load(str(source / PREDICTOR_FILE), map_location="cpu")
+    modules = {key: getattr(old, attribute) for key, attribute in MODULE_ATTRIBUTES.items()}
+    thresholds = manifest.get("apm_thresholds", {})
+    spec = KeypointSpec.from_dict(manifest["keypoint_spec"], f"{source / MANIFEST}: keypoint_spec")
+    predictor = Predictor(
+        modules[("apm", 1)], modules[("ppm", 1)], modules[("apm", 5)], modules[("ppm", 5)],
+        torch.from_numpy(spec.connectivity()), moving_threshold=float(thresholds.get("h1", 0.5)),
+        moving_threshold_h5=float(thresholds.get("h5", 0.5)),
+    ).eval()  # fmt: skip
+    out.parent.mkdir(parents=True, exist_ok=True)
+    staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
+    staging.mkdir()
+    try:
+        with _torchscript():
+            torch.jit.save(script(predictor), str(staging / PREDICTOR_FILE))
+        manifest["files"] = {PREDICTOR_FILE: sha256(staging / PREDICTOR_FILE)}
+        versions = {"bag_dynamics_training": bag_dynamics_training.__version__, "torch": torch.__version__,
+                    "python": platform.python_version()}  # fmt: skip
+        manifest["versions"] = {**manifest.get("versions", {}), **versions}
+        manifest["rebuilt_from"] = {"sha256": read_manifest(source)["files"][PREDICTOR_FILE]}
+        (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
+        os.replace(staging, out)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out

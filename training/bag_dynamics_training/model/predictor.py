@@ -17,7 +17,8 @@ A rollout takes the controlled object's planned positions ``trajectory``
 state one step (0.1 s) before now (``previous_keypoints``,
 ``previous_spheres``: the current state again for a scene at rest). Each
 step's motion history is the rollout's own previous prediction; an anchor of
-the mixed-horizon rollout takes the frame before it from the h=1 chain.
+the mixed-horizon rollout takes its history from the h=1 chain's last step
+(the anchor minus that step's displacement).
 Models without motion history ignore it. Grasped flags stay as given
 (handles keep their state within a task).
 """
@@ -191,8 +192,11 @@ class Predictor(nn.Module):
                         sphere_mask, trajectory[:, a], trajectory[:, a + self.long_horizon], action_radius,
                         anchor_prev_kp, anchor_prev_sp,
                     )  # fmt: skip
-                    # The anchor's history: the h=1 chain's last frame before it.
-                    anchor_prev_kp, anchor_prev_sp, anchor_kp, anchor_sp = kp, sp, next_kp, next_sp
+                    # The anchor's history: the h=1 chain's last step, moved to the anchor. The chain's last
+                    # frame itself would mix two predictions: where they disagree, the anchor's velocity input
+                    # is their gap, and the next h=5 step extrapolates it (task 9: 123 mm at 60 steps, 27 so).
+                    anchor_prev_kp, anchor_prev_sp = next_kp - (kp - prev_kp), next_sp - (sp - prev_sp)
+                    anchor_kp, anchor_sp = next_kp, next_sp
                     kp_out.append(anchor_kp)
                     sp_out.append(anchor_sp)
         else:
