@@ -136,14 +136,18 @@ def _zoo(args: argparse.Namespace) -> int:
     from bag_dynamics_training.sim.bag_mesh import BagShape
     from bag_dynamics_training.sim.episode import SimSettings
     from bag_dynamics_training.zoo.config import ZooConfig, load_train_config, parse_tasks
-    from bag_dynamics_training.zoo.engine import Zoo
+    from bag_dynamics_training.zoo.engine import Zoo, ZooInterruptedError
 
     config = ZooConfig(counts=tuple(args.counts), seed=args.seed, ppm=load_train_config(args.ppm_config),
                        apm=load_train_config(args.apm_config), ppm_epochs=args.ppm_epochs, apm_epochs=args.apm_epochs,
                        batches=args.batches, steps=args.steps,
                        sim=SimSettings(shape=BagShape(spacing=args.spacing)))  # fmt: skip
     zoo = Zoo(config, args.out, parse_tasks(args.tasks), publish_root=args.publish)
-    result = zoo.run(address=args.address, cpus=args.cpus, progress=not args.quiet)
+    try:
+        result = zoo.run(address=args.address, cpus=args.cpus, progress=not args.quiet)
+    except ZooInterruptedError as error:
+        print(f"bagdyn zoo: {error}", file=sys.stderr)
+        return 130
     for index in result.skipped:
         print(f"task {index}: already published with these settings (skipped)")
     for index in result.done:

@@ -1,6 +1,6 @@
 """The zoo on a local Ray with 2 CPUs: a tiny zoo (2 tasks, short coarse
 trajectories, a few training steps) run straight through, and run again with
-one Ray worker killed mid-stage and then the whole run killed; the resumed
+one Ray worker killed mid-stage and then the whole run stopped (Ctrl-C); the resumed
 run must give the same data, weights and evaluation, redo nothing that was
 finished, and publish every task with a summary."""
 
@@ -48,7 +48,9 @@ TINY_MODEL = {
 }
 
 RUN = """
-import sys
+import signal, sys
+# Ctrl-C as in a terminal: a background parent (nohup, a CI runner) may start this with SIGINT ignored.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, {tests!r})
 from pathlib import Path
 from bag_dynamics_training.zoo.config import ZooConfig, load_train_config
@@ -122,7 +124,7 @@ def _assert_same_task(a: TaskFolder, b: TaskFolder) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(1200)
-def test_a_zoo_resumed_after_a_killed_worker_and_a_killed_run_equals_a_straight_one(tmp_path):
+def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_straight_one(tmp_path):
     tiny = tmp_path / "tiny.json"
     tiny.write_text(json.dumps(TINY_MODEL))
     straight, resumed, repo = tmp_path / "straight", tmp_path / "resumed", tmp_path / "repo"
@@ -140,8 +142,11 @@ def test_a_zoo_resumed_after_a_killed_worker_and_a_killed_run_equals_a_straight_
         first = TaskFolder.of(resumed, TASKS[0])
         _wait(lambda: bool(_pids(first.log("simulate"))), process, "a simulation started")
         os.kill(_pids(first.log("simulate"))[0], signal.SIGKILL)
-        # Then the whole run (driver, Ray and its workers) killed once the first task trains.
+        # Then the whole run stopped with Ctrl-C (SIGINT to its process group) once the first task trains.
         _wait(lambda: (first.run("ppm", 1) / "checkpoint.pt").is_file(), process, "a training checkpoint")
+        os.killpg(process.pid, signal.SIGINT)
+        output, _ = process.communicate(timeout=60)
+        assert process.returncode == 1 and "ZooInterruptedError: interrupted; what finished is kept" in output, output
     finally:
         _kill_group(process)
     assert not first.done()

@@ -41,6 +41,10 @@ class ZooError(BagDynamicsError):
     """A zoo could not run (Ray would not start, or a task failed)."""
 
 
+class ZooInterruptedError(ZooError):
+    """The zoo was stopped (Ctrl-C); finished stages are kept."""
+
+
 @dataclass
 class TaskState:
     """Where one task stands in this run."""
@@ -123,6 +127,13 @@ class Zoo:
         try:
             capacity = max(1, int(ray.cluster_resources().get("CPU", 1)))
             self._drive(states, capacity, ray, progress)
+        except KeyboardInterrupt:
+            for state in states:
+                if not state.finished:
+                    state.log("interrupted")
+            raise ZooInterruptedError(
+                "interrupted; what finished is kept, run the same command again to continue"
+            ) from None
         finally:
             ray.shutdown()
         return ZooResult(
@@ -203,7 +214,10 @@ class Zoo:
                     submit(state, "simulate", stages.simulate, (self.config, state.folder, job, shard_dir))
             if not in_flight:
                 break
-            ready, _ = ray.wait(list(in_flight), num_returns=1)
+            # A timeout, so Ctrl-C reaches Python between waits (a blocking wait would hold it back).
+            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
+            if not ready:
+                continue
             state, stage = in_flight.pop(ready[0])
             state.running -= 1
             try:
