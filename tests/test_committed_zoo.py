@@ -1,0 +1,41 @@
+"""What the repository ships of the zoo: every installed bundle one file of at most 4 MB with its report, test
+bag and a row in models/README.md, and the whole zoo at most 100 MB (issue "All 20 tasks")."""
+
+from __future__ import annotations
+
+import json
+import re
+
+from bag_dynamics_training.model.bundle import read_manifest
+from support import ROOT
+
+BUNDLES = ROOT / "ros_ws" / "src" / "bag_dynamics_predictor" / "bundles"
+MODELS = ROOT / "models"
+
+
+def _size(path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def test_every_bundle_is_one_file_of_at_most_4_mb_with_its_report_test_bag_and_summary_row():
+    summary = (MODELS / "README.md").read_text()
+    bundles = sorted(BUNDLES.glob("task*"))
+    assert bundles
+    for bundle in bundles:
+        index = int(bundle.name.removeprefix("task"))
+        manifest = read_manifest(bundle)  # every file's hash checked
+        assert manifest["task"]["index"] == index
+        assert sorted(p.name for p in bundle.iterdir()) == ["manifest.json", "predictor.pt"], bundle
+        assert _size(bundle) <= 4 * 1024**2, f"{bundle}: {_size(bundle) / 1e6:.1f} MB"
+        models = MODELS / f"task{index}"
+        results = json.loads((models / "report" / "results.json").read_text())
+        assert {"single_step", "long_horizon"} <= set(results)
+        assert (models / "test_bag" / "metadata.yaml").is_file()
+        assert (models / "README.md").is_file()
+        assert re.search(rf"^\| {index} \| ", summary, re.M), f"task {index} has no row in models/README.md"
+    assert f"{len(bundles)} of 20 tasks published" in summary
+
+
+def test_the_whole_zoo_is_at_most_100_mb():
+    total = _size(MODELS) + _size(BUNDLES)
+    assert total <= 100 * 1024**2, f"{total / 1e6:.1f} MB"
