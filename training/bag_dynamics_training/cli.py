@@ -94,18 +94,12 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _config_from(path: Path | None, args: argparse.Namespace, names: tuple[str, ...]) -> object:
-    import json
+    import dataclasses
 
-    from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
+    from bag_dynamics_training.zoo.config import load_train_config
 
-    text = path.read_text() if path else ""
-    overrides = json.loads(text) if text.strip() else {}
-    model = from_dict(ModelConfig, overrides.pop("model", {}))
-    for name in names:
-        value = getattr(args, name)
-        if value is not None:
-            overrides[name] = value
-    return from_dict(TrainConfig, {**overrides, "model": model})
+    overrides = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
+    return dataclasses.replace(load_train_config(path), **overrides)
 
 
 def _ablate(args: argparse.Namespace) -> int:
