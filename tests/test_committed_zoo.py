@@ -7,6 +7,8 @@ import json
 import re
 
 from bag_dynamics_training.model.bundle import read_manifest
+from bag_dynamics_training.zoo.config import ZooConfig
+from bag_dynamics_training.zoo.publish import published_with
 from support import ROOT
 
 BUNDLES = ROOT / "ros_ws" / "src" / "bag_dynamics_predictor" / "bundles"
@@ -39,3 +41,13 @@ def test_every_bundle_is_one_file_of_at_most_4_mb_with_its_report_test_bag_and_s
 def test_the_whole_zoo_is_at_most_100_mb():
     total = _size(MODELS) + _size(BUNDLES)
     assert total <= 100 * 1024**2, f"{total / 1e6:.1f} MB"
+
+
+def test_every_committed_task_was_trained_with_the_current_zoo_defaults():
+    # A change of the default models or budget must retrain the zoo (bagdyn zoo redoes such tasks).
+    config = ZooConfig()
+    stale = [
+        int(b.name.removeprefix("task")) for b in sorted(BUNDLES.glob("task*"))
+        if not published_with(ROOT, int(b.name.removeprefix("task")), config)
+    ]  # fmt: skip
+    assert not stale, f"tasks {stale} were not made with the defaults of bagdyn zoo"

@@ -26,6 +26,9 @@ def test_json_round_trip():
         ({"horizon": 0}, "horizon is out of range"),
         ({"learning_rate": -1.0}, "learning_rate is out of range"),
         ({"batch_size": 0}, "batch_size is out of range"),
+        ({"lr_schedule": "step"}, "lr_schedule must be one of"),
+        ({"final_lr_factor": 0.0}, "final_lr_factor is out of range"),
+        ({"final_lr_factor": 1.5}, "final_lr_factor is out of range"),
     ],
 )
 def test_bad_train_configs(kwargs, message):

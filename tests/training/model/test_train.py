@@ -2,6 +2,7 @@
 checkpointed and resume to exactly what an uninterrupted run computes."""
 
 import dataclasses
+import itertools
 import json
 
 import pytest
@@ -88,6 +89,38 @@ def test_interrupted_run_resumes_to_the_same_weights(bags, tmp_path, monkeypatch
     monkeypatch.setattr(train_module, "evaluate_loss", real)
     assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["epoch"] == 1
     train(_config(), [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
+    a, b = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_cosine_schedule_decays_to_its_final_rate_and_a_resumed_run_follows_it(bags, tmp_path, monkeypatch):
+    config = _config(lr_schedule="cosine", final_lr_factor=0.1)
+    rates = [train_module.learning_rate(config, e / 4) for e in range(13)]
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-4)
+    assert all(a > b for a, b in itertools.pairwise(rates))
+    assert train_module.learning_rate(_config(), 2.5) == 1e-3
+    train_bag, valid_bag = bags
+    train(config, [train_bag], [valid_bag], tmp_path / "straight", progress=False)
+    # The optimizer ran on the schedule: its last step was near the final rate.
+    used = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)["optimizer"]["param_groups"][0]["lr"]
+    assert 1e-4 <= used < 2e-4
+    train(_config(), [train_bag], [valid_bag], tmp_path / "constant", progress=False)
+    cosine, constant = _weights(tmp_path / "straight"), _weights(tmp_path / "constant")
+    assert any(not torch.equal(cosine[k], constant[k]) for k in cosine)
+    calls = []
+    real = train_module.evaluate_loss
+
+    def interrupt_in_second_epoch(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(train_module, "evaluate_loss", interrupt_in_second_epoch)
+    with pytest.raises(KeyboardInterrupt):
+        train(config, [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
+    monkeypatch.setattr(train_module, "evaluate_loss", real)
+    train(config, [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
     a, b = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
     assert all(torch.equal(a[k], b[k]) for k in a)
 

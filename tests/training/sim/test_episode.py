@@ -92,8 +92,27 @@ def test_a_scene_that_does_not_come_to_rest_is_a_failure():
     import dataclasses
 
     restless = Simulator(dataclasses.replace(FAST, rest_speed=1e-9, rest_peak_speed=1e-9, max_rest_s=0.2))
-    with pytest.raises(PhysicsError, match=r"did not come to rest within 0.2 s \(mean speed"):
+    # The cached rest state before the action is what fails first; its cap is a multiple of max_rest_s.
+    cap = episode_module.REST_STATE_CAP_FACTOR * 0.2
+    with pytest.raises(PhysicsError, match=rf"did not come to rest within {cap} s \(mean speed"):
         restless._run(task(2), np.random.default_rng(0))
+
+
+def test_a_released_soft_bag_with_a_sphere_reaches_its_rest_state():
+    # At the default mesh this scene (task 5, the smallest inside sphere) stick-slips
+    # for about 6.4 s: with a trajectory's max_rest_s as its cap every trajectory
+    # that drew this radius failed, and task 5 could not be generated.
+    simulator = Simulator()
+    t = task(5)
+    rest = simulator.rest_state(t, simulator.settings.inside_radii[0])
+    world = BagWorld(SceneSpec(simulator.mesh, episode_module.MATERIALS[t.stiffness],
+                               [simulator._inside_sphere(simulator.settings.inside_radii[0])],
+                               physics=simulator.settings.physics))  # fmt: skip
+    world.set_bag_state(rest.bag_qpos, rest.bag_qvel)
+    world.set_sphere_state(0, rest.sphere_qpos, rest.sphere_qvel)
+    world.release("right")
+    mean, peak = world.speeds()
+    assert mean < simulator.settings.rest_speed and peak < simulator.settings.rest_peak_speed
 
 
 def test_pushes_are_aimed_at_the_bag_or_through_a_sphere_at_it(simulator):

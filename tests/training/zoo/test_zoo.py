@@ -6,6 +6,7 @@ finished, and publish every task with a summary."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import re
@@ -207,6 +208,19 @@ def test_a_zoo_refuses_to_resume_with_other_settings(tmp_path):
     ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)  # the same settings resume
     with pytest.raises(ConfigError, match=r"zoo.json: the zoo was started with other settings \(counts, runs differ"):
         ZooConfig(sim=FAST_SIM, steps=5, counts=(4, 1, 1), ppm_epochs=3).save_or_check(tmp_path)
+
+
+def test_a_zoo_recorded_before_a_training_field_existed_resumes_but_not_with_another_value(tmp_path):
+    ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)
+    path = tmp_path / "zoo.json"
+    record = json.loads(path.read_text())
+    for run in record["runs"].values():
+        del run["lr_schedule"], run["final_lr_factor"]  # a zoo.json written before they were added
+    path.write_text(json.dumps(record))
+    ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)  # their defaults are what it was made with
+    cosine = dataclasses.replace(ZooConfig().ppm, lr_schedule="cosine")
+    with pytest.raises(ConfigError, match=r"other settings \(runs differ"):
+        ZooConfig(sim=FAST_SIM, steps=5, ppm=cosine).save_or_check(tmp_path)
 
 
 def test_zoo_settings_are_checked():

@@ -19,6 +19,7 @@ T = TypeVar("T")
 MODULES = ("apm", "ppm")
 DEVICES = ("cpu", "cuda")
 NOISE_UNITS = ("m", "step")
+LR_SCHEDULES = ("constant", "cosine")
 
 
 def _sizes(name: str, sizes: tuple[int, ...]) -> tuple[int, ...]:
@@ -74,6 +75,11 @@ class TrainConfig:
     module: str = "ppm"
     horizon: int = 1
     learning_rate: float = 1e-4
+    # "cosine": from learning_rate down to learning_rate * final_lr_factor at the
+    # last batch of max_epochs (a function of the batch count, so a resumed run
+    # follows the same curve).
+    lr_schedule: str = "constant"
+    final_lr_factor: float = 0.01
     batch_size: int = 32
     noise_std: float = 0.002  # Gaussian noise on input positions, in noise_units
     # "m": metres (the reference); "step": multiples of the training data's
@@ -93,11 +99,14 @@ class TrainConfig:
             raise ConfigError(f"module must be one of {MODULES}, got {self.module!r}")
         if self.noise_units not in NOISE_UNITS:
             raise ConfigError(f"noise_units must be one of {NOISE_UNITS}, got {self.noise_units!r}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
         if self.device not in DEVICES:
             raise ConfigError(f"device must be one of {DEVICES}, got {self.device!r}")
         checks = {
             "horizon": self.horizon >= 1,
             "learning_rate": self.learning_rate > 0,
+            "final_lr_factor": 0 < self.final_lr_factor <= 1,
             "batch_size": self.batch_size >= 1,
             "noise_std": self.noise_std >= 0,
             "moved_threshold": self.moved_threshold > 0,

@@ -183,6 +183,15 @@ def _atomic_save(obj: object, path: Path) -> None:
 RESUMABLE_CHANGES = {"max_epochs", "patience", "device", "threads"}
 
 
+def learning_rate(config: TrainConfig, epoch: float) -> float:
+    """The learning rate at a (fractional) epoch of the run."""
+    if config.lr_schedule == "constant":
+        return config.learning_rate
+    done = min(max(epoch / config.max_epochs, 0.0), 1.0)
+    final = config.learning_rate * config.final_lr_factor
+    return final + 0.5 * (config.learning_rate - final) * (1.0 + math.cos(math.pi * done))
+
+
 def _check_config(run_dir: Path, config: TrainConfig) -> None:
     path = run_dir / CONFIG_FILE
     if path.is_file():
@@ -333,6 +342,8 @@ def train(
             if i >= total:
                 break
             batch, targets = batch.to(device), targets.to(device)
+            for group in optimizer.param_groups:
+                group["lr"] = learning_rate(config, epoch + i / total)
             loss, _, _ = loss_and_metric(model, config, batch, targets, with_noise(batch, noise, noise_stream))
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

@@ -40,6 +40,8 @@ from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, SPLITS, TIME_STEP
 
 # Obi's bending parameter in the published files, recorded for compatibility.
 OBI_BEND = {"soft": 0.1, "stiff": 0.01}
+# The cached pre-action rest state may take this many times ``max_rest_s``.
+REST_STATE_CAP_FACTOR = 4
 
 
 class PhysicsError(BagDynamicsError):
@@ -167,7 +169,11 @@ class Simulator:
                 self._advance(world, self.settings.drop_s)
             elif right_released:
                 world.release("right")
-            self._until_rest(world, 0.0)
+            # Computed once and reused by every trajectory of the key, so it may take
+            # longer than a trajectory's pre-roll: a soft bag with a released handle
+            # and a sphere inside stick-slips for 6-7 s (measured on task 5), and a
+            # cap of max_rest_s failed every trajectory that drew such a radius.
+            self._until_rest(world, 0.0, cap=REST_STATE_CAP_FACTOR * self.settings.max_rest_s)
             qpos, qvel = world.sphere_state(0) if spheres else (np.zeros(0), np.zeros(0))
             self._rest[key] = RestState(*world.bag_state(), qpos, qvel)
         return self._rest[key]
@@ -290,10 +296,12 @@ class Simulator:
         world.step(round(seconds / world.model.opt.timestep))
         self._check(world)
 
-    def _until_rest(self, world: BagWorld, at_least: float) -> float:
+    def _until_rest(self, world: BagWorld, at_least: float, cap: float | None = None) -> float:
         """Step until nothing moves faster than ``rest_speed`` (and at least
-        ``at_least`` seconds); returns the seconds it took."""
+        ``at_least`` seconds; at most ``cap``, by default ``max_rest_s``);
+        returns the seconds it took."""
         s = self.settings
+        cap = s.max_rest_s if cap is None else cap
         step = max(1, round(s.rest_check_s / world.model.opt.timestep))
         start = world.time
         while True:
@@ -302,8 +310,8 @@ class Simulator:
             mean, peak = world.speeds()
             if elapsed >= at_least - 1e-9 and mean < s.rest_speed and peak < s.rest_peak_speed:
                 return elapsed
-            if elapsed > s.max_rest_s:
-                raise PhysicsError(f"the scene did not come to rest within {s.max_rest_s} s "
+            if elapsed > cap:
+                raise PhysicsError(f"the scene did not come to rest within {cap} s "
                                    f"(mean speed {mean * 1000:.2f} mm/s, fastest {peak * 1000:.1f} mm/s)")  # fmt: skip
 
     def _check(self, world: BagWorld) -> None:

@@ -5,6 +5,7 @@ refuses other settings (its finished tasks would not be comparable)."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import re
@@ -32,6 +33,13 @@ def load_train_config(path: Path | None) -> TrainConfig:
         raise ConfigError(f"{path}: not readable JSON ({error})") from error
     model = from_dict(ModelConfig, fields.pop("model", {}))
     return from_dict(TrainConfig, {**fields, "model": model})
+
+
+def normalized_run(record: dict[str, Any]) -> dict[str, Any]:
+    """A TrainConfig record with every field present (the defaults filled in),
+    so a record written before a field was added compares equal to its
+    current form; refuses unknown keys like :func:`from_dict`."""
+    return json.loads(json.dumps(to_dict(from_dict(TrainConfig, record))))
 
 
 @dataclass(frozen=True)
@@ -99,6 +107,9 @@ class ZooConfig:
                 saved = json.loads(path.read_text())
             except json.JSONDecodeError as error:
                 raise ConfigError(f"{path}: not readable JSON ({error})") from error
+            if isinstance(saved.get("runs"), dict):
+                with contextlib.suppress(ConfigError, TypeError):
+                    saved["runs"] = {name: normalized_run(run) for name, run in saved["runs"].items()}
             if saved != record:
                 changed = sorted(k for k in set(saved) | set(record) if saved.get(k) != record.get(k))
                 raise ConfigError(

@@ -14,8 +14,9 @@ import uuid
 from pathlib import Path
 
 from bag_dynamics_training.atomic import write_text
+from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
-from bag_dynamics_training.zoo.config import ZooConfig
+from bag_dynamics_training.zoo.config import ZooConfig, normalized_run
 from bag_dynamics_training.zoo.stages import REPORT_FILE, RUNS, TaskFolder
 
 BUNDLES = Path("ros_ws/src/bag_dynamics_predictor/bundles")
@@ -118,7 +119,10 @@ def published_with(root: Path, index: int, config: ZooConfig) -> bool:
         return False
     for module, horizon in RUNS:
         run = manifest["modules"].get(f"{module}_h{horizon}", {})
-        wanted = json.loads(json.dumps(config.record()["runs"][f"{module}_h{horizon}"]))
-        if run.get("config") != wanted:
+        try:
+            made_with = normalized_run(run.get("config", {}))
+        except (ConfigError, TypeError):
+            return False
+        if made_with != json.loads(json.dumps(config.record()["runs"][f"{module}_h{horizon}"])):
             return False
     return True
