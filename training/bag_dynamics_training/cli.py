@@ -138,7 +138,7 @@ def _zoo(args: argparse.Namespace) -> int:
                        sim=SimSettings(shape=BagShape(spacing=args.spacing)))  # fmt: skip
     zoo = Zoo(config, args.out, parse_tasks(args.tasks), publish_root=args.publish)
     try:
-        result = zoo.run(address=args.address, cpus=args.cpus, progress=not args.quiet)
+        result = zoo.run(address=args.address, cpus=args.cpus, progress=not args.quiet, retrain=args.retrain)
     except ZooInterruptedError as error:
         print(f"bagdyn zoo: {error}", file=sys.stderr)
         return 130
@@ -289,6 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
     zoo.add_argument("--steps", type=int, default=60, help="long-horizon evaluation steps (default 60)")
     zoo.add_argument("--spacing", type=float, default=0.02, help="mesh resolution in metres")
     zoo.add_argument("--seed", type=int, default=0, help="base seed of simulation and training")
+    zoo.add_argument("--retrain", action="store_true",
+                     help="take other training settings than the zoo was started with: tasks trained otherwise are "
+                          "trained again on their data (old runs kept under task<N>/previous/)")  # fmt: skip
     zoo.add_argument("--address", help="a running Ray cluster (e.g. auto or ray://HEAD:10001); default: a local Ray")
     zoo.add_argument("--cpus", type=int, help="local Ray: CPUs to use (default: all)")
     zoo.add_argument("--publish", type=Path, help="repository root: copy each finished task in, write models/README.md")

@@ -58,18 +58,22 @@ from bag_dynamics_training.zoo.config import ZooConfig, load_train_config
 from bag_dynamics_training.zoo.engine import Zoo
 from support import FAST_SIM
 tiny = load_train_config(Path({tiny!r}))
-config = ZooConfig(counts=(2, 1, 1), ppm=tiny, apm=tiny, ppm_epochs=2, apm_epochs=2, batches=2, steps=5, sim=FAST_SIM)
+config = ZooConfig(counts=(2, 1, 1), ppm=tiny, apm=tiny, ppm_epochs={ppm_epochs}, apm_epochs=2, batches=2, steps=5,
+                   sim=FAST_SIM)
 publish = Path({publish!r}) if {publish!r} else None
-result = Zoo(config, {out!r}, {tasks!r}, publish_root=publish).run(cpus=2, progress=False)
+result = Zoo(config, {out!r}, {tasks!r}, publish_root=publish).run(cpus=2, progress=False, retrain={retrain})
 print("RESULT", result.done, result.failed, result.skipped, flush=True)
 sys.exit(1 if result.failed else 0)
 """
 
 
-def _command(out: Path, tiny: Path, publish: Path | None = None) -> list[str]:
+def _command(
+    out: Path, tiny: Path, publish: Path | None = None, ppm_epochs: int = 2, retrain: bool = False
+) -> list[str]:
     script = RUN.format(
-        tests=str(ROOT / "tests"), tiny=str(tiny), out=str(out), tasks=list(TASKS), publish=str(publish or "")
-    )
+        tests=str(ROOT / "tests"), tiny=str(tiny), out=str(out), tasks=list(TASKS), publish=str(publish or ""),
+        ppm_epochs=ppm_epochs, retrain=retrain,
+    )  # fmt: skip
     return [sys.executable, "-c", script]
 
 
@@ -188,6 +192,25 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
     publish(TaskFolder.of(resumed, TASKS[0]), repo)
     assert (models_dir(repo, TASKS[0]) / "README.md").read_text() == "# by hand\n"
 
+    # Other training settings with --retrain: every task is trained again on its data, kept aside, published again.
+    simulated = {i: len(_pids(TaskFolder.of(resumed, i).log("simulate"))) for i in TASKS}
+    before = {i: json.loads((TaskFolder.of(resumed, i).root / "budget.json").read_text()) for i in TASKS}
+    output = _run(_command(resumed, tiny, repo, ppm_epochs=3, retrain=True))
+    assert f"RESULT {list(TASKS)} {{}} []" in output
+    for index in TASKS:
+        folder = TaskFolder.of(resumed, index)
+        assert len(_pids(folder.log("simulate"))) == simulated[index]  # the data was not made again
+        (previous,) = (folder.root / "previous").iterdir()
+        assert json.loads((previous / "runs" / "ppm_h1" / "summary.json").read_text())["epochs"] == 2
+        assert json.loads((folder.run("ppm", 1) / "summary.json").read_text())["epochs"] == 3
+        budget = json.loads((folder.root / "budget.json").read_text())
+        assert budget["seconds"]["simulate"] == before[index]["seconds"]["simulate"]
+        assert budget["epochs"] == {"apm_h1": 2, "ppm_h1": 3, "apm_h5": 2, "ppm_h5": 3}
+        manifest = json.loads((bundle_dir(repo, index) / "manifest.json").read_text())
+        assert manifest["modules"]["ppm_h5"]["config"]["max_epochs"] == 3
+    output = _run(_command(resumed, tiny, repo, ppm_epochs=3))
+    assert f"RESULT [] {{}} {list(TASKS)}" in output
+
 
 def test_tasks_parse_as_ranges_and_lists():
     assert parse_tasks(["1-3", "7", "9,11"]) == [1, 2, 3, 7, 9, 11]
@@ -207,7 +230,11 @@ def test_a_zoo_refuses_to_resume_with_other_settings(tmp_path):
     ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)
     ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)  # the same settings resume
     with pytest.raises(ConfigError, match=r"zoo.json: the zoo was started with other settings \(counts, runs differ"):
-        ZooConfig(sim=FAST_SIM, steps=5, counts=(4, 1, 1), ppm_epochs=3).save_or_check(tmp_path)
+        ZooConfig(sim=FAST_SIM, steps=5, counts=(4, 1, 1), ppm_epochs=3).save_or_check(tmp_path, retrain=True)
+    with pytest.raises(ConfigError, match=r"\(runs differ\); use --retrain to train its tasks again"):
+        ZooConfig(sim=FAST_SIM, steps=5, ppm_epochs=3).save_or_check(tmp_path)
+    ZooConfig(sim=FAST_SIM, steps=5, ppm_epochs=3).save_or_check(tmp_path, retrain=True)  # taken and recorded
+    ZooConfig(sim=FAST_SIM, steps=5, ppm_epochs=3).save_or_check(tmp_path)
 
 
 def test_a_zoo_recorded_before_a_training_field_existed_resumes_but_not_with_another_value(tmp_path):

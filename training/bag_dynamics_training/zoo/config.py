@@ -98,8 +98,11 @@ class ZooConfig:
             "sim": settings_record(self.sim),
         }
 
-    def save_or_check(self, out: Path) -> None:
-        """Write ``zoo.json`` into a new zoo; refuse to resume one made with other settings."""
+    def save_or_check(self, out: Path, *, retrain: bool = False) -> None:
+        """Write ``zoo.json`` into a new zoo; refuse to resume one made with other
+        settings. With ``retrain``, other training settings ("runs") are taken
+        and recorded (the zoo then trains every task again on its data); other
+        data settings are refused all the same."""
         path = out / CONFIG_FILE
         record = json.loads(json.dumps(self.record()))
         if path.is_file():
@@ -110,12 +113,16 @@ class ZooConfig:
             if isinstance(saved.get("runs"), dict):
                 with contextlib.suppress(ConfigError, TypeError):
                     saved["runs"] = {name: normalized_run(run) for name, run in saved["runs"].items()}
-            if saved != record:
-                changed = sorted(k for k in set(saved) | set(record) if saved.get(k) != record.get(k))
+            changed = sorted(k for k in set(saved) | set(record) if saved.get(k) != record.get(k))
+            if retrain and changed == ["runs"]:
+                write_json(path, record)
+                return
+            if changed:
                 raise ConfigError(
                     f"{path}: the zoo was started with other settings ({', '.join(changed)} differ); "
-                    "use another output folder"
-                )
+                    + ("use --retrain to train its tasks again with these, or another output folder"
+                       if changed == ["runs"] else "use another output folder")
+                )  # fmt: skip
             return
         out.mkdir(parents=True, exist_ok=True)
         write_json(path, record)

@@ -102,10 +102,15 @@ class Zoo:
         self.config, self.out, self.tasks = config, Path(out).resolve(), list(tasks)
         self.publish_root = publish_root.resolve() if publish_root else None
 
-    def run(self, *, address: str | None = None, cpus: int | None = None, progress: bool = True) -> ZooResult:
+    def run(
+        self, *, address: str | None = None, cpus: int | None = None, progress: bool = True, retrain: bool = False
+    ) -> ZooResult:
+        """``retrain``: take other training settings than the zoo was started
+        with (see :meth:`ZooConfig.save_or_check`); tasks trained otherwise are
+        trained again on their data and published again."""
         import ray
 
-        self.config.save_or_check(self.out)
+        self.config.save_or_check(self.out, retrain=retrain)
         skipped = [i for i in self.tasks if self.publish_root and published_with(self.publish_root, i, self.config)]
         states = [self._state(i) for i in self.tasks if i not in skipped]
         if not states:
@@ -145,6 +150,9 @@ class Zoo:
     def _state(self, index: int) -> TaskState:
         folder = TaskFolder.of(self.out, index)
         state = TaskState(folder)
+        retired = stages.retire_stale_runs(self.config, folder)
+        if retired:
+            state.log(f"runs made with other training settings moved to {retired}; training again")
         budget = folder.root / BUDGET_FILE
         state.budget = json.loads(budget.read_text()) if budget.is_file() else {}
         state.budget["trajectories"] = self.config.split_counts

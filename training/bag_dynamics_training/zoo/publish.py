@@ -17,11 +17,10 @@ from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
 from bag_dynamics_training.zoo.config import ZooConfig, normalized_run
-from bag_dynamics_training.zoo.stages import REPORT_FILE, RUNS, TaskFolder
+from bag_dynamics_training.zoo.stages import BUDGET_FILE, REPORT_FILE, RUNS, TaskFolder
 
 BUNDLES = Path("ros_ws/src/bag_dynamics_predictor/bundles")
 MODELS = Path("models")
-BUDGET_FILE = "budget.json"
 
 
 def bundle_dir(root: Path, index: int) -> Path:

@@ -24,13 +24,16 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from bag_dynamics_training.errors import DatasetError
+from bag_dynamics_training.atomic import write_json
+from bag_dynamics_training.errors import ConfigError, DatasetError
+from bag_dynamics_training.model.config import to_dict
 from bag_dynamics_training.sim.generate import Job, Plan, assemble, prepare, simulate_job
 from bag_dynamics_training.tasks import SPLITS, task
 from bag_dynamics_training.zoo.config import ZooConfig
 
 RUNS = (("apm", 1), ("ppm", 1), ("apm", 5), ("ppm", 5))
 REPORT_FILE = "report.md"
+BUDGET_FILE = "budget.json"
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,43 @@ def logged(folder: TaskFolder, stage: str) -> Iterator[None]:
 
                 traceback.print_exc(file=log)
                 raise
+
+
+def retire_stale_runs(config: ZooConfig, folder: TaskFolder) -> Path | None:
+    """Move the runs, bundle and report of a task aside when a run was made with
+    other training settings than ``config``'s (the zoo trains them again on the
+    same data); returns where they went, None when nothing was stale. Nothing
+    is deleted: ``previous/<time>/`` keeps them, budget.json included."""
+    import json
+
+    from bag_dynamics_training.model.train import CONFIG_FILE
+    from bag_dynamics_training.zoo.config import normalized_run
+
+    def stale(module: str, horizon: int) -> bool:
+        path = folder.run(module, horizon) / CONFIG_FILE
+        if not path.is_file():
+            return False
+        wanted = json.loads(json.dumps(to_dict(config.train_config(module, horizon))))
+        try:
+            return normalized_run(json.loads(path.read_text())) != wanted
+        except (ValueError, TypeError, DatasetError, ConfigError):
+            return True
+
+    if not any(stale(m, h) for m, h in RUNS):
+        return None
+    target = folder.root / "previous" / time.strftime("%Y%m%d-%H%M%S")
+    target.mkdir(parents=True, exist_ok=True)
+    for name in ("runs", "bundle", "report"):
+        if (folder.root / name).exists():
+            os.replace(folder.root / name, target / name)
+    budget_path = folder.root / BUDGET_FILE
+    if budget_path.is_file():  # the simulation's share stays: the data is kept
+        shutil.copy2(budget_path, target / BUDGET_FILE)
+        budget = json.loads(budget_path.read_text())
+        seconds = {k: v for k, v in budget.get("seconds", {}).items() if k in ("simulate", "data")}
+        budget.update(seconds=seconds, cpu_seconds=round(sum(seconds.values()), 1), epochs={})
+        write_json(budget_path, budget)
+    return target
 
 
 def simulation_plan(config: ZooConfig, folder: TaskFolder) -> Plan:
