@@ -34,8 +34,14 @@ def test_export_writes_a_bundle_with_thresholds_and_baselines(runs, tmp_path, ca
     bundle = load_bundle(tmp_path / "bundle")
     manifest = bundle.manifest
     assert manifest["inputs"] == "history" and bundle.needs_history
-    tuned = json.loads((runs / "apm_h5" / SUMMARY_FILE).read_text())["classification"]["tuned"]["threshold"]
-    assert manifest["apm_thresholds"]["h5"] == tuned
+    # The gates are chosen on the validation bag for positions and recorded with what they were chosen on.
+    for h in (1, 5):
+        gate = manifest["apm_gates"][f"h{h}"]
+        best = min(gate["errors_m"].values())
+        expected = max(float(t) for t, e in gate["errors_m"].items() if e == best)
+        assert manifest["apm_thresholds"][f"h{h}"] == gate["threshold"] == expected
+        assert gate["keypoint_error_m"] == best and len(gate["errors_m"]) == 19
+        assert gate["fitted_on"] == json.loads((runs / "ppm_h1" / SUMMARY_FILE).read_text())["bags"]["valid"]
     factors, where = bundle.damping
     assert len(factors) == 121 and factors[0] == 0.0 and "training data" in where
     assert set(manifest["normalization"]["ppm_h1"]) == {"node", "edge", "global", "target"}

@@ -99,10 +99,12 @@ def export_bundle(
     training: dict[str, Any] | None = None,
     *,
     thresholds: dict[int, float] | None = None,
+    gates: dict[str, Any] | None = None,
     baselines: dict[str, Any] | None = None,
 ) -> Path:
     """Script the four modules and the predictor into a bundle at ``out``;
-    ``thresholds`` are the APM decision thresholds per horizon (default 0.5)."""
+    ``thresholds`` are the APM decision thresholds per horizon (default 0.5),
+    ``gates`` how they were chosen (recorded in the manifest)."""
     out = Path(out)
     missing = sorted(set(MODULES) - set(modules))
     if missing:
@@ -134,6 +136,7 @@ def export_bundle(
             # "history": callers must pass the state one step before the current one.
             "inputs": "history" if motion_history else "single-frame",
             "apm_thresholds": {f"h{h}": t for h, t in sorted(thresholds.items())},
+            "apm_gates": gates or {},
             "normalization": {f"{m}_h{h}": module.normalization() for (m, h), module in modules.items()},
             # The damped-velocity baseline fitted on the training data: factor per horizon 0..H.
             "baselines": baselines or {},

@@ -11,6 +11,7 @@ from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.bundle import MODULES, BundleError, export_bundle
 from bag_dynamics_training.model.evaluate import fit_damping
+from bag_dynamics_training.model.gating import tune_gate
 from bag_dynamics_training.model.train import SPEC_FILE, SUMMARY_FILE, load_best
 from bag_dynamics_training.tasks import TASKS
 
@@ -49,11 +50,26 @@ def export_runs(runs: Path | str, out: Path | str) -> Path:
     if task is None:
         raise BundleError(f"{runs}: unknown task {stem!r}")
     spec = first_spec
-    thresholds = {}
-    for horizon in (1, 5):
-        classification = training[run_name("apm", horizon)].get("classification")
-        thresholds[horizon] = float(classification["tuned"]["threshold"]) if classification else 0.5
+    # The gate of the two-stage model, per horizon: chosen on the validation split for positions (gating.py).
+    valid_bags = training[run_name("ppm", 1)]["bags"]["valid"]
+    valid = [e for bag in valid_bags for e in _episodes(bag, spec)]
+    gates = {
+        h: tune_gate(modules[("apm", h)], modules[("ppm", h)], valid, spec, h, configs[("apm", h)].moved_threshold)
+        for h in (1, 5)
+    }
     train_bags = training[run_name("ppm", 1)]["bags"]["train"]
-    episodes = [e for bag in train_bags for e in load_episodes(Path(bag)).episodes]
+    episodes = [e for bag in train_bags for e in _episodes(bag, spec)]
     baselines = {"damping": fit_damping(episodes, DAMPING_HORIZON).tolist(), "fitted_on": train_bags}
-    return export_bundle(out, task, spec, modules, configs, training, thresholds=thresholds, baselines=baselines)
+    return export_bundle(
+        out, task, spec, modules, configs, training,
+        thresholds={h: gate.threshold for h, gate in gates.items()},
+        gates={f"h{h}": {**gate.record(), "fitted_on": valid_bags} for h, gate in gates.items()},
+        baselines=baselines,
+    )  # fmt: skip
+
+
+def _episodes(bag: str, spec: KeypointSpec) -> list:
+    contents = load_episodes(Path(bag))
+    if contents.spec != spec:
+        raise BundleError(f"{bag}: its keypoint spec is not the runs' ({contents.spec.difference(spec)})")
+    return contents.episodes

@@ -145,11 +145,26 @@ def markdown(results: dict, manifest: dict) -> str:
             beats_two = _wins(paired, model, "two-stage") if model in paired and "two-stage" in paired[model] else "-"
             lines.append(f"| {action} | {r['episodes']} | {model} | " + " | ".join(picks)
                          + f" | {_mm(r['mean_over_steps'])} | {beats} | {beats_two} |")  # fmt: skip
+    gates = manifest.get("apm_gates", {})
+    if gates:
+        lines += ["", "## The two-stage gate (validation split)", "",
+                  "A node takes the PPM's position where the APM's probability of moving exceeds the gate, else "
+                  "it stays. The gate is chosen per horizon on the validation split for the smallest two-stage "
+                  "keypoint error (grid 0.05-0.95); below, the APM's classes at the gate.", "",
+                  "| horizon | gate | two-stage error | one-stage error | moved precision | moved recall | "
+                  "still precision | still recall |",
+                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for name, g in sorted(gates.items()):
+            lines.append(f"| {name} | {g['threshold']:.2f} | {_mm(g['keypoint_error_m'])} | "
+                         f"{_mm(g['one_stage_error_m'])} | {g['moved_precision']:.2f} | {g['moved_recall']:.2f} | "
+                         f"{g['still_precision']:.2f} | {g['still_recall']:.2f} |")  # fmt: skip
     apm = {name: s["classification"] for name, s in manifest.get("training", {}).items() if "classification" in s}
     if apm:
         lines += ["", "## APM on balanced terms (validation split)", "",
-                  "The decision threshold is tuned on validation for the best balanced accuracy (mean of the "
-                  "two classes' recalls); the classes are not weighted in the loss.", "",
+                  "The APM as a classifier: its threshold for the best balanced accuracy (mean of the two "
+                  "classes' recalls) on validation; the classes are not weighted in the loss. "
+                  + ("The two-stage model gates with the threshold of the section above." if gates else
+                     "The two-stage model gates with this threshold."), "",
                   "| module | moved share | threshold | moved precision | moved recall | still precision | "
                   "still recall | balanced accuracy | at 0.5: moved recall / still recall |",
                   "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
