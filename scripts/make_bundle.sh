@@ -4,7 +4,7 @@
 # h=5, export a TorchScript bundle and evaluate it (report.md, CSV, PNG).
 # Every step resumes or skips what is done, so running it again continues.
 #
-#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" PPM_EPOCHS=12 APM_EPOCHS=5 BATCHES=60 bash scripts/make_bundle.sh
+#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" PPM_EPOCHS=36 APM_EPOCHS=5 BATCHES=60 bash scripts/make_bundle.sh
 #
 # The defaults are the budget of the committed bundles on this 2-core machine
 # (see models/task*/report/report.md for the wall time); the paper's scale is
@@ -26,9 +26,11 @@ cd "$ROOT"
 TASK="${TASK:-1}"
 OUT="${OUT:-runs/task$TASK}"
 read -r -a COUNTS <<< "${COUNTS:-64 8 16}"
-# The committed task-1 bundle: PPMs 12 epochs, APMs 5 (their validation
-# accuracy stopped improving after 3); EPOCHS sets both.
-PPM_EPOCHS="${EPOCHS:-${PPM_EPOCHS:-12}}"
+# The committed bundles: PPMs 36 epochs on a cosine learning-rate schedule
+# (task 3: 60-step mixed-horizon error 24.7 mm after 12 epochs, 22.0 after
+# 36), APMs 5 (their validation accuracy stopped improving after 3); EPOCHS
+# sets both.
+PPM_EPOCHS="${EPOCHS:-${PPM_EPOCHS:-36}}"
 APM_EPOCHS="${EPOCHS:-${APM_EPOCHS:-5}}"
 BATCHES="${BATCHES:-60}"
 DEVICE="${DEVICE:-cpu}"

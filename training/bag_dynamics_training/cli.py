@@ -283,7 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
     zoo.add_argument("--out", type=Path, required=True, help="zoo folder, task<N>/ per task (resumed)")
     zoo.add_argument("--ppm-config", type=Path, default=CONFIG_DIR / "default.json", help="PPM TrainConfig JSON")
     zoo.add_argument("--apm-config", type=Path, default=CONFIG_DIR / "apm.json", help="APM TrainConfig JSON")
-    zoo.add_argument("--ppm-epochs", type=int, default=12, help="PPM epoch cap (default 12)")
+    zoo.add_argument("--ppm-epochs", type=int, default=36, help="PPM epoch cap (default 36)")
     zoo.add_argument("--apm-epochs", type=int, default=5, help="APM epoch cap (default 5)")
     zoo.add_argument("--batches", type=int, default=60, help="batch cap per epoch; 0: all (default 60)")
     zoo.add_argument("--steps", type=int, default=60, help="long-horizon evaluation steps (default 60)")

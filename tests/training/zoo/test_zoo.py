@@ -241,13 +241,15 @@ def test_a_zoo_recorded_before_a_training_field_existed_resumes_but_not_with_ano
     ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)
     path = tmp_path / "zoo.json"
     record = json.loads(path.read_text())
-    for run in record["runs"].values():
-        del run["lr_schedule"], run["final_lr_factor"]  # a zoo.json written before they were added
+    for name, run in record["runs"].items():
+        del run["final_lr_factor"]  # a zoo.json written before it was added
+        if name.startswith("apm"):
+            assert run.pop("lr_schedule") == "constant"
     path.write_text(json.dumps(record))
     ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)  # their defaults are what it was made with
-    cosine = dataclasses.replace(ZooConfig().ppm, lr_schedule="cosine")
+    constant = dataclasses.replace(ZooConfig().ppm, lr_schedule="constant")
     with pytest.raises(ConfigError, match=r"other settings \(runs differ"):
-        ZooConfig(sim=FAST_SIM, steps=5, ppm=cosine).save_or_check(tmp_path)
+        ZooConfig(sim=FAST_SIM, steps=5, ppm=constant).save_or_check(tmp_path)
 
 
 def test_zoo_settings_are_checked():

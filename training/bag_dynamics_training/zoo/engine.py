@@ -5,8 +5,8 @@
 running cluster (``address``) whose nodes share the output folder.
 
 The driver keeps at most as many Ray tasks in flight as the cluster has CPUs,
-and submits the next stage of the earliest task first (trainings before more
-simulation), so tasks finish one after another instead of all at the end. A
+and submits the next stage of the earliest task first (an earlier task's trainings before
+a later task's simulation), so tasks finish one after another, not all at the end. A
 worker that dies is retried by Ray; a killed run continues when it is started
 again, because each stage skips what is done (:mod:`.stages`). Per task it
 keeps ``zoo.log`` (stages started and finished) and ``budget.json``
@@ -170,27 +170,31 @@ class Zoo:
             state.stage = "evaluate"
         return state
 
-    def _work(self, state: TaskState) -> list[tuple[str, Callable, tuple]]:
-        """The stages of ``state`` that may start now (besides its simulation shards)."""
+    def _work(self, state: TaskState, room: int) -> list[tuple[str, Callable, tuple]]:
+        """Up to ``room`` stages of ``state`` that may start now."""
         c, f = self.config, state.folder
+        if room <= 0 or state.finished:
+            return []
+        if state.stage == "simulate":
+            work = []
+            while state.shards and len(work) < room:
+                job, shard_dir = state.shards.popleft()
+                work.append(("simulate", stages.simulate, (c, f, job, shard_dir)))
+            return work
+        if state.stage == "train":
+            return self._runs(state, room)
         if state.running:
-            return [] if state.stage != "train" else self._runs(state)
+            return []
         if state.stage == "data":
             return [("data", stages.make_data, (c, f))]
-        if state.stage == "train":
-            return self._runs(state)
         if state.stage == "evaluate":
             return [("evaluate", stages.export_and_evaluate, (c, f))]
         return []
 
-    def _runs(self, state: TaskState) -> list[tuple[str, Callable, tuple]]:
-        work = [
-            (f"train_{m}_h{h}", stages.train_run, (self.config, state.folder, m, h))
-            for m, h in RUNS
-            if (m, h) in state.runs_left
-        ]
-        state.runs_left = set()  # submitted; a failure fails the task
-        return work
+    def _runs(self, state: TaskState, room: int) -> list[tuple[str, Callable, tuple]]:
+        keys = [key for key in RUNS if key in state.runs_left][:room]
+        state.runs_left -= set(keys)  # submitted; a failure fails the task
+        return [(f"train_{m}_h{h}", stages.train_run, (self.config, state.folder, m, h)) for m, h in keys]
 
     def _drive(self, states: list[TaskState], capacity: int, ray: Any, progress: bool) -> None:
         remote = {
@@ -213,13 +217,11 @@ class Zoo:
             for state in states:
                 if state.stage == "publish":
                     self._publish(state)
-            for state in states:  # the next stage of the earliest task first
-                for stage, fn, args in self._work(state) if not state.finished else []:
+            # At most one stage per CPU in flight, the earliest task's first: tasks finish in the order given,
+            # and a later task's stages only fill what the earlier ones cannot use.
+            for state in states:
+                for stage, fn, args in self._work(state, capacity - len(in_flight)):
                     submit(state, stage, fn, args)
-            for state in states:  # then simulation, in task order, up to the cluster's CPUs
-                while state.shards and state.stage == "simulate" and len(in_flight) < capacity:
-                    job, shard_dir = state.shards.popleft()
-                    submit(state, "simulate", stages.simulate, (self.config, state.folder, job, shard_dir))
             if not in_flight:
                 break
             # A timeout, so Ctrl-C reaches Python between waits (a blocking wait would hold it back).
@@ -248,7 +250,7 @@ class Zoo:
         if state.stage == "failed" or state.running:
             return
         nxt = {"simulate": "data", "data": "train", "train": "evaluate", "evaluate": "publish"}
-        if state.stage == "simulate" and state.shards:
+        if (state.stage == "simulate" and state.shards) or (state.stage == "train" and state.runs_left):
             return
         if state.stage in nxt:
             state.stage = nxt[state.stage]

@@ -17,7 +17,7 @@ import numpy as np
 
 from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.tasks import task
-from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS
+from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS, published_with
 
 SUMMARY = "README.md"
 SINGLE = ("zero-motion", "damped-velocity", "one-stage", "two-stage")
@@ -141,6 +141,23 @@ def _budget(root: Path, index: int) -> str:
     )
 
 
+def stale_tasks(root: Path, indices: list[int]) -> list[int]:
+    """The published tasks not made with bagdyn zoo's default models and budget."""
+    from bag_dynamics_training.zoo.config import ZooConfig
+
+    defaults = ZooConfig()
+    return [i for i in indices if not published_with(root, i, defaults)]
+
+
+def _recipe(root: Path, indices: list[int]) -> str:
+    stale = stale_tasks(root, indices)
+    text = (f"Training settings: {len(indices) - len(stale)} of {len(indices)} tasks were made with the default "
+            "models and budget of `bagdyn zoo` (`training/configs/`, `bagdyn zoo --help`)")  # fmt: skip
+    if not stale:
+        return text + "."
+    return text + f"; not trained with them (yet): tasks {', '.join(map(str, stale))}."
+
+
 def markdown(root: Path, all_results: dict[int, dict]) -> str:
     lines = [
         "# The model zoo",
@@ -151,6 +168,8 @@ def markdown(root: Path, all_results: dict[int, dict]) -> str:
         "the mean over steps 1-60 of a rollout from frame 0 (at rest, so the velocity baselines equal "
         "zero-motion there). Baselines beside every figure: zero-motion and damped constant velocity (fitted "
         "on the task's training split).",
+        "",
+        _recipe(root, list(all_results)),
         "",
         "## The paper's three questions",
         "",
