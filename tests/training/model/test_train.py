@@ -70,45 +70,15 @@ def test_run_files_and_determinism(bags, tmp_path):
     assert other_seed["best_valid_loss"] != summary["best_valid_loss"]
 
 
-def test_interrupted_run_resumes_to_the_same_weights(bags, tmp_path, monkeypatch):
-    train_bag, valid_bag = bags
-    train(_config(), [train_bag], [valid_bag], tmp_path / "straight", progress=False)
-
-    real = train_module.evaluate_loss
-    calls = []
-
-    def interrupt_in_second_epoch(*args, **kwargs):
-        calls.append(1)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(train_module, "evaluate_loss", interrupt_in_second_epoch)
-    with pytest.raises(KeyboardInterrupt):
-        train(_config(), [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
-    monkeypatch.setattr(train_module, "evaluate_loss", real)
-    assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["epoch"] == 1
-    train(_config(), [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
-    a, b = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
-    assert all(torch.equal(a[k], b[k]) for k in a)
-
-
-def test_cosine_schedule_decays_to_its_final_rate_and_a_resumed_run_follows_it(bags, tmp_path, monkeypatch):
-    config = _config(lr_schedule="cosine", final_lr_factor=0.1)
-    rates = [train_module.learning_rate(config, e / 4) for e in range(13)]
-    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-4)
-    assert all(a > b for a, b in itertools.pairwise(rates))
-    assert train_module.learning_rate(_config(), 2.5) == 1e-3
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_interrupted_run_resumes_to_the_same_weights(bags, tmp_path, monkeypatch, schedule):
+    # Cosine: the rate is a function of the batch count, so a resumed run follows the same curve.
+    config = _config(lr_schedule=schedule)
     train_bag, valid_bag = bags
     train(config, [train_bag], [valid_bag], tmp_path / "straight", progress=False)
-    # The optimizer ran on the schedule: its last step was near the final rate.
-    used = torch.load(tmp_path / "straight" / "checkpoint.pt", weights_only=True)["optimizer"]["param_groups"][0]["lr"]
-    assert 1e-4 <= used < 2e-4
-    train(_config(), [train_bag], [valid_bag], tmp_path / "constant", progress=False)
-    cosine, constant = _weights(tmp_path / "straight"), _weights(tmp_path / "constant")
-    assert any(not torch.equal(cosine[k], constant[k]) for k in cosine)
-    calls = []
+
     real = train_module.evaluate_loss
+    calls = []
 
     def interrupt_in_second_epoch(*args, **kwargs):
         calls.append(1)
@@ -120,9 +90,26 @@ def test_cosine_schedule_decays_to_its_final_rate_and_a_resumed_run_follows_it(b
     with pytest.raises(KeyboardInterrupt):
         train(config, [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
     monkeypatch.setattr(train_module, "evaluate_loss", real)
+    assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["epoch"] == 1
     train(config, [train_bag], [valid_bag], tmp_path / "resumed", progress=False)
     a, b = _weights(tmp_path / "straight"), _weights(tmp_path / "resumed")
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_cosine_schedule_decays_to_its_final_rate(bags, tmp_path):
+    config = _config(lr_schedule="cosine", final_lr_factor=0.1)
+    rates = [train_module.learning_rate(config, e / 4) for e in range(13)]
+    assert rates[0] == pytest.approx(1e-3) and rates[-1] == pytest.approx(1e-4)
+    assert all(a > b for a, b in itertools.pairwise(rates))
+    assert train_module.learning_rate(_config(), 2.5) == 1e-3
+    train_bag, valid_bag = bags
+    train(config, [train_bag], [valid_bag], tmp_path / "cosine", progress=False)
+    # The optimizer ran on the schedule: its last step was near the final rate.
+    used = torch.load(tmp_path / "cosine" / "checkpoint.pt", weights_only=True)["optimizer"]["param_groups"][0]["lr"]
+    assert 1e-4 <= used < 2e-4
+    train(_config(), [train_bag], [valid_bag], tmp_path / "constant", progress=False)
+    cosine, constant = _weights(tmp_path / "cosine"), _weights(tmp_path / "constant")
+    assert any(not torch.equal(cosine[k], constant[k]) for k in cosine)
 
 
 def test_resume_with_another_learning_config_is_refused(bags, tmp_path):
