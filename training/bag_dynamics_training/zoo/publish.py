@@ -86,12 +86,19 @@ def task_readme(folder: TaskFolder) -> str:
     epochs = budget.get("epochs", {})
     lines += [
         f"Made by `bagdyn zoo` (stages and their logs in the zoo's `task{t.index}/`): "
-        + ("; ".join(data) if data else "data statistics not available")
+        + (
+            "; ".join(data)
+            if data
+            else "its bags were in the task's folder before the zoo ran (made by "
+            "`scripts/make_bundle.sh`, whose history is in `HISTORY.md` where one exists), so the zoo did not "
+            "simulate them"
+        )
         + ".",
         "",
         f"Budget: epochs PPM h=1 / h=5 {epochs.get('ppm_h1', '?')} / {epochs.get('ppm_h5', '?')}, APM "
         f"{epochs.get('apm_h1', '?')} / {epochs.get('apm_h5', '?')}; CPU time: simulation "
-        f"{seconds.get('simulate', 0) / 3600:.2f} h, conversion {seconds.get('data', 0) / 60:.1f} min, training "
+        + (f"{seconds['simulate'] / 3600:.2f} h" if "simulate" in seconds else "not by the zoo")
+        + f", conversion {seconds.get('data', 0) / 60:.1f} min, training "
         f"{train_s / 3600:.2f} h (4 runs), export and evaluation {seconds.get('evaluate', 0) / 60:.1f} min "
         "(`budget.json`; one core each, beside other stages).",
         "",
