@@ -49,5 +49,5 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     published = [int(b.name.removeprefix("task")) for b in sorted(BUNDLES.glob("task*"))]
     stale = [i for i in published if not published_with(ROOT, i, ZooConfig())]
     summary = (MODELS / "README.md").read_text()
-    said = re.search(r"not trained with them \(yet\): tasks ([\d, ]+)\.", summary)
+    said = re.search(r"not trained with them \(yet\): tasks? ([\d, ]+)\.", summary)
     assert (sorted(int(x) for x in said.group(1).split(",")) if said else []) == sorted(stale), summary[:2000]

@@ -155,7 +155,7 @@ def _recipe(root: Path, indices: list[int]) -> str:
             "models and budget of `bagdyn zoo` (`training/configs/`, `bagdyn zoo --help`)")  # fmt: skip
     if not stale:
         return text + "."
-    return text + f"; not trained with them (yet): tasks {', '.join(map(str, stale))}."
+    return text + f"; not trained with them (yet): task{'s' if len(stale) > 1 else ''} {', '.join(map(str, stale))}."
 
 
 def markdown(root: Path, all_results: dict[int, dict]) -> str:
