@@ -176,3 +176,27 @@ def test_velocity_residual_starts_from_the_damped_velocity_baseline():
 
     with pytest.raises(ConfigError, match="velocity_residual needs motion_history and predict_displacement"):
         dataclasses.replace(SMALL, velocity_residual=True)
+
+
+def _backward_nodes(loss: torch.Tensor) -> set[str]:
+    seen, names, stack = set(), set(), [loss.grad_fn]
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        names.add(type(node).__name__)
+        stack.extend(next_node for next_node, _ in node.next_functions)
+    return names
+
+
+@pytest.mark.parametrize("model_type", [PositionModel, ActivityModel])
+def test_training_backward_never_clones_a_whole_tensor_for_an_in_place_op(model_type):
+    # An in-place op on a view (a ReLU on the 4-D view of a GEMM's output) puts a
+    # CopySlices node in the graph, which clones the whole edge tensor in backward:
+    # measured as a quarter of a training step.
+    model = model_type(SMALL_HISTORY).train()
+    outputs = model.step_outputs(*make_scene(2, 2).inputs())
+    names = _backward_nodes(torch.stack(outputs).sum())
+    assert "AddmmBackward0" in names
+    assert "CopySlices" not in names

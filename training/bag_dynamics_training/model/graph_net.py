@@ -46,7 +46,11 @@ class MLP(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, x: Tensor) -> Tensor:
-        return self.net(x)
+        # On 2-D rows: see EdgeMLP.forward on in-place ops and views.
+        y = self.net(x.reshape(-1, x.shape[-1]))
+        shape = list(x.shape)
+        shape[-1] = y.shape[-1]
+        return y.view(shape)
 
 
 class EdgeMLP(nn.Module):
@@ -77,16 +81,19 @@ class EdgeMLP(nn.Module):
 
     def forward(self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor) -> Tensor:
         # The edge tensors are the large ones and every pass over them is
-        # memory bound: fuse the static term into the GEMM, fold the global
-        # term into the per-receiver one, and add the rest in place.
+        # memory bound: the per-receiver, per-sender and global terms join the
+        # static one as the GEMM's bias, so the GEMM writes the first layer
+        # once. Everything stays 2-D (E, F) until the end: an in-place op (the
+        # ReLUs) on a 4-D view of a GEMM's output makes autograd clone the
+        # whole edge tensor in backward (CopySlices), a quarter of a training step.
         b, n = nodes.shape[0], nodes.shape[1]
         width = static.shape[-1]
-        dynamic = self.edge.weight[:, self.static_edge :]
-        h = torch.addmm(static.reshape(-1, width), edges.reshape(-1, edges.shape[-1]), dynamic.t())
-        h = h.view(b, n, n, width)
         per_receiver = self.receiver(nodes) + self.glob(globals_).unsqueeze(1)
-        h.add_(per_receiver.unsqueeze(2)).add_(self.sender(nodes).unsqueeze(1))
-        return self.rest(h)
+        bias = (static.view(b, n, n, width) + per_receiver.unsqueeze(2)).add_(self.sender(nodes).unsqueeze(1))
+        dynamic = self.edge.weight[:, self.static_edge :]
+        h = torch.addmm(bias.view(-1, width), edges.reshape(-1, edges.shape[-1]), dynamic.t())
+        h = self.rest(h)
+        return h.view(b, n, n, h.shape[-1])
 
 
 class GraphNetBlock(nn.Module):
