@@ -88,12 +88,15 @@ def model(args: argparse.Namespace) -> None:
     from torch.utils.flop_counter import FlopCounterMode
 
     from bag_dynamics_training.keypoints import published_spec
+    from bag_dynamics_training.memory import keep_freed_memory
     from bag_dynamics_training.model.bundle import export_bundle, load_bundle
     from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
     from bag_dynamics_training.model.modules import ActivityModel, PositionModel
     from bag_dynamics_training.scene import SceneBatch
     from bag_dynamics_training.tasks import task
 
+    # As training does (model/train.py): for every figure below, forward passes included.
+    print(f"allocator: freed memory kept in the process (glibc mallopt): {keep_freed_memory()}")
     spec = published_spec()
     connectivity = torch.from_numpy(spec.connectivity())
     default_path = Path(__file__).resolve().parents[1] / "configs" / "default.json"
