@@ -165,7 +165,7 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
         _assert_same_task(a, b)
         budget = json.loads((b.root / "budget.json").read_text())
         assert budget["trajectories"] == COUNTS and budget["epochs"] == {f"{m}_h{h}": 2 for m, h in RUNS}
-        assert budget["seconds"]["simulate"] > 0 and budget["cpu_seconds"] > 0
+        assert budget["seconds"]["simulate"] > 0 and budget["core_seconds"] > 0 and "cpu_seconds" not in budget
         assert "evaluate finished" in (b.root / "zoo.log").read_text()
         # Published: the bundle where the node installs bundles from, the report and test bag under models/.
         assert load_bundle(bundle_dir(repo, index)).task_index == index

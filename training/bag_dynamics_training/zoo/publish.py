@@ -96,7 +96,7 @@ def task_readme(folder: TaskFolder) -> str:
         + ".",
         "",
         f"Budget: epochs PPM h=1 / h=5 {epochs.get('ppm_h1', '?')} / {epochs.get('ppm_h5', '?')}, APM "
-        f"{epochs.get('apm_h1', '?')} / {epochs.get('apm_h5', '?')}; CPU time: simulation "
+        f"{epochs.get('apm_h1', '?')} / {epochs.get('apm_h5', '?')}; wall time: simulation "
         + (f"{seconds['simulate'] / 3600:.2f} h" if "simulate" in seconds else "not by the zoo")
         + f", conversion {seconds.get('data', 0) / 60:.1f} min, training "
         f"{train_s / 3600:.2f} h (4 runs), export and evaluation {seconds.get('evaluate', 0) / 60:.1f} min "

@@ -133,7 +133,8 @@ def retire_stale_runs(config: ZooConfig, folder: TaskFolder) -> Path | None:
         shutil.copy2(budget_path, target / BUDGET_FILE)
         budget = json.loads(budget_path.read_text())
         seconds = {k: v for k, v in budget.get("seconds", {}).items() if k in ("simulate", "data")}
-        budget.update(seconds=seconds, cpu_seconds=round(sum(seconds.values()), 1), epochs={})
+        budget.pop("cpu_seconds", None)
+        budget.update(seconds=seconds, core_seconds=round(sum(seconds.values()), 1), epochs={})
         write_json(budget_path, budget)
     return target
 

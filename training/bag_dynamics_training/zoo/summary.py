@@ -134,10 +134,11 @@ def _budget(root: Path, index: int) -> str:
     b = json.loads(path.read_text())
     counts = b.get("trajectories", {})
     epochs = b.get("epochs", {})
+    core = b.get("core_seconds", b.get("cpu_seconds"))  # cpu_seconds: its older name, same sum
     return (
         f"{'/'.join(str(counts.get(s, '?')) for s in ('train', 'valid', 'test'))} traj., "
         f"epochs {'/'.join(str(epochs.get(k, '?')) for k in ('ppm_h1', 'ppm_h5', 'apm_h1', 'apm_h5'))}, "
-        + (f"{b['cpu_seconds'] / 3600:.1f} CPU h" if "cpu_seconds" in b else "time: see the task's README")
+        + (f"{core / 3600:.1f} core-h" if core is not None else "time: see the task's README")
     )
 
 
@@ -167,7 +168,8 @@ def markdown(root: Path, all_results: dict[int, dict]) -> str:
         "same stages). Errors are mean keypoint errors per frame in mm on each task's test split; 60 steps is "
         "the mean over steps 1-60 of a rollout from frame 0 (at rest, so the velocity baselines equal "
         "zero-motion there). Baselines beside every figure: zero-motion and damped constant velocity (fitted "
-        "on the task's training split).",
+        "on the task's training split). Budget: trajectories per split, epochs of the four runs (PPM h=1, h=5, "
+        "APM h=1, h=5) and core-hours (the wall time of every stage, each holding one core).",
         "",
         _recipe(root, list(all_results)),
         "",
