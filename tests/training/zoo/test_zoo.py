@@ -252,6 +252,21 @@ def test_a_zoo_recorded_before_a_training_field_existed_resumes_but_not_with_ano
         ZooConfig(sim=FAST_SIM, steps=5, ppm=constant).save_or_check(tmp_path)
 
 
+def test_a_run_record_matches_the_zoo_run_it_was_made_as_and_nothing_else():
+    config = ZooConfig(sim=FAST_SIM, steps=5)
+    record = json.loads(json.dumps(config.record()["runs"]))
+    assert all(config.trains_run_as(m, h, record[f"{m}_h{h}"]) for m, h in RUNS)
+    assert not config.trains_run_as("ppm", 5, record["ppm_h1"])  # another horizon
+    older = dict(record["apm_h1"])
+    del older["final_lr_factor"], older["lr_schedule"]  # written before they existed: their defaults
+    assert config.trains_run_as("apm", 1, older)
+    older_ppm = dict(record["ppm_h1"])
+    del older_ppm["lr_schedule"]  # the default (constant) is not the zoo's cosine
+    assert not config.trains_run_as("ppm", 1, older_ppm)
+    for bad in ({**record["apm_h1"], "no_such_field": 1}, {**record["apm_h1"], "max_epochs": -1}, "a string", {}):
+        assert not config.trains_run_as("apm", 1, bad)
+
+
 def test_zoo_settings_are_checked():
     with pytest.raises(ConfigError, match="counts must be 3 numbers >= 1"):
         ZooConfig(counts=(2, 0, 1))

@@ -39,7 +39,12 @@ def normalized_run(record: dict[str, Any]) -> dict[str, Any]:
     """A TrainConfig record with every field present (the defaults filled in),
     so a record written before a field was added compares equal to its
     current form; refuses unknown keys like :func:`from_dict`."""
-    return json.loads(json.dumps(to_dict(from_dict(TrainConfig, record))))
+    return _json_plain(to_dict(from_dict(TrainConfig, record)))
+
+
+def _json_plain(record: dict[str, Any]) -> dict[str, Any]:
+    """``record`` as it reads back from JSON (tuples become lists), to compare with a saved one."""
+    return json.loads(json.dumps(record))
 
 
 @dataclass(frozen=True)
@@ -89,6 +94,15 @@ class ZooConfig:
             device="cpu",
         )
 
+    def trains_run_as(self, module: str, horizon: int, record: Any) -> bool:
+        """Whether a run recorded as ``record`` (a TrainConfig's JSON) is the run
+        this zoo trains for ``module`` at ``horizon``: fields added since the
+        record was written take their defaults; an unreadable record is not."""
+        try:
+            return normalized_run(record) == _json_plain(to_dict(self.train_config(module, horizon)))
+        except (ConfigError, TypeError, ValueError):
+            return False
+
     def record(self) -> dict[str, Any]:
         return {
             "counts": list(self.counts),
@@ -104,7 +118,7 @@ class ZooConfig:
         and recorded (the zoo then trains every task again on its data); other
         data settings are refused all the same."""
         path = out / CONFIG_FILE
-        record = json.loads(json.dumps(self.record()))
+        record = _json_plain(self.record())
         if path.is_file():
             try:
                 saved = json.loads(path.read_text())

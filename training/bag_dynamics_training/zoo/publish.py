@@ -14,9 +14,8 @@ import uuid
 from pathlib import Path
 
 from bag_dynamics_training.atomic import write_text
-from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
-from bag_dynamics_training.zoo.config import ZooConfig, normalized_run
+from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.stages import BUDGET_FILE, REPORT_FILE, RUNS, TaskFolder
 
 BUNDLES = Path("ros_ws/src/bag_dynamics_predictor/bundles")
@@ -125,10 +124,6 @@ def published_with(root: Path, index: int, config: ZooConfig) -> bool:
         return False
     for module, horizon in RUNS:
         run = manifest["modules"].get(f"{module}_h{horizon}", {})
-        try:
-            made_with = normalized_run(run.get("config", {}))
-        except (ConfigError, TypeError):
-            return False
-        if made_with != json.loads(json.dumps(config.record()["runs"][f"{module}_h{horizon}"])):
+        if not config.trains_run_as(module, horizon, run.get("config", {})):
             return False
     return True

@@ -25,8 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bag_dynamics_training.atomic import write_json
-from bag_dynamics_training.errors import ConfigError, DatasetError
-from bag_dynamics_training.model.config import to_dict
+from bag_dynamics_training.errors import DatasetError
 from bag_dynamics_training.sim.generate import Job, Plan, assemble, prepare, simulate_job
 from bag_dynamics_training.tasks import SPLITS, task
 from bag_dynamics_training.zoo.config import ZooConfig
@@ -109,17 +108,16 @@ def retire_stale_runs(config: ZooConfig, folder: TaskFolder) -> Path | None:
     import json
 
     from bag_dynamics_training.model.train import CONFIG_FILE
-    from bag_dynamics_training.zoo.config import normalized_run
 
     def stale(module: str, horizon: int) -> bool:
         path = folder.run(module, horizon) / CONFIG_FILE
         if not path.is_file():
             return False
-        wanted = json.loads(json.dumps(to_dict(config.train_config(module, horizon))))
         try:
-            return normalized_run(json.loads(path.read_text())) != wanted
-        except (ValueError, TypeError, DatasetError, ConfigError):
+            record = json.loads(path.read_text())
+        except ValueError:
             return True
+        return not config.trains_run_as(module, horizon, record)
 
     if not any(stale(m, h) for m, h in RUNS):
         return None
