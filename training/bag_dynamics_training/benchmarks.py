@@ -210,8 +210,25 @@ def _model_figures(
     achieved = step_flops / ms / 1e6
     print(f"  training step (PPM, 32 scenes): {ms:8.1f} ms, {step_flops / 1e9:.2f} GFLOP, {achieved:.1f} GFLOP/s "
           f"({100 * achieved / peak:.0f}% of GEMM peak)")  # fmt: skip
+    gemm, total = _gemm_share(train_step)
+    print(f"    of which GEMMs {100 * gemm / total:.0f}% of the time, running at "
+          f"{100 * step_flops / (gemm / 1000) / 1e9 / peak:.0f}% of the peak; the rest is memory-bound "
+          "elementwise work (ReLU and LayerNorm backward, adds, sums)")  # fmt: skip
     ppm.eval()
     return times
+
+
+def _gemm_share(fn: object, repeats: int = 3) -> tuple[float, float]:
+    """(ms in matrix products, ms in all ops) per call of ``fn``, from torch.profiler's self times."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(repeats):
+            fn()
+    events = prof.key_averages()
+    gemm = sum(e.self_cpu_time_total for e in events if e.key in ("aten::mm", "aten::addmm", "aten::bmm"))
+    total = sum(e.self_cpu_time_total for e in events)
+    return gemm / 1000 / repeats, total / 1000 / repeats
 
 
 def _simulate_warm(spacing: float, trajectories: int, first: int, barrier: object | None) -> dict[str, float]:
