@@ -212,6 +212,27 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
     assert f"RESULT [] {{}} {list(TASKS)}" in output
 
 
+SIGTERM_CHILD = """
+import os, signal, time
+from bag_dynamics_training.zoo.engine import terminate_as_interrupt
+before = signal.getsignal(signal.SIGTERM)
+try:
+    with terminate_as_interrupt():
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(30)  # never finished: the handler raises at the next bytecode
+except KeyboardInterrupt:
+    print("interrupted")
+print("restored" if signal.getsignal(signal.SIGTERM) is before else "not restored")
+"""
+
+
+def test_sigterm_stops_a_zoo_run_like_ctrl_c_and_the_handler_is_restored_after():
+    # In a child process: without the handler SIGTERM would end the test session itself.
+    child = subprocess.run([sys.executable, "-c", SIGTERM_CHILD], capture_output=True, text=True, timeout=60)
+    assert child.returncode == 0, child.stderr
+    assert child.stdout.split() == ["interrupted", "restored"]
+
+
 def test_tasks_parse_as_ranges_and_lists():
     assert parse_tasks(["1-3", "7", "9,11"]) == [1, 2, 3, 7, 9, 11]
     assert parse_tasks(["11", "13", "1-3", "2,13"]) == [11, 13, 1, 2, 3]  # the order given: the order of work

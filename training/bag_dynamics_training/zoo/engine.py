@@ -15,11 +15,14 @@ keeps ``zoo.log`` (stages started and finished) and ``budget.json``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import signal
+import threading
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,6 +38,26 @@ from bag_dynamics_training.zoo.publish import BUDGET_FILE, publish, published_wi
 from bag_dynamics_training.zoo.stages import RUNS, TaskFolder
 
 RETRIES = 3  # a stage whose worker died is run again this often (then the task fails)
+
+
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """SIGTERM (``kill PID``) stops the run like Ctrl-C: it logs what was
+    interrupted and shuts Ray down. A zoo started in the background by a
+    non-interactive shell ignores SIGINT, so this is the way to stop it.
+    Only the main thread can take signals; elsewhere this does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class ZooError(BagDynamicsError):
@@ -132,7 +155,8 @@ class Zoo:
             raise ZooError(f"cannot start Ray{f' at {address}' if address else ''}: {error}") from error
         try:
             capacity = max(1, int(ray.cluster_resources().get("CPU", 1)))
-            self._drive(states, capacity, ray, progress)
+            with terminate_as_interrupt():
+                self._drive(states, capacity, ray, progress)
         except KeyboardInterrupt:
             for state in states:
                 if not state.finished:
