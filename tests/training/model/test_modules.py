@@ -194,7 +194,7 @@ def _backward_nodes(loss: torch.Tensor) -> set[str]:
 def test_training_backward_never_clones_a_whole_tensor_for_an_in_place_op(model_type):
     # An in-place op on a view (a ReLU on the 4-D view of a GEMM's output) puts a
     # CopySlices node in the graph, which clones the whole edge tensor in backward:
-    # measured as a quarter of a training step.
+    # measured as about 30% of a training step.
     model = model_type(SMALL_HISTORY).train()
     outputs = model.step_outputs(*make_scene(2, 2).inputs())
     names = _backward_nodes(torch.stack(outputs).sum())

@@ -85,7 +85,7 @@ class EdgeMLP(nn.Module):
         # static one as the GEMM's bias, so the GEMM writes the first layer
         # once. Everything stays 2-D (E, F) until the end: an in-place op (the
         # ReLUs) on a 4-D view of a GEMM's output makes autograd clone the
-        # whole edge tensor in backward (CopySlices), a quarter of a training step.
+        # whole edge tensor in backward (CopySlices): about 30% of a training step.
         b, n = nodes.shape[0], nodes.shape[1]
         width = static.shape[-1]
         per_receiver = self.receiver(nodes) + self.glob(globals_).unsqueeze(1)

@@ -94,8 +94,7 @@ class TaskState:
         seconds[stage] = round(seconds.get(stage, 0.0) + float(result.get("seconds", 0.0)), 1)
         if "failures" in result:
             self.budget["resampled_failures"] = self.budget.get("resampled_failures", 0) + int(result["failures"])
-        self.budget.pop("cpu_seconds", None)  # the older name of core_seconds (it never was CPU time)
-        self.budget["core_seconds"] = round(sum(seconds.values()), 1)  # wall seconds, one core per stage
+        stages.total_core_seconds(self.budget)
         self.save_budget()
 
     def save_budget(self) -> None:

@@ -35,6 +35,13 @@ REPORT_FILE = "report.md"
 BUDGET_FILE = "budget.json"
 
 
+def total_core_seconds(budget: dict) -> None:
+    """Set ``core_seconds``, the sum of the stages' wall seconds (each stage holds
+    one core), and drop ``cpu_seconds``, its older name (it never was CPU time)."""
+    budget.pop("cpu_seconds", None)
+    budget["core_seconds"] = round(sum(budget.get("seconds", {}).values()), 1)
+
+
 @dataclass(frozen=True)
 class TaskFolder:
     """The paths of one task of a zoo."""
@@ -131,8 +138,8 @@ def retire_stale_runs(config: ZooConfig, folder: TaskFolder) -> Path | None:
         shutil.copy2(budget_path, target / BUDGET_FILE)
         budget = json.loads(budget_path.read_text())
         seconds = {k: v for k, v in budget.get("seconds", {}).items() if k in ("simulate", "data")}
-        budget.pop("cpu_seconds", None)
-        budget.update(seconds=seconds, core_seconds=round(sum(seconds.values()), 1), epochs={})
+        budget.update(seconds=seconds, epochs={})
+        total_core_seconds(budget)
         write_json(budget_path, budget)
     return target
 
