@@ -4,7 +4,7 @@
 # h=5, export a TorchScript bundle and evaluate it (report.md, CSV, PNG).
 # Every step resumes or skips what is done, so running it again continues.
 #
-#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" PPM_EPOCHS=36 APM_EPOCHS=5 BATCHES=60 bash scripts/make_bundle.sh
+#   TASK=1 OUT=runs/task1 COUNTS="64 8 16" PPM_EPOCHS=24 APM_EPOCHS=5 BATCHES=60 bash scripts/make_bundle.sh
 #
 # The defaults are the budget of the committed bundles on this 2-core machine
 # (see models/task*/report/report.md for the wall time); the paper's scale is
@@ -26,21 +26,22 @@ cd "$ROOT"
 TASK="${TASK:-1}"
 OUT="${OUT:-runs/task$TASK}"
 read -r -a COUNTS <<< "${COUNTS:-64 8 16}"
-# The committed bundles: PPMs 36 epochs on a cosine learning-rate schedule
-# (task 3: 60-step mixed-horizon error 24.7 mm after 12 epochs, 22.0 after
-# 36), APMs 5 (their validation accuracy stopped improving after 3); EPOCHS
-# sets both.
-PPM_EPOCHS="${EPOCHS:-${PPM_EPOCHS:-36}}"
+# The zoo's budget (ZooConfig): PPMs 24 epochs on a cosine learning-rate
+# schedule, each batch 16 windows of 8 rollout steps (training/configs/
+# default.json), APMs 5 (their validation accuracy stopped improving after
+# 3); EPOCHS sets both.
+PPM_EPOCHS="${EPOCHS:-${PPM_EPOCHS:-24}}"
 APM_EPOCHS="${EPOCHS:-${APM_EPOCHS:-5}}"
 BATCHES="${BATCHES:-60}"
 DEVICE="${DEVICE:-cpu}"
 SEED="${SEED:-0}"
 WORKERS="${WORKERS:-$(nproc)}"
-# The default models: PPM_CONFIG (training/configs/default.json, the variant
-# the task-1 ablations chose: models/task1/ablation and ablation_size) and
-# APM_CONFIG (training/configs/apm.json, the same sizes): motion history,
-# normalized inputs and targets, half the paper's latent sizes, 2 processing
-# steps, Adam at 1e-3; all recorded in the bundle. paper_size.json and
+# The default models: PPM_CONFIG (training/configs/default.json: motion
+# history, mesh space, the linear prior, 8-step rollout training; the recipe
+# the ablation of models/recipe_ablation chose) and APM_CONFIG
+# (training/configs/apm.json, the same sizes, labels on the task's motion
+# scale): normalized inputs and targets, half the paper's latent sizes, 2
+# processing steps, Adam at 1e-3; all recorded in the bundle. paper_size.json and
 # apm_paper_size.json are the same at the paper's sizes (5 steps);
 # CONFIG=/dev/null (for both) gives the paper's reference settings.
 PPM_CONFIG="${CONFIG:-${PPM_CONFIG:-$ROOT/training/configs/default.json}}"

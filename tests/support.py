@@ -42,8 +42,9 @@ FAST_SIM = SimSettings(
 )
 
 
-def make_bundle(path: Path, history: bool = False) -> Path:
-    """A small untrained task-1 bundle of SMALL_SPEC whose APM thresholds split the nodes."""
+def make_bundle(path: Path, history: bool = False, serving_mode: str | None = None) -> Path:
+    """A small untrained task-1 bundle of SMALL_SPEC whose APM thresholds split the nodes
+    (``serving_mode``: the mode its manifest says to serve by default; none: a bundle from before that choice)."""
     import torch
     from bag_dynamics_training.model.bundle import export_bundle
     from bag_dynamics_training.model.config import ModelConfig, TrainConfig
@@ -68,7 +69,8 @@ def make_bundle(path: Path, history: bool = False) -> Path:
         for h in (1, 5):
             p_kp, p_sp = modules[("apm", h)].eval()(*scene)
             thresholds[h] = float(torch.cat([p_kp, p_sp], dim=1).median())
-    return export_bundle(path, task(1), SMALL_SPEC, modules, configs, thresholds=thresholds)
+    serving = {"mode": serving_mode, "chosen_on": "the test"} if serving_mode else None
+    return export_bundle(path, task(1), SMALL_SPEC, modules, configs, thresholds=thresholds, serving=serving)
 
 
 class ProcessPool:

@@ -107,7 +107,7 @@ def _ablate(args: argparse.Namespace) -> int:
 
     base = _config_from(args.config, args, ("seed", "max_epochs", "max_batches_per_epoch", "patience"))
     result = ablate(base, args.train, args.valid, args.test, args.out, variants=args.variants or tuple(VARIANTS),
-                    workers=args.workers)  # fmt: skip
+                    workers=args.workers, metric=f"{args.choose_by}_error_m")  # fmt: skip
     print((Path(args.out) / "ablation.md").read_text())
     print(f"chosen: {result['chosen']}")
     return 0
@@ -270,6 +270,8 @@ def build_parser() -> argparse.ArgumentParser:
     ablation.add_argument("--patience", type=int, help="early stopping patience (default: the config's)")
     ablation.add_argument("--seed", type=int, help="seed of every variant (default: the config's, 0)")
     ablation.add_argument("--workers", type=int, default=1, help="runs trained at once, one torch thread each")
+    ablation.add_argument("--choose-by", choices=["test", "rollout"], default="test",
+                          help="choose by the single-step (test) or the 60-step rollout error")  # fmt: skip
     ablation.set_defaults(handler=_ablate)
 
     zoo = commands.add_parser("zoo", help="every stage of many tasks, run by Ray (locally or on a cluster); resumed")
@@ -283,7 +285,7 @@ def build_parser() -> argparse.ArgumentParser:
     zoo.add_argument("--out", type=Path, required=True, help="zoo folder, task<N>/ per task (resumed)")
     zoo.add_argument("--ppm-config", type=Path, default=CONFIG_DIR / "default.json", help="PPM TrainConfig JSON")
     zoo.add_argument("--apm-config", type=Path, default=CONFIG_DIR / "apm.json", help="APM TrainConfig JSON")
-    zoo.add_argument("--ppm-epochs", type=int, default=36, help="PPM epoch cap (default 36)")
+    zoo.add_argument("--ppm-epochs", type=int, default=24, help="PPM epoch cap (default 24)")
     zoo.add_argument("--apm-epochs", type=int, default=5, help="APM epoch cap (default 5)")
     zoo.add_argument("--batches", type=int, default=60, help="batch cap per epoch; 0: all (default 60)")
     zoo.add_argument("--steps", type=int, default=60, help="long-horizon evaluation steps (default 60)")

@@ -69,6 +69,7 @@ class Client:
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import PointCloud2
 
+        self.namespace = namespace
         self.node = rclpy.create_node("predictor_test_client", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
@@ -104,6 +105,22 @@ class Client:
         future = client.call_async(request)
         assert self.spin_until(future.done, timeout), f"no response from {client.srv_name}"
         return future.result()
+
+    def set_parameter(self, name, value: str, node_name: str = "bag_dynamics_predictor"):
+        """Set a string parameter of the node through its set_parameters service; the SetParametersResult."""
+        from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+        from rcl_interfaces.srv import SetParameters
+
+        setter = self.node.create_client(SetParameters, f"{self.namespace}/{node_name}/set_parameters")
+        try:
+            assert setter.wait_for_service(timeout_sec=20)
+            req = SetParameters.Request(parameters=[Parameter(
+                name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))])  # fmt: skip
+            future = setter.call_async(req)
+            assert self.spin_until(future.done)
+            return future.result().results[0]
+        finally:
+            self.node.destroy_client(setter)
 
     def close(self):
         self.executor.shutdown()

@@ -8,7 +8,7 @@ import os
 
 import numpy as np
 import pytest
-from support import ROOT, SMALL_SPEC, wait_for_line
+from support import ROOT, SMALL_SPEC, make_bundle, wait_for_line
 
 from .conftest import EXECUTABLE, Client, K, start_node
 
@@ -126,6 +126,11 @@ BAD_REQUESTS = {
     "zero time step": (dict(time_step=0.0), "action time_step must be in [0.001, 10.0] seconds, got 0.0"),
     "negative time step": (dict(time_step=-0.1), "action time_step must be in [0.001, 10.0] seconds, got -0.1"),
     "huge time step": (dict(time_step=1e300), "action time_step must be in [0.001, 10.0] seconds, got 1e+300"),
+    "half the bundle's time step": (
+        dict(time_step=0.05),
+        "action time_step is 0.05 s, the bundle's models predict steps of 0.1 s",
+    ),
+    "twice the bundle's time step": (dict(time_step=0.2), "action time_step is 0.2 s, the bundle's models"),
     "negative radius": (dict(radius=-0.01), "action radius must be in [0, 1.0] metres, got -0.01"),
     "huge radius": (dict(radius=1e30), "action radius must be in [0, 1.0] metres, got 1e+30"),
     "far keypoints": (dict(shift=1e30), "beyond the workspace limit of 10.0 m per coordinate"),
@@ -263,19 +268,7 @@ def test_topic_path_and_latest_clouds(client, node):
 
 @pytest.mark.dds
 def test_parameter_changes_are_checked(client):
-    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
-    from rcl_interfaces.srv import SetParameters
-
-    setter = client.node.create_client(SetParameters, "/bag_dynamics/bag_dynamics_predictor/set_parameters")
-    assert setter.wait_for_service(timeout_sec=20)
-
-    def set_string(name, value):
-        req = SetParameters.Request(parameters=[Parameter(
-            name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))])  # fmt: skip
-        future = setter.call_async(req)
-        assert client.spin_until(future.done)
-        return future.result().results[0]
-
+    set_string = client.set_parameter
     refused = set_string("mode", "bogus")
     assert not refused.successful and "mode must be one of" in refused.reason
     assert set_string("mode", "one-stage").successful
@@ -442,3 +435,27 @@ def test_refuses_to_start_with_a_bad_parameter(processes, ros_domain, bundle, pa
     output, _ = process.communicate(timeout=60)
     assert process.returncode == 1 and "cannot start" in output and message in output
     assert "Traceback" not in output
+
+
+@pytest.mark.dds
+def test_mode_auto_serves_the_bundles_choice(processes, ros_domain, rclpy_context, tmp_path):
+    """The default mode parameter (auto) serves the mode the bundle's manifest chose on validation;
+    a request's own mode and an explicit parameter still win."""
+    bundle = make_bundle(tmp_path / "one_stage", serving_mode="one-stage")
+    process = start_node(processes, f"bundle_path:={bundle}", "max_steps:=20", namespace="/auto")
+    lines = wait_for_line(process, "loaded bundle", timeout=60)
+    assert "mode auto (one-stage)" in lines[-1], lines[-1]
+    client = Client(rclpy_context, "/auto")
+    try:
+        response = client.call(request(steps=5, mode=0))
+        assert response.success and response.message == "predicted 5 steps (one-stage)", response.message
+        assert response.rollout.mode == 1
+        response = client.call(request(steps=5, mode=3))
+        assert response.success and response.rollout.mode == 3
+        assert client.set_parameter("mode", "two-stage").successful
+        assert client.call(request(steps=5, mode=0)).rollout.mode == 2
+        assert client.set_parameter("mode", "auto").successful
+        assert client.call(request(steps=5, mode=0)).rollout.mode == 1
+        assert not client.set_parameter("mode", "best").successful
+    finally:
+        client.close()

@@ -140,6 +140,8 @@ def _tamper(bundle: Path, change: str) -> None:
         del manifest["keypoint_spec"]
     elif change == "files":
         del manifest["files"]["predictor.pt"]
+    elif change == "time_step":
+        manifest["time_step"] = -0.1
     elif change == "json":
         manifest_path.write_text("{")
         return
@@ -155,6 +157,7 @@ def _tamper(bundle: Path, change: str) -> None:
         ("field", "field 'keypoint_spec' is missing"),
         ("files", "field 'files' must list exactly"),
         ("json", "manifest.json: not readable JSON"),
+        ("time_step", "field 'time_step' is -0.1, expected a positive number of seconds"),
     ],
 )
 def test_mismatched_bundles_are_refused(tmp_path, change, message):

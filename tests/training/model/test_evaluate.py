@@ -49,8 +49,8 @@ def test_known_errors_and_outputs(tmp_path):
     assert zero["spheres"]["mean"] == pytest.approx(0.0, abs=1e-9)
     long = results["long_horizon"]["circle"]
     np.testing.assert_allclose(long["zero-motion"]["keypoints_mean"], 0.001 * np.arange(1, 7), atol=1e-7)
-    assert set(long) == {"zero-motion", "constant-velocity", "damped-velocity", "one-stage", "two-stage",
-                         "mixed-horizon"}  # fmt: skip
+    assert set(long) == {"zero-motion", "constant-velocity", "damped-velocity", "linear-dynamics", "linear-follow",
+                         "one-stage", "two-stage", "mixed-horizon"}  # fmt: skip
     # Constant motion: both velocity baselines are exact single-step, damping fitted as 1 per step.
     cv = results["single_step"]["test"]["constant-velocity"]["keypoints"]["mean"]
     assert cv == pytest.approx(0.0, abs=1e-7)
@@ -63,7 +63,7 @@ def test_known_errors_and_outputs(tmp_path):
         assert (tmp_path / "report" / name).stat().st_size > 0
     assert json.loads((tmp_path / "report" / "results.json").read_text())["single_step"]["train"]
     rows = (tmp_path / "report" / "single_step.csv").read_text().splitlines()
-    assert rows[0] == "split,model,part,mean_m,std_m,frames" and len(rows) == 1 + 2 * 5 * 2
+    assert rows[0] == "split,model,part,mean_m,std_m,frames" and len(rows) == 1 + 2 * 6 * 2
 
 
 class ShiftPredictor(torch.nn.Module):

@@ -6,6 +6,7 @@ import dataclasses
 import json
 import shutil
 
+import numpy as np
 import pytest
 from bag_dynamics_training.cli import main
 from bag_dynamics_training.model.bundle import BundleError, load_bundle
@@ -45,6 +46,22 @@ def test_export_writes_a_bundle_with_thresholds_and_baselines(runs, tmp_path, ca
     factors, where = bundle.damping
     assert len(factors) == 121 and factors[0] == 0.0 and "training data" in where
     assert set(manifest["normalization"]["ppm_h1"]) == {"node", "edge", "global", "target"}
+    # The time step of the training data's frames is a contract of the bundle.
+    assert manifest["time_step"] == bundle.time_step == pytest.approx(0.1)
+    # The linear baselines of the same training data travel in the bundle.
+    from bag_dynamics_training.dataset.cache import load_episodes
+    from bag_dynamics_training.model.linear import LinearBaselines
+
+    train_bags = json.loads((runs / "ppm_h1" / SUMMARY_FILE).read_text())["bags"]["train"]
+    fitted = LinearBaselines.fit([e for bag in train_bags for e in load_episodes(bag).episodes])
+    linear, where = bundle.linear
+    np.testing.assert_allclose(linear.dynamics.keypoint_maps, fitted.dynamics.keypoint_maps)
+    assert linear.dynamics.keypoint_maps.shape == (SMALL_SPEC.num_keypoints, 10, 3) and "training data" in where
+    # The served mode is the one with the smallest validation rollout error.
+    serving = manifest["serving"]
+    errors = serving["validation_mean_error_m"]
+    assert set(errors) >= {"one-stage", "two-stage", "mixed-horizon", "linear-dynamics"}
+    assert serving["mode"] == bundle.serving_mode == min(("one-stage", "two-stage", "mixed-horizon"), key=errors.get)
 
 
 def _copy(runs, tmp_path):

@@ -149,7 +149,7 @@ def test_normalization_is_fitted_from_data_and_applied_inside():
     assert bool(model.node_norm.fitted) and not torch.allclose(before[0], after[0])
     current = torch.cat([scene.keypoints, scene.spheres], dim=1)
     previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
-    normalized = model.normalized_target(target, current, previous, scene.action_start)
+    normalized = model.normalized_target(target, current, previous, scene.action_start, scene.action_end)
     torch.testing.assert_close(normalized, torch.zeros_like(normalized), atol=1e-5, rtol=0)
     # The statistics are buffers: they travel in the state dict (checkpoints, bundles).
     state = model.state_dict()
@@ -170,7 +170,7 @@ def test_velocity_residual_starts_from_the_damped_velocity_baseline():
     zero = torch.zeros_like(current)
     with torch.no_grad():
         # A zero residual (after un-normalizing) is the fitted damped-velocity prediction.
-        positions = model.to_positions(model.target_norm(zero), current, previous, scene.action_start)
+        positions = model.to_positions(model.target_norm(zero), current, previous, scene.action_start, scene.action_end)
     torch.testing.assert_close(positions, target, atol=1e-5, rtol=0)
     from bag_dynamics_training.errors import ConfigError
 
@@ -200,3 +200,117 @@ def test_training_backward_never_clones_a_whole_tensor_for_an_in_place_op(model_
     names = _backward_nodes(torch.stack(outputs).sum())
     assert "AddmmBackward0" in names
     assert "CopySlices" not in names
+
+
+def _by_hand_scene() -> SceneBatch:
+    return SceneBatch(
+        keypoints=torch.tensor([[[1.0, 0.0, 0.0], [1.0, 2.0, 0.0]]]),
+        grasped=torch.tensor([[True, False]]),
+        connectivity=torch.tensor([[False, True], [True, False]]),
+        spheres=torch.tensor([[[0.0, 0.0, 3.0]]]),
+        sphere_radii=torch.tensor([[0.05]]),
+        sphere_mask=torch.tensor([[True]]),
+        action_start=torch.tensor([[1.0, 1.0, 1.0]]),
+        action_end=torch.tensor([[1.5, 1.0, 0.0]]),
+        action_radius=torch.tensor([0.04]),
+        previous_keypoints=torch.tensor([[[1.0, 0.0, 0.5], [0.0, 2.0, 0.0]]]),
+        previous_spheres=torch.tensor([[[0.0, 0.1, 3.0]]]),
+    )
+
+
+def test_mesh_space_features_by_hand():
+    scene = _by_hand_scene()
+    model = PositionModel(dataclasses.replace(SMALL_HISTORY, mesh_space=True))
+    # Frame-0 keypoints of two episodes: their mean shape about the centroid is the template.
+    model.fit_template(torch.tensor([[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], [[1.0, 1.0, 0.0], [3.0, 1.0, 0.0]]]))
+    torch.testing.assert_close(model.template, torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
+    nodes, edges, _, _ = model.graph(*scene.inputs())
+    plain, plain_edges, _, _ = PositionModel(SMALL_HISTORY).graph(*scene.inputs())
+    torch.testing.assert_close(nodes[..., :8], plain)
+    # Template position and a keypoint flag; spheres have zeros and no flag.
+    torch.testing.assert_close(nodes[0, :, 8:], torch.tensor([[-1.0, 0, 0, 1], [1.0, 0, 0, 1], [0.0, 0, 0, 0]]))
+    torch.testing.assert_close(edges[..., :4], plain_edges)
+    # [receiver, sender]: template offset, its norm, the world offset's norm; edges touching a sphere: no mesh part.
+    torch.testing.assert_close(edges[0, 1, 0, 4:], torch.tensor([2.0, 0.0, 0.0, 2.0, 2.0]))
+    torch.testing.assert_close(edges[0, 0, 1, 4:], torch.tensor([-2.0, 0.0, 0.0, 2.0, 2.0]))
+    torch.testing.assert_close(edges[0, 2, 0, 4:], torch.tensor([0.0, 0.0, 0.0, 0.0, 10.0**0.5]))
+    other = scene.replace(keypoints=scene.keypoints[:, :1], grasped=scene.grasped[:, :1],
+                          connectivity=scene.connectivity[:1, :1],
+                          previous_keypoints=scene.previous_keypoints[:, :1])  # fmt: skip
+    with pytest.raises(ValueError, match="the rest template has 2 keypoints, the scene 1"):
+        model.graph(*other.inputs())
+
+
+def test_mesh_space_tells_keypoints_apart():
+    """Swapping two keypoints' positions changes what a mesh-space model
+    predicts for them beyond the swap; a model without it only swaps."""
+    torch.manual_seed(0)
+    scene = make_scene(1, 1)
+    order = [1, 0, 2, 3]
+    swapped = scene.replace(keypoints=scene.keypoints[:, order], grasped=scene.grasped[:, order],
+                            previous_keypoints=scene.previous_keypoints[:, order])  # fmt: skip
+    for mesh_space, changes in ((False, False), (True, True)):
+        config = dataclasses.replace(SMALL_HISTORY, mesh_space=mesh_space)
+        model = PositionModel(config).eval()
+        model.template = torch.randn(4, 3)
+        # No connectivity: the only thing that tells keypoints 0 and 1 apart is the template.
+        plain = scene.replace(connectivity=torch.zeros(4, 4, dtype=torch.bool))
+        plain_swapped = swapped.replace(connectivity=torch.zeros(4, 4, dtype=torch.bool))
+        with torch.no_grad():
+            a, _ = model(*plain.inputs())
+            b, _ = model(*plain_swapped.inputs())
+        differs = not torch.allclose(a[:, order], b, atol=1e-6)
+        assert differs == changes
+
+
+def test_linear_prior_starts_from_the_linear_dynamics_baseline():
+    """A zero residual is the least-squares linear step of model/linear.py, fitted on the same data."""
+    import numpy as np
+    from bag_dynamics_training.bags.read import EpisodeArrays
+    from bag_dynamics_training.model.linear import LinearDynamics
+
+    torch.manual_seed(4)
+    config = dataclasses.replace(SMALL_HISTORY, predict_displacement=True, linear_prior=True)
+    model = PositionModel(config).eval()
+    scene = make_scene(64, 1, seed=4)
+    target_k = scene.keypoints + 0.3 * torch.randn(64, 4, 3) * 0.01
+    target_s = scene.spheres + 0.01 * torch.randn(64, 1, 3)
+    target = torch.cat([target_k, target_s], dim=1)
+    with torch.no_grad():
+        model.fit_normalization([(scene.inputs(), target)])
+    # The same samples as 64 three-frame episodes, fitted by the numpy baseline.
+    episodes = []
+    for b in range(64):
+        kp = torch.stack([scene.previous_keypoints[b], scene.keypoints[b], target_k[b]]).numpy()
+        sp = torch.stack([scene.previous_spheres[b], scene.spheres[b], target_s[b]]).numpy()
+        controlled = np.stack([scene.action_start[b].numpy()] * 2 + [scene.action_end[b].numpy()])
+        episodes.append(EpisodeArrays(meta={"name": str(b)}, keypoints=kp, grasped=np.zeros((3, 4), bool),
+                                      spheres=sp, sphere_radii=np.full((3, 1), 0.03, np.float32),
+                                      controlled=controlled, controlled_radius=1e-5, controlled_object=1))  # fmt: skip
+    linear = LinearDynamics.fit(episodes)
+    current = torch.cat([scene.keypoints, scene.spheres], dim=1)
+    previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
+    with torch.no_grad():
+        zero = model.target_norm(torch.zeros_like(current))
+        positions = model.to_positions(zero, current, previous, scene.action_start, scene.action_end)
+    arrays = [t.numpy() for t in (scene.keypoints, scene.previous_keypoints, scene.spheres, scene.previous_spheres,
+                                  scene.action_start, scene.action_end)]  # fmt: skip
+    kp, sp = linear.step(*arrays)
+    torch.testing.assert_close(positions[:, :4], torch.from_numpy(kp), atol=1e-6, rtol=0)
+    torch.testing.assert_close(positions[:, 4:], torch.from_numpy(sp), atol=1e-6, rtol=0)
+    # The target statistics are those of the linear residual, from the sums alone.
+    with torch.no_grad():
+        residual = target - current - model.prior_step(current, previous, scene.action_start, scene.action_end)
+    torch.testing.assert_close(model.target_norm.mean, residual.reshape(-1, 3).mean(0), atol=1e-6, rtol=0)
+    torch.testing.assert_close(model.target_norm.std, residual.reshape(-1, 3).std(0, unbiased=False), atol=1e-6,
+                               rtol=1e-4)  # fmt: skip
+    # The fitted maps are buffers sized by the keypoint count: a fresh model loads them from a state dict.
+    fresh = PositionModel(config)
+    fresh.load_state_dict(model.state_dict())
+    torch.testing.assert_close(fresh.linear_keypoint, model.linear_keypoint)
+    from bag_dynamics_training.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="linear_prior and velocity_residual"):
+        dataclasses.replace(config, velocity_residual=True)
+    with pytest.raises(ConfigError, match="linear_prior needs motion_history"):
+        dataclasses.replace(SMALL, linear_prior=True)

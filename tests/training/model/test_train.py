@@ -205,3 +205,84 @@ def test_cuda_without_a_gpu_is_refused(bags, tmp_path):
         pytest.skip("this machine has a GPU")
     with pytest.raises(ConfigError, match="no CUDA device"):
         train(_config(device="cuda"), [bags[0]], [bags[1]], tmp_path / "run", progress=False)
+
+
+def test_a_one_step_window_has_the_one_step_loss(bags):
+    """The rollout loss of a 1-step window is the one-step loss of its pair."""
+    from bag_dynamics_training.dataset.cache import load_episodes
+    from bag_dynamics_training.dataset.samples import HorizonSamples
+    from bag_dynamics_training.dataset.windows import WindowSamples
+    from bag_dynamics_training.model.train import rollout_loss_and_metric
+
+    torch.manual_seed(0)
+    config = _config(model=dataclasses.replace(SMALL, motion_history=True, predict_displacement=True))
+    model = make_model(config)
+    contents = load_episodes(bags[0])
+    pairs = HorizonSamples(contents.episodes, contents.spec, 1)
+    windows = WindowSamples(contents.episodes, contents.spec, 1, 1)
+    # Window t (from 1 on, frame t - 1 its history) is pair t; pair indices start at t = 1.
+    window = windows.collate([windows[1], windows[2]])
+    batch, targets = pairs.collate([pairs[0], pairs[1]])
+    with torch.no_grad():
+        one, m1, _ = loss_and_metric(model, config, batch, targets, batch)
+        rolled, m2, _ = rollout_loss_and_metric(model, config, window, window.scene)
+    torch.testing.assert_close(rolled, one)
+    torch.testing.assert_close(m2, m1)
+
+
+def test_rollout_training_feeds_back_and_learns(bags, tmp_path):
+    """An 8-step rollout loss goes down with training, and its gradient reaches
+    the first step's output through the fed-back states."""
+    from bag_dynamics_training.dataset.cache import load_episodes
+    from bag_dynamics_training.dataset.windows import WindowSamples
+    from bag_dynamics_training.model.train import fit_normalization, rollout_loss_and_metric
+
+    torch.manual_seed(0)
+    model_config = dataclasses.replace(SMALL, motion_history=True, predict_displacement=True, linear_prior=True,
+                                       mesh_space=True)  # fmt: skip
+    config = _config(rollout_steps=4, model=model_config)
+    model = make_model(config)
+    contents = load_episodes(bags[0])
+    from bag_dynamics_training.dataset.samples import HorizonSamples
+
+    fit_normalization(model, HorizonSamples(contents.episodes, contents.spec, 1), config)
+    windows = WindowSamples(contents.episodes, contents.spec, 1, 4)
+    window = windows.collate([windows[i] for i in range(len(windows))])
+    # The loss of the last steps depends on the first step's prediction: a change of the head's bias moves it.
+    loss, _, _ = rollout_loss_and_metric(model, config, window, window.scene)
+    loss.backward()
+    assert float(model.net.head.bias.grad.abs().sum()) > 0
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(60):
+        loss, _, _ = rollout_loss_and_metric(model, config, window, window.scene)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss.detach()))
+    assert losses[-1] < 0.5 * losses[0], (losses[0], losses[-1])
+    summary = train(dataclasses.replace(config, max_epochs=2), [bags[0]], [bags[1]], tmp_path / "run", progress=False)
+    assert summary["epochs"] == 2 and summary["train_samples"] > 0
+
+
+def test_rollout_and_label_options_are_checked():
+    with pytest.raises(ConfigError, match="rollout_steps > 1 trains a PPM's rollouts; the apm takes 1"):
+        TrainConfig(module="apm", rollout_steps=4)
+    with pytest.raises(ConfigError, match="rollout_steps must be >= 1"):
+        TrainConfig(rollout_steps=0)
+    with pytest.raises(ConfigError, match="moved_threshold_units must be one of"):
+        TrainConfig(moved_threshold_units="mm")
+
+
+def test_moved_threshold_on_the_tasks_motion_scale(bags):
+    from bag_dynamics_training.dataset.cache import load_episodes
+    from bag_dynamics_training.dataset.samples import HorizonSamples
+    from bag_dynamics_training.model.train import mean_keypoint_step, moved_threshold_metres
+
+    contents = load_episodes(bags[0])
+    samples = HorizonSamples(contents.episodes, contents.spec, 5)
+    scale = mean_keypoint_step(contents.episodes)
+    assert scale > 0
+    config = TrainConfig(module="apm", horizon=5, moved_threshold=0.5, moved_threshold_units="step")
+    assert moved_threshold_metres(config, samples) == pytest.approx(0.5 * scale * 5)
+    assert moved_threshold_metres(TrainConfig(module="apm", moved_threshold=0.002), samples) == 0.002

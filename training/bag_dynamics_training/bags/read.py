@@ -23,6 +23,7 @@ from bag_dynamics_training.bags import schema
 from bag_dynamics_training.clouds import unpack_keypoints, unpack_spheres
 from bag_dynamics_training.errors import BagDynamicsError, DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
+from bag_dynamics_training.tasks import TIME_STEP
 
 
 @dataclass
@@ -60,6 +61,11 @@ class EpisodeArrays:
     @property
     def num_frames(self) -> int:
         return self.keypoints.shape[0]
+
+    @property
+    def time_step(self) -> float:
+        """Seconds between frames: the Episode message's, else the dataset's (tasks.TIME_STEP)."""
+        return float(self.meta.get("time_step", TIME_STEP))
 
 
 @dataclass

@@ -1,7 +1,11 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
-"""Which inputs, noise and model size pay off: PPM h=1 variants trained on the
-same bags at the same budget, scored single-step on a test split.
+"""Which inputs, noise, priors, training and model size pay off: PPM h=1
+variants trained on the same bags at the same budget, scored on a test split
+single step and over a 60-step one-stage rollout from frame 0, beside the
+baselines of the same frames (zero-motion, damped velocity, and the linear
+dynamics and linear follow models of model/linear.py, all fitted on the
+training bags).
 
 Each variant is a :class:`~bag_dynamics_training.model.config.TrainConfig`
 change from a base config; every run is an ordinary resumable training run
@@ -10,7 +14,7 @@ the test single-step keypoint error of the one-stage PPM (mean over frames,
 t >= 1), its ratio to the best variant, the GFLOP of one pass on the
 published-size graph and the zero-motion and damped-velocity baselines of
 the same frames. ``choose`` picks the cheapest variant within ``tolerance``
-of the best error.
+of the best error (single step, or the rollout's with ``metric``).
 """
 
 from __future__ import annotations
@@ -24,10 +28,21 @@ from typing import Any
 import numpy as np
 import torch
 
+from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.dataset.samples import HorizonSamples
 from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict, to_dict
-from bag_dynamics_training.model.evaluate import BASELINE, DAMPED_VELOCITY, _baselines, fit_damping, frame_errors
+from bag_dynamics_training.model.evaluate import (
+    BASELINE,
+    DAMPED_VELOCITY,
+    _baselines,
+    fit_damping,
+    frame_errors,
+    long_horizon,
+)
+from bag_dynamics_training.model.linear import LINEAR_DYNAMICS, LINEAR_FOLLOW, LinearBaselines
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.model.predictor import ONE_STAGE, Predictor
 from bag_dynamics_training.model.train import load_best, train
 
 HALF = {"encoder_node": (32, 32), "encoder_edge": (32, 32), "encoder_global": (64,), "core_node": (64, 32),
@@ -54,6 +69,26 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "half-latent-2-steps": ({}, {**HALF, "processing_steps": 2}),
 }
 SIZE_VARIANTS = ("base", "half-latent", "3-steps", "2-steps", "half-latent-3-steps", "half-latent-2-steps")
+# Issue 21's options around the default recipe (training/configs/default.json), each alone and together:
+# (a) mesh space, (b) the linear prior, (c) training on 8-step rollouts, (e) more message passing.
+LINEAR_PRIOR = {"linear_prior": True, "velocity_residual": False}
+ROLLOUT = {"rollout_steps": 8, "batch_size": 16}
+VARIANTS.update({
+    "mesh-space": ({}, {"mesh_space": True}),
+    "linear-prior": ({}, LINEAR_PRIOR),
+    "rollout-8": (ROLLOUT, {}),
+    "mesh-space-linear-prior": ({}, {"mesh_space": True, **LINEAR_PRIOR}),
+    "mesh-space-rollout-8": (ROLLOUT, {"mesh_space": True}),
+    "linear-prior-rollout-8": (ROLLOUT, LINEAR_PRIOR),
+    "mesh-space-linear-prior-rollout-8": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR}),
+    "mesh-space-linear-prior-rollout-8-4-steps": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
+                                                           "processing_steps": 4}),
+})  # fmt: skip
+RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "linear-prior", "rollout-8",
+                   "mesh-space-linear-prior", "mesh-space-rollout-8", "linear-prior-rollout-8",
+                   "mesh-space-linear-prior-rollout-8-4-steps")  # fmt: skip
+ROLLOUT_STEPS = 60
+SCORE_FILE = "score.json"
 
 
 def variant_config(base: TrainConfig, name: str) -> TrainConfig:
@@ -69,6 +104,9 @@ def pass_gflop(config: ModelConfig, keypoints: int = 31, spheres: int = 5) -> fl
     from bag_dynamics_training.model.modules import PositionModel
 
     model = PositionModel(config).eval()
+    # The buffers sized by the keypoint count, as training would fit them (their values cost nothing).
+    model.template = torch.zeros(keypoints, 3)
+    model.linear_keypoint = torch.zeros(keypoints, model.linear_sphere.shape[0], 3)
     kp, sp = torch.zeros(1, keypoints, 3), torch.zeros(1, spheres, 3)
     connectivity = torch.zeros(keypoints, keypoints, dtype=torch.bool)
     inputs = (kp, torch.zeros(1, keypoints, dtype=torch.bool), connectivity, sp, torch.full((1, spheres), 0.04),
@@ -79,10 +117,10 @@ def pass_gflop(config: ModelConfig, keypoints: int = 31, spheres: int = 5) -> fl
     return counter.get_total_flops() / 1e9
 
 
-def test_error(run: Path, samples: HorizonSamples, damping: np.ndarray) -> dict[str, float]:
+def test_error(run: Path, samples: HorizonSamples, damping: np.ndarray, linear: LinearBaselines) -> dict[str, float]:
     """Single-step keypoint errors (m) of the run's best PPM and the baselines on the test samples."""
     model, _ = load_best(run)
-    errors: dict[str, list[np.ndarray]] = {"ppm": [], BASELINE: [], DAMPED_VELOCITY: []}
+    errors: dict[str, list[np.ndarray]] = {"ppm": [], BASELINE: [], DAMPED_VELOCITY: [], LINEAR_DYNAMICS: []}
     with torch.inference_mode():
         for start in range(0, len(samples), 256):
             batch, targets = samples.collate([samples[i] for i in range(start, min(start + 256, len(samples)))])
@@ -92,7 +130,28 @@ def test_error(run: Path, samples: HorizonSamples, damping: np.ndarray) -> dict[
             base = _baselines(batch.keypoints.numpy(), batch.previous_keypoints.numpy(), 1, damping)
             errors[BASELINE].append(frame_errors(base[BASELINE], truth))
             errors[DAMPED_VELOCITY].append(frame_errors(base[DAMPED_VELOCITY], truth))
+            lin, _ = linear.dynamics.step(batch.keypoints.numpy(), batch.previous_keypoints.numpy(),
+                                          batch.spheres.numpy(), batch.previous_spheres.numpy(),
+                                          batch.action_start.numpy(), batch.action_end.numpy())  # fmt: skip
+            errors[LINEAR_DYNAMICS].append(frame_errors(lin, truth))
     return {name: float(np.concatenate(v).mean()) for name, v in errors.items()}
+
+
+def rollout_error(
+    run: Path, samples: HorizonSamples, damping: np.ndarray, linear: LinearBaselines, steps: int = ROLLOUT_STEPS
+) -> dict[str, list[float]]:
+    """Per test episode, the mean keypoint error (m) over steps 1..T of the run's
+    PPM rolled out one-stage from frame 0, and of the rollout baselines."""
+    model, config = load_best(run)
+    if not isinstance(model, PositionModel):
+        raise ValueError(f"{run}: an ablation run is a PPM")
+    # One-stage rollouts call the h=1 PPM only; the APM slots are never run.
+    unused = ActivityModel(config.model).eval()
+    predictor = Predictor(unused, model, unused, model, samples.connectivity).eval()
+    errors = long_horizon(predictor, samples.episodes, samples.spec, steps, damping, linear,
+                          modes={"ppm": ONE_STAGE})  # fmt: skip
+    names = ("ppm", BASELINE, LINEAR_DYNAMICS, LINEAR_FOLLOW)
+    return {name: errors[name]["keypoints"].mean(axis=1).tolist() for name in names}
 
 
 def _train_one(args: tuple[TrainConfig, list[Path], list[Path], Path]) -> str:
@@ -112,8 +171,12 @@ def ablate(
     variants: Sequence[str] = tuple(VARIANTS),
     workers: int = 1,
     tolerance: float = 0.05,
+    metric: str = "test_error_m",
 ) -> dict:
-    """Train every variant (resuming finished or interrupted runs), score it, write ablation.json/.md/.png."""
+    """Train every variant (resuming finished or interrupted runs), score it
+    (``score.json`` in its run, so a finished variant is scored once), write
+    ablation.json/.md/.png; ``metric`` is what ``choose`` compares
+    (``test_error_m``: single step, ``rollout_error_m``: the rollout)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(variant_config(base, name), list(train_bags), list(valid_bags), out / name) for name in variants]
@@ -123,23 +186,24 @@ def ablate(
     else:
         for job in jobs:
             _train_one(job)
-    damping = fit_damping([e for bag in train_bags for e in load_episodes(bag).episodes], 1)
+    train_episodes = [e for bag in train_bags for e in load_episodes(bag).episodes]
+    damping = fit_damping(train_episodes, ROLLOUT_STEPS)
+    linear = LinearBaselines.fit(train_episodes)
     # The test bags are read once for every variant.
     tests = [load_episodes(bag) for bag in test_bags]
     samples = HorizonSamples([e for contents in tests for e in contents.episodes], tests[0].spec, 1)
-    rows = []
-    for name, (config, *_, run) in zip(variants, jobs, strict=True):
-        errors = test_error(run, samples, damping)
-        summary = json.loads((run / "summary.json").read_text())
-        rows.append({"variant": name, "test_error_m": errors["ppm"], "zero_motion_m": errors[BASELINE],
-                     "damped_velocity_m": errors[DAMPED_VELOCITY], "gflop_per_pass": pass_gflop(config.model),
-                     "epochs": summary["epochs"], "noise_std_m": summary["noise_std_m"],
-                     "config": to_dict(config)})  # fmt: skip
+    rows = [
+        score(name, config, run, samples, damping, linear)
+        for name, (config, *_, run) in zip(variants, jobs, strict=True)
+    ]
     best = min(r["test_error_m"] for r in rows)
+    best_rollout = min(r["rollout_error_m"] for r in rows)
     for r in rows:
         r["ratio_to_best"] = r["test_error_m"] / best
-    chosen = choose(rows, tolerance)
-    result = {"rows": rows, "chosen": chosen, "tolerance": tolerance}
+        r["rollout_ratio_to_best"] = r["rollout_error_m"] / best_rollout
+    chosen = choose(rows, tolerance, metric)
+    result = {"rows": rows, "chosen": chosen, "tolerance": tolerance, "metric": metric,
+              "rollout_steps": ROLLOUT_STEPS}  # fmt: skip
     (out / "ablation.json").write_text(json.dumps(result, indent=1))
     # The chosen variant as a --config for `bagdyn train`: what it learns, not the budget or the run.
     config = next(r["config"] for r in rows if r["variant"] == chosen)
@@ -151,25 +215,63 @@ def ablate(
     return result
 
 
-def choose(rows: Sequence[dict], tolerance: float) -> str:
-    """The cheapest variant (GFLOP per pass) whose error is within ``tolerance`` of the best."""
-    best = min(r["test_error_m"] for r in rows)
-    fit = [r for r in rows if r["test_error_m"] <= (1 + tolerance) * best]
-    return min(fit, key=lambda r: (r["gflop_per_pass"], r["test_error_m"]))["variant"]
+def score(name: str, config: TrainConfig, run: Path, samples: HorizonSamples, damping: np.ndarray,
+          linear: LinearBaselines) -> dict:  # fmt: skip
+    """One variant's row (read from its ``score.json`` when its run was scored after it finished)."""
+    summary = json.loads((run / "summary.json").read_text())
+    path = run / SCORE_FILE
+    if path.is_file():
+        saved = json.loads(path.read_text())
+        if saved.get("epochs") == summary["epochs"] and saved.get("variant") == name:
+            return saved
+    errors = test_error(run, samples, damping, linear)
+    rollouts = rollout_error(run, samples, damping, linear)
+    ppm = np.asarray(rollouts["ppm"])
+    row = {"variant": name, "test_error_m": errors["ppm"], "zero_motion_m": errors[BASELINE],
+           "damped_velocity_m": errors[DAMPED_VELOCITY], "linear_dynamics_m": errors[LINEAR_DYNAMICS],
+           "rollout_error_m": float(ppm.mean()), "rollout_zero_motion_m": float(np.mean(rollouts[BASELINE])),
+           "rollout_linear_dynamics_m": float(np.mean(rollouts[LINEAR_DYNAMICS])),
+           "rollout_linear_follow_m": float(np.mean(rollouts[LINEAR_FOLLOW])),
+           "rollout_episodes": rollouts,
+           "rollout_beats_linear": int((ppm < np.asarray(rollouts[LINEAR_DYNAMICS])).sum()),
+           "episodes": int(ppm.size), "gflop_per_pass": pass_gflop(config.model), "epochs": summary["epochs"],
+           "noise_std_m": summary["noise_std_m"], "config": to_dict(config)}  # fmt: skip
+    write_json(path, row)
+    return row
+
+
+def choose(rows: Sequence[dict], tolerance: float, metric: str = "test_error_m") -> str:
+    """The cheapest variant (GFLOP per pass) whose ``metric`` is within ``tolerance`` of the best."""
+    best = min(r[metric] for r in rows)
+    fit = [r for r in rows if r[metric] <= (1 + tolerance) * best]
+    return min(fit, key=lambda r: (r["gflop_per_pass"], r[metric]))["variant"]
 
 
 def markdown(result: dict) -> str:
-    lines = ["# PPM h=1 ablation (test split, single step, mean keypoint error per frame)", "",
-             "| variant | error (mm) | x best | zero-motion (mm) | damped-velocity (mm) | GFLOP/pass | epochs "
-             "| noise (mm) |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    steps = result.get("rollout_steps", ROLLOUT_STEPS)
+    lines = ["# PPM h=1 ablation (test split, mean keypoint error per frame, mm)", "",
+             f"Single step over every frame t >= 1; rollout: one-stage from frame 0, {steps} steps fed back, the "
+             f"mean over steps 1-{steps}. Baselines fitted on the same training bags; 'beats linear' counts the "
+             "test episodes whose rollout error is below the linear dynamics rollout's.", "",
+             "| variant | single step | x best | rollout | x best | rollout / linear dynamics | beats linear "
+             "| GFLOP/pass | epochs |",
+             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in result["rows"]:
         lines.append(f"| {r['variant']} | {r['test_error_m'] * 1000:.3f} | {r['ratio_to_best']:.3f} | "
-                     f"{r['zero_motion_m'] * 1000:.3f} | {r['damped_velocity_m'] * 1000:.3f} | "
-                     f"{r['gflop_per_pass']:.3f} | {r['epochs']} | {r['noise_std_m'] * 1000:.3f} |")  # fmt: skip
+                     f"{r['rollout_error_m'] * 1000:.2f} | {r['rollout_ratio_to_best']:.3f} | "
+                     f"{r['rollout_error_m'] / r['rollout_linear_dynamics_m']:.3f} | "
+                     f"{r['rollout_beats_linear']}/{r['episodes']} | {r['gflop_per_pass']:.3f} | "
+                     f"{r['epochs']} |")  # fmt: skip
+    r = result["rows"][0]
     lines += [
         "",
-        f"Chosen (cheapest within {100 * result['tolerance']:.0f}% of the best error): {result['chosen']}",
+        f"Baselines, single step: zero-motion {r['zero_motion_m'] * 1000:.3f}, damped-velocity "
+        f"{r['damped_velocity_m'] * 1000:.3f}, linear dynamics {r['linear_dynamics_m'] * 1000:.3f}; rollout: "
+        f"zero-motion {r['rollout_zero_motion_m'] * 1000:.2f}, linear dynamics "
+        f"{r['rollout_linear_dynamics_m'] * 1000:.2f}, linear follow {r['rollout_linear_follow_m'] * 1000:.2f}.",
+        "",
+        f"Chosen (cheapest within {100 * result['tolerance']:.0f}% of the best "
+        f"{'rollout' if result.get('metric') == 'rollout_error_m' else 'single-step'} error): {result['chosen']}",
         "",
     ]
     return "\n".join(lines)
@@ -183,25 +285,35 @@ def _plot(result: dict, path: Path) -> None:
     import matplotlib.ticker
 
     rows = result["rows"]
-    fig, ax = plt.subplots(figsize=(7.5, 4))
-    # Labels alternate above and below their points: variants of equal cost would overlap.
-    for i, r in enumerate(sorted(rows, key=lambda r: r["gflop_per_pass"])):
-        chosen = r["variant"] == result.get("chosen")
-        ax.scatter(r["gflop_per_pass"], r["test_error_m"] * 1000, color="tab:red" if chosen else "tab:blue")
-        ax.annotate(r["variant"] + (" (chosen)" if chosen else ""), (r["gflop_per_pass"], r["test_error_m"] * 1000),
-                    fontsize=7, xytext=(4, 6 if i % 2 else -11), textcoords="offset points")  # fmt: skip
-    ax.axhline(rows[0]["zero_motion_m"] * 1000, color="0.55", ls="--", label="zero-motion")
-    ax.axhline(rows[0]["damped_velocity_m"] * 1000, color="tab:purple", ls="--", label="damped-velocity")
-    ax.set_xscale("log")
-    ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
-    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
-    ax.set_xticks([0.01, 0.03, 0.1, 0.3, 1.0])
-    ax.set_xlim(0.7 * min(r["gflop_per_pass"] for r in rows), 2.5 * max(r["gflop_per_pass"] for r in rows))
-    ax.set_xlabel("GFLOP per pass (31 keypoints, 5 spheres)")
-    ax.set_ylabel("test single-step keypoint error (mm)")
-    ax.set_ylim(bottom=0)
-    ax.set_title("PPM h=1: accuracy against cost (same data and budget)")
-    ax.legend(fontsize=8)
+    steps = result.get("rollout_steps", ROLLOUT_STEPS)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.6))
+    panels = (
+        ("test_error_m", "single-step keypoint error (mm)",
+         (("zero_motion_m", "zero-motion", "0.55"), ("damped_velocity_m", "damped-velocity", "tab:purple"),
+          ("linear_dynamics_m", "linear dynamics", "tab:red"))),
+        ("rollout_error_m", f"one-stage rollout error, mean over steps 1-{steps} (mm)",
+         (("rollout_zero_motion_m", "zero-motion", "0.55"), ("rollout_linear_dynamics_m", "linear dynamics", "tab:red"),
+          ("rollout_linear_follow_m", "linear follow", "tab:brown"))),
+    )  # fmt: skip
+    for ax, (key, label, baselines) in zip(axes, panels, strict=True):
+        # Labels alternate above and below their points: variants of equal cost would overlap.
+        for i, r in enumerate(sorted(rows, key=lambda r: (r["gflop_per_pass"], r[key]))):
+            chosen = r["variant"] == result.get("chosen")
+            ax.scatter(r["gflop_per_pass"], r[key] * 1000, color="tab:red" if chosen else "tab:blue")
+            ax.annotate(r["variant"] + (" (chosen)" if chosen else ""), (r["gflop_per_pass"], r[key] * 1000),
+                        fontsize=6, xytext=(4, 6 if i % 2 else -11), textcoords="offset points")  # fmt: skip
+        for base, name, color in baselines:
+            if base in rows[0]:
+                ax.axhline(rows[0][base] * 1000, color=color, ls="--", label=name)
+        ax.set_xscale("log")
+        ax.xaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%g"))
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
+        ax.set_xlim(0.7 * min(r["gflop_per_pass"] for r in rows), 2.5 * max(r["gflop_per_pass"] for r in rows))
+        ax.set_xlabel("GFLOP per pass (31 keypoints, 5 spheres)")
+        ax.set_ylabel(label)
+        ax.set_ylim(bottom=0)
+        ax.legend(fontsize=7)
+    fig.suptitle("PPM h=1: accuracy against cost (same data and budget; test split)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

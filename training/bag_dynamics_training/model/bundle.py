@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import math
 import os
 import platform
 import shutil
@@ -36,9 +37,10 @@ import bag_dynamics_training
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.config import TrainConfig, to_dict
+from bag_dynamics_training.model.linear import LinearBaselines
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import Predictor
-from bag_dynamics_training.tasks import Task
+from bag_dynamics_training.tasks import TIME_STEP, Task
 
 BUNDLE_FORMAT = 3  # 2: previous state inputs, normalization, APM thresholds; 3: one file, no module copies
 MANIFEST = "manifest.json"
@@ -101,16 +103,22 @@ def export_bundle(
     thresholds: dict[int, float] | None = None,
     gates: dict[str, Any] | None = None,
     baselines: dict[str, Any] | None = None,
+    serving: dict[str, Any] | None = None,
+    time_step: float = TIME_STEP,
 ) -> Path:
     """Script the four modules and the predictor into a bundle at ``out``;
     ``thresholds`` are the APM decision thresholds per horizon (default 0.5),
-    ``gates`` how they were chosen (recorded in the manifest)."""
+    ``gates`` how they were chosen, ``serving`` the mode a node serves by
+    default and how it was chosen, ``time_step`` the seconds one model step
+    spans (the training data's frame period; all recorded in the manifest)."""
     out = Path(out)
     missing = sorted(set(MODULES) - set(modules))
     if missing:
         raise BundleError(f"{out}: modules {missing} are missing; a bundle needs APM and PPM at h=1 and h=5")
     if out.exists():
         raise BundleError(f"{out}: already exists")
+    if not (math.isfinite(time_step) and time_step > 0):
+        raise BundleError(f"{out}: time_step must be a positive number of seconds, got {time_step!r}")
     # Modules may differ (a single-frame APM beside history PPMs: from a scene at rest a history APM sees
     # no motion anywhere and never lets a rollout start); callers pass the previous state if any uses it.
     motion_history = any(bool(config.model.motion_history) for config in configs.values())
@@ -132,14 +140,19 @@ def export_bundle(
             "task": task_record(task),
             "keypoint_spec": json.loads(spec.to_json()),
             "horizons": [1, 5],
+            # Seconds one model step spans: the frame period of the training data. Actions must have it.
+            "time_step": float(time_step),
             "modes": {"one-stage": 1, "two-stage": 2, "mixed-horizon": 3},
             # "history": callers must pass the state one step before the current one.
             "inputs": "history" if motion_history else "single-frame",
             "apm_thresholds": {f"h{h}": t for h, t in sorted(thresholds.items())},
             "apm_gates": gates or {},
             "normalization": {f"{m}_h{h}": module.normalization() for (m, h), module in modules.items()},
-            # The damped-velocity baseline fitted on the training data: factor per horizon 0..H.
+            # Fitted on the training data: the damped-velocity factor per horizon 0..H ("damping") and the
+            # linear baselines ("linear": model/linear.py).
             "baselines": baselines or {},
+            # The mode `mode: auto` serves ("mode") and each mode's validation figures it was chosen by.
+            **({"serving": serving} if serving else {}),
             "modules": {
                 f"{m}_h{h}": {
                     "attribute": MODULE_ATTRIBUTES[(m, h)],
@@ -185,6 +198,29 @@ class Bundle:
         return baselines["damping"], "the bundle's training data"
 
     @property
+    def linear(self) -> tuple[LinearBaselines, str] | None:
+        """The linear baselines fitted on the bundle's training data (None in bundles made before them)."""
+        record = (self.manifest.get("baselines") or {}).get("linear")
+        if record is None:
+            return None
+        try:
+            return LinearBaselines.from_dict(record), "the bundle's training data"
+        except BagDynamicsError as error:
+            raise BundleError(f"{self.path / MANIFEST}: field 'baselines.linear': {error}") from error
+
+    @property
+    def time_step(self) -> float:
+        """Seconds one model step spans. Bundles made before the manifest
+        recorded it were all trained on 0.1 s frames (tasks.TIME_STEP)."""
+        return float(self.manifest.get("time_step", TIME_STEP))
+
+    @property
+    def serving_mode(self) -> str:
+        """The mode served by default (``mode: auto``): chosen on the validation
+        split at export; mixed-horizon for bundles made before that choice."""
+        return str(self.manifest.get("serving", {}).get("mode", "mixed-horizon"))
+
+    @property
     def needs_history(self) -> bool:
         """Whether the models read the previous state (motion history)."""
         return self.manifest.get("inputs", "single-frame") == "history"
@@ -219,6 +255,10 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
     for key in ("task", "keypoint_spec", "horizons", "modules", "files", "versions", "inputs"):
         if key not in manifest:
             raise BundleError(f"{manifest_path}: field '{key}' is missing")
+    if "time_step" in manifest:
+        step = manifest["time_step"]
+        if isinstance(step, bool) or not isinstance(step, int | float) or not (math.isfinite(step) and step > 0):
+            raise BundleError(f"{manifest_path}: field 'time_step' is {step!r}, expected a positive number of seconds")
     files = manifest["files"]
     expected = {PREDICTOR_FILE}
     if not isinstance(files, dict) or set(files) != expected:

@@ -51,6 +51,18 @@ class ModelConfig:
     # the training data (as GNS predicts an acceleration): an output of zero
     # is the damped-velocity baseline, and the network learns the correction.
     velocity_residual: bool = False
+    # Mesh space beside world space (MeshGraphNets): each keypoint's position in
+    # the rest template (fitted on the training data) as a node feature, a
+    # keypoint/sphere flag, and on every edge the template offset and its norm
+    # beside the world offset's norm (zeros for edges touching a sphere), so the
+    # net knows which part of the bag a node is.
+    mesh_space: bool = False
+    # With history and displacements: the PPM predicts the correction to a
+    # per-keypoint linear least-squares step of the same inputs (last
+    # displacement, the controlled object's motion, the offset to it; spheres
+    # share one map), fitted on the training data with the normalizers: an
+    # output of zero is the linear dynamics baseline.
+    linear_prior: bool = False
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -62,6 +74,10 @@ class ModelConfig:
             raise ConfigError(f"keypoint_radius must be > 0, got {self.keypoint_radius}")
         if self.velocity_residual and not (self.motion_history and self.predict_displacement):
             raise ConfigError("velocity_residual needs motion_history and predict_displacement")
+        if self.linear_prior and not (self.motion_history and self.predict_displacement):
+            raise ConfigError("linear_prior needs motion_history and predict_displacement")
+        if self.linear_prior and self.velocity_residual:
+            raise ConfigError("linear_prior and velocity_residual are two priors of the same step; choose one")
 
     @property
     def decoder_node(self) -> tuple[int, ...]:
@@ -85,7 +101,17 @@ class TrainConfig:
     # "m": metres (the reference); "step": multiples of the training data's
     # per-step displacement std (the scale of the signal, as GNS sets it).
     noise_units: str = "m"
-    moved_threshold: float = 0.001  # APM label: moved when the displacement exceeds this (m)
+    moved_threshold: float = 0.001  # APM label: moved when the displacement exceeds this (moved_threshold_units)
+    # "m": metres (the reference's 1 mm); "step": multiples of the training data's
+    # mean one-step keypoint displacement times the horizon (the task's own
+    # motion scale: the opening tasks move about 0.5 mm a step, below 1 mm).
+    moved_threshold_units: str = "m"
+    # Training for rollouts: the loss over this many steps of the module's own
+    # predictions fed back (full backpropagation through the unroll), from
+    # windows that start anywhere in an episode, frame 0 (at rest) included.
+    # 1 is the one-step loss. PPM only; at horizon h > 1 each step spans h
+    # frames and the next step's previous state is its mean one-frame motion.
+    rollout_steps: int = 1
     patience: int = 10  # early stopping: epochs without validation improvement
     max_epochs: int = 1000
     max_batches_per_epoch: int = 0  # 0: the whole training set every epoch
@@ -101,6 +127,12 @@ class TrainConfig:
             raise ConfigError(f"noise_units must be one of {NOISE_UNITS}, got {self.noise_units!r}")
         if self.lr_schedule not in LR_SCHEDULES:
             raise ConfigError(f"lr_schedule must be one of {LR_SCHEDULES}, got {self.lr_schedule!r}")
+        if self.moved_threshold_units not in NOISE_UNITS:
+            raise ConfigError(f"moved_threshold_units must be one of {NOISE_UNITS}, got {self.moved_threshold_units!r}")
+        if self.rollout_steps < 1:
+            raise ConfigError(f"rollout_steps must be >= 1, got {self.rollout_steps}")
+        if self.rollout_steps > 1 and self.module != "ppm":
+            raise ConfigError(f"rollout_steps > 1 trains a PPM's rollouts; the {self.module} takes 1")
         if self.device not in DEVICES:
             raise ConfigError(f"device must be one of {DEVICES}, got {self.device!r}")
         checks = {

@@ -16,6 +16,10 @@ the physics baselines beside every figure.
   its last one-step displacement) and damped-velocity (the displacement over
   h steps is c_h times the last one-step displacement, c_h fitted by least
   squares on the training split for every horizon h);
+* action-aware baselines (model/linear.py), fitted on the training split
+  too: linear dynamics (a per-keypoint least-squares step of the models'
+  inputs; single step, and rolled out with its own predictions fed back) and
+  linear follow (open loop, rollouts only);
 * paired comparisons: on how many episodes a model's mean error is below
   each baseline's (and mixed-horizon's below two-stage's).
 
@@ -41,6 +45,7 @@ from bag_dynamics_training.bags.read import EpisodeArrays
 from bag_dynamics_training.dataset.samples import HorizonSamples
 from bag_dynamics_training.errors import DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
+from bag_dynamics_training.model.linear import LINEAR_DYNAMICS, LINEAR_FOLLOW, LinearBaselines
 from bag_dynamics_training.model.predictor import MIXED_HORIZON, ONE_STAGE, TWO_STAGE
 from bag_dynamics_training.tasks import Action
 
@@ -50,6 +55,8 @@ BASELINE = "zero-motion"
 CONSTANT_VELOCITY = "constant-velocity"
 DAMPED_VELOCITY = "damped-velocity"
 BASELINES = (BASELINE, CONSTANT_VELOCITY, DAMPED_VELOCITY)
+SINGLE_STEP_BASELINES = (*BASELINES, LINEAR_DYNAMICS)
+ROLLOUT_BASELINES = (*BASELINES, LINEAR_DYNAMICS, LINEAR_FOLLOW)
 
 
 def frame_errors(predicted: np.ndarray, truth: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
@@ -98,7 +105,7 @@ def _baselines(current: np.ndarray, previous: np.ndarray, horizon: int, damping:
 
 def single_step(
     predictor: torch.jit.ScriptModule | torch.nn.Module, episodes: Sequence[EpisodeArrays], spec: KeypointSpec,
-    damping: np.ndarray, batch_size: int = 256, progress: bool = False,
+    damping: np.ndarray, linear: LinearBaselines, batch_size: int = 256, progress: bool = False,
 ) -> tuple[dict[str, dict[str, np.ndarray]], np.ndarray]:  # fmt: skip
     """Per-frame errors {mode or baseline: {"keypoints": (S,), "spheres": (S,)}}
     and each frame's episode index (S,)."""
@@ -115,6 +122,10 @@ def single_step(
             sp_base = _baselines(batch.spheres.numpy(), batch.previous_spheres.numpy(), 1, damping)
             for name in BASELINES:
                 predictions[name] = (kp_base[name], sp_base[name])
+            predictions[LINEAR_DYNAMICS] = linear.dynamics.step(
+                batch.keypoints.numpy(), batch.previous_keypoints.numpy(), batch.spheres.numpy(),
+                batch.previous_spheres.numpy(), batch.action_start.numpy(), batch.action_end.numpy(),
+            )  # fmt: skip
             for name, mode in SINGLE_STEP_MODES.items():
                 kp, sp = predictor.step(mode, 1, *batch.inputs())
                 predictions[name] = (kp.numpy(), sp.numpy())
@@ -126,10 +137,13 @@ def single_step(
 
 
 def long_horizon(
-    predictor: torch.jit.ScriptModule | torch.nn.Module, episodes: Sequence[EpisodeArrays], spec: KeypointSpec,
-    steps: int, damping: np.ndarray, batch_size: int = 64,
+    predictor: torch.jit.ScriptModule | torch.nn.Module, episodes: Sequence[EpisodeArrays],
+    spec: KeypointSpec, steps: int, damping: np.ndarray, linear: LinearBaselines, batch_size: int = 64,
+    modes: dict[str, int] | None = None,
 ) -> dict[str, dict[str, np.ndarray]]:  # fmt: skip
-    """Per-episode, per-step errors {mode or baseline: {"keypoints": (E, T), "spheres": (E, T)}}."""
+    """Per-episode, per-step errors {mode or baseline: {"keypoints": (E, T), "spheres": (E, T)}}
+    (``modes``: the predictor's rollout modes to run, default all three)."""
+    modes = ROLLOUT_MODES if modes is None else modes
     steps = min(steps, min(e.num_frames for e in episodes) - 1)
     connectivity = torch.from_numpy(spec.connectivity())
     out: dict[str, dict[str, list[np.ndarray]]] = defaultdict(lambda: defaultdict(list))
@@ -162,7 +176,10 @@ def long_horizon(
             for name in BASELINES:
                 rollouts[name] = (np.stack([b[name] for b in kp_base], axis=1),
                                   np.stack([b[name] for b in sp_base], axis=1))  # fmt: skip
-            for name, mode in ROLLOUT_MODES.items():
+            plan = trajectory.numpy()
+            rollouts[LINEAR_DYNAMICS] = linear.dynamics.rollout(keypoints[:, 0], spheres[:, 0], plan, steps)
+            rollouts[LINEAR_FOLLOW] = linear.follow.rollout(keypoints[:, 0], spheres[:, 0], plan, steps)
+            for name, mode in modes.items():
                 kp, sp = predictor.rollout(
                     mode, steps, kp0, grasped, connectivity, sp0, torch.from_numpy(radii), torch.from_numpy(mask),
                     trajectory, radius, kp0, sp0,
@@ -196,6 +213,8 @@ def evaluate(
     title: str = "",
     progress: bool = False,
     damping: tuple[np.ndarray, str] | None = None,
+    linear: tuple[LinearBaselines, str] | None = None,
+    served_mode: str | None = None,
 ) -> dict:
     """Run both evaluations and write results.json, CSVs and PNGs to ``out_dir``.
 
@@ -203,7 +222,8 @@ def evaluate(
     they were fitted) when given (a bundle carries those of its training
     data); else they are fitted on ``damping_split`` (the training data) or,
     when it is not among ``splits``, on all given splits, and the results say
-    which."""
+    which. The linear baselines likewise (``linear``: the bundle's).
+    ``served_mode`` (the mode a node serves by default) is recorded beside."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if not splits or any(len(v) == 0 for v in splits.values()):
@@ -214,9 +234,16 @@ def evaluate(
         fit_on = [damping_split] if damping_split in splits else list(splits)
         factors = fit_damping([e for s in fit_on for e in splits[s]], max(steps, 1))
     damping_factors = factors
+    if linear is not None:
+        linear_model, linear_fit_on = linear[0], [linear[1]]
+    else:
+        linear_fit_on = [damping_split] if damping_split in splits else list(splits)
+        linear_model = LinearBaselines.fit([e for s in linear_fit_on for e in splits[s]])
     results: dict = {
         "title": title,
         "damping": {"fitted_on": fit_on, "factors": damping_factors.tolist()},
+        "linear": {"fitted_on": linear_fit_on},
+        **({"served_mode": served_mode} if served_mode else {}),
         "single_step": {},
         "single_step_episodes": {},
         "single_step_paired": {},
@@ -225,7 +252,7 @@ def evaluate(
     }
     stiffness_errors: dict[str, dict[str, list[np.ndarray]]] = defaultdict(lambda: defaultdict(list))
     for split, episodes in splits.items():
-        errors, episode_of = single_step(predictor, episodes, spec, damping_factors, progress=progress)
+        errors, episode_of = single_step(predictor, episodes, spec, damping_factors, linear_model, progress=progress)
         results["single_step"][split] = {
             name: {part: summary(values) for part, values in parts.items()} for name, parts in errors.items()
         }
@@ -233,7 +260,7 @@ def evaluate(
                        for name, parts in errors.items()}  # fmt: skip
         results["single_step_episodes"][split] = {name: v.tolist() for name, v in per_episode.items()}
         results["single_step_paired"][split] = {
-            mode: {base: _wins(per_episode[mode], per_episode[base]) for base in BASELINES}
+            mode: {base: _wins(per_episode[mode], per_episode[base]) for base in SINGLE_STEP_BASELINES}
             for mode in SINGLE_STEP_MODES
         }
         results["single_step_paired"][split]["two-stage"]["one-stage"] = _wins(
@@ -253,7 +280,7 @@ def evaluate(
         for e in splits[long_horizon_split]:
             by_action[Action(int(e.meta.get("action", 0))).name.lower()].append(e)
         for action, group in tqdm(by_action.items(), desc="long horizon", disable=not progress, leave=False):
-            errors = long_horizon(predictor, group, spec, steps, damping_factors)
+            errors = long_horizon(predictor, group, spec, steps, damping_factors, linear_model)
             per_action[action] = {name: parts["keypoints"] for name, parts in errors.items()}
             means = {name: parts["keypoints"].mean(axis=1) for name, parts in errors.items()}
             results["long_horizon"][action] = {
@@ -267,7 +294,8 @@ def evaluate(
                 }
                 for name, parts in errors.items()
             }
-            paired = {mode: {base: _wins(means[mode], means[base]) for base in BASELINES} for mode in ROLLOUT_MODES}
+            paired = {mode: {base: _wins(means[mode], means[base]) for base in ROLLOUT_BASELINES}
+                      for mode in ROLLOUT_MODES}  # fmt: skip
             paired["mixed-horizon"]["two-stage"] = _wins(means["mixed-horizon"], means["two-stage"])
             paired["two-stage"]["one-stage"] = _wins(means["two-stage"], means["one-stage"])
             results["long_horizon_paired"][action] = paired
@@ -307,8 +335,9 @@ def _write_csvs(out_dir: Path, results: dict) -> None:
                     w.writerow([action, model, step, mean, std])
 
 
-COLORS = {BASELINE: "0.55", CONSTANT_VELOCITY: "0.8", DAMPED_VELOCITY: "tab:purple", "one-stage": "tab:orange",
-          "two-stage": "tab:blue", "mixed-horizon": "tab:green"}  # fmt: skip
+COLORS = {BASELINE: "0.55", CONSTANT_VELOCITY: "0.8", DAMPED_VELOCITY: "tab:purple", LINEAR_DYNAMICS: "tab:red",
+          LINEAR_FOLLOW: "tab:brown", "one-stage": "tab:orange", "two-stage": "tab:blue",
+          "mixed-horizon": "tab:green"}  # fmt: skip
 
 
 def _plot(out_dir: Path, results: dict, per_action: dict[str, dict[str, np.ndarray]], title: str) -> None:
@@ -317,7 +346,7 @@ def _plot(out_dir: Path, results: dict, per_action: dict[str, dict[str, np.ndarr
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [*BASELINES, *SINGLE_STEP_MODES]
+    names = [*SINGLE_STEP_BASELINES, *SINGLE_STEP_MODES]
     prefix = f"{title}: " if title else ""
 
     def bars(groups: dict[str, dict[str, dict]], path: Path, xlabel: str, what: str) -> None:
@@ -351,9 +380,9 @@ def _plot(out_dir: Path, results: dict, per_action: dict[str, dict[str, np.ndarr
         for name, errors in models.items():
             mean, std = np.nanmean(errors, axis=0) * 1000, np.nanstd(errors, axis=0) * 1000
             steps = np.arange(1, mean.size + 1)
-            style = "--" if name in BASELINES else "-"
+            style = "--" if name in ROLLOUT_BASELINES else "-"
             ax.plot(steps, mean, style, label=f"{name} (mean {np.nanmean(mean):.1f})", color=COLORS[name])
-            if name not in BASELINES or name == BASELINE:
+            if name not in ROLLOUT_BASELINES or name == BASELINE:
                 ax.fill_between(steps, np.maximum(mean - std, 0), mean + std, color=COLORS[name], alpha=0.15)
         episodes = next(iter(models.values())).shape[0]
         ax.set_xlabel("prediction step (0.1 s)")
@@ -366,7 +395,8 @@ def _plot(out_dir: Path, results: dict, per_action: dict[str, dict[str, np.ndarr
         plt.close(fig)
         lh = results["long_horizon"][action]
         last = len(lh[BASELINE]["keypoints_mean"])
-        _episode_bars(plt, {n: lh[n]["episode_means"] for n in lh}, [BASELINE, DAMPED_VELOCITY, *ROLLOUT_MODES],
+        _episode_bars(plt, {n: lh[n]["episode_means"] for n in lh},
+                      [BASELINE, DAMPED_VELOCITY, LINEAR_DYNAMICS, LINEAR_FOLLOW, *ROLLOUT_MODES],
                       out_dir / f"long_horizon_episodes_{action}.png",
                       f"{prefix}mean error over steps 1-{last} per episode, {action}")  # fmt: skip
 

@@ -10,12 +10,15 @@ from pathlib import Path
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.bundle import MODULES, BundleError, export_bundle
-from bag_dynamics_training.model.evaluate import fit_damping
+from bag_dynamics_training.model.evaluate import ROLLOUT_MODES, fit_damping, long_horizon
 from bag_dynamics_training.model.gating import tune_gate
+from bag_dynamics_training.model.linear import LinearBaselines
+from bag_dynamics_training.model.predictor import Predictor
 from bag_dynamics_training.model.train import SPEC_FILE, SUMMARY_FILE, load_best
-from bag_dynamics_training.tasks import TASKS
+from bag_dynamics_training.tasks import TASKS, TIME_STEP
 
 DAMPING_HORIZON = 120  # the damped-velocity baseline's factors, for horizons 1..this
+SERVING_STEPS = 60  # the horizon the served mode is chosen for: a planner's
 
 
 def run_name(module: str, horizon: int) -> str:
@@ -59,13 +62,40 @@ def export_runs(runs: Path | str, out: Path | str) -> Path:
     }
     train_bags = training[run_name("ppm", 1)]["bags"]["train"]
     episodes = [e for bag in train_bags for e in _episodes(bag, spec)]
-    baselines = {"damping": fit_damping(episodes, DAMPING_HORIZON).tolist(), "fitted_on": train_bags}
+    damping = fit_damping(episodes, DAMPING_HORIZON)
+    linear = LinearBaselines.fit(episodes)
+    baselines = {"damping": damping.tolist(), "linear": linear.to_dict(), "fitted_on": train_bags}
+    thresholds = {h: gate.threshold for h, gate in gates.items()}
+    steps = {float(e.meta.get("time_step", TIME_STEP)) for e in episodes}
+    if len(steps) != 1:
+        raise BundleError(f"{runs}: the training episodes have several time steps {sorted(steps)}")
     return export_bundle(
         out, task, spec, modules, configs, training,
-        thresholds={h: gate.threshold for h, gate in gates.items()},
+        thresholds=thresholds,
         gates={f"h{h}": {**gate.record(), "fitted_on": valid_bags} for h, gate in gates.items()},
         baselines=baselines,
+        serving={**choose_serving_mode(modules, spec, thresholds, valid, damping, linear), "chosen_on": valid_bags},
+        time_step=steps.pop(),
     )  # fmt: skip
+
+
+def choose_serving_mode(
+    modules: dict, spec: KeypointSpec, thresholds: dict[int, float], valid: list, damping: object,
+    linear: LinearBaselines,
+) -> dict:  # fmt: skip
+    """The rollout mode with the smallest mean keypoint error over steps
+    1..60 from frame 0 on the validation episodes, and every mode's figure."""
+    import torch
+
+    predictor = Predictor(
+        modules[("apm", 1)].eval(), modules[("ppm", 1)].eval(), modules[("apm", 5)].eval(),
+        modules[("ppm", 5)].eval(), torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1],
+        moving_threshold_h5=thresholds[5],
+    ).eval()  # fmt: skip
+    errors = long_horizon(predictor, valid, spec, SERVING_STEPS, damping, linear)  # type: ignore[arg-type]
+    means = {name: float(errors[name]["keypoints"].mean()) for name in errors}
+    mode = min(ROLLOUT_MODES, key=lambda name: means[name])
+    return {"mode": mode, "steps": SERVING_STEPS, "validation_mean_error_m": means}
 
 
 def _episodes(bag: str, spec: KeypointSpec) -> list:

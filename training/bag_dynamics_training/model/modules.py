@@ -14,7 +14,12 @@ that order) and build the graph themselves, the way the reference did:
   position of r minus position of s, physical-connection flag (keypoint
   connectivity; 0 for any edge touching a sphere);
 * global features (4): the controlled object's motion over the horizon
-  (``action_end - action_start``) and its radius.
+  (``action_end - action_start``) and its radius;
+* with ``mesh_space`` (MeshGraphNets' mesh space): nodes also carry their
+  position in the bag's rest template (a buffer fitted on the training data:
+  the mean frame-0 shape about its centroid; zeros for spheres) and a
+  keypoint flag (4 more), edges the template offset of r and s and its norm
+  (0 for edges touching a sphere) and the world offset's norm (5 more).
 
 Every feature group and the PPM's target go through a :class:`Normalizer`
 whose statistics come from the training data (:meth:`fit_normalization`) and
@@ -35,11 +40,31 @@ from bag_dynamics_training.model.graph_net import EncodeProcessDecode
 
 NODE_FEATURES = 5
 HISTORY_FEATURES = 3
+MESH_NODE_FEATURES = 4
 EDGE_FEATURES = 4
+MESH_EDGE_FEATURES = 5
 GLOBAL_FEATURES = 4
+LINEAR_FEATURES = 10  # the linear prior's per-node features (model/linear.py): v, a, o, 1
 # A feature whose spread in the training data is below this is constant
 # there (a flag that never changes): it is centred but not scaled.
 MIN_STD = 1e-6
+
+
+def linear_features(current: Tensor, previous: Tensor, action_start: Tensor, action_end: Tensor) -> Tensor:
+    """Per-node features of the linear prior (B, N, 10): last displacement, the
+    controlled object's motion, the node's offset from it, 1 (model/linear.py)."""
+    n = current.shape[1]
+    step = (action_end - action_start).unsqueeze(1).expand(-1, n, -1)
+    offset = action_start.unsqueeze(1) - current
+    return torch.cat([current - previous, step, offset, torch.ones_like(current[..., :1])], dim=-1)
+
+
+def _ridge(gram: Tensor, cross: Tensor) -> Tensor:
+    """Least squares from sums (float64), ridge-regularised relative to the
+    features' scale so that a node that never moves stays solvable."""
+    scale = torch.diagonal(gram, dim1=-2, dim2=-1).mean(-1).clamp(min=1e-30)
+    eye = torch.eye(gram.shape[-1], dtype=gram.dtype)
+    return torch.linalg.solve(gram + 1e-9 * scale[..., None, None] * eye, cross)
 
 
 class Normalizer(nn.Module):
@@ -100,11 +125,33 @@ class SceneGraphModel(nn.Module):
         super().__init__()
         self.keypoint_radius = float(config.keypoint_radius)
         self.motion_history = bool(config.motion_history)
+        self.mesh_space = bool(config.mesh_space)
         node_in = NODE_FEATURES + (HISTORY_FEATURES if self.motion_history else 0)
+        node_in += MESH_NODE_FEATURES if self.mesh_space else 0
+        edge_in = EDGE_FEATURES + (MESH_EDGE_FEATURES if self.mesh_space else 0)
         self.node_norm = Normalizer(node_in)
-        self.edge_norm = Normalizer(EDGE_FEATURES)
+        self.edge_norm = Normalizer(edge_in)
         self.global_norm = Normalizer(GLOBAL_FEATURES)
-        self.net = EncodeProcessDecode(node_in, EDGE_FEATURES, GLOBAL_FEATURES, node_out, config)
+        # The rest template (K, 3) of mesh_space models; its K comes with the data (fit_template or a checkpoint).
+        self.register_buffer("template", torch.zeros(0, 3))
+        self.net = EncodeProcessDecode(node_in, edge_in, GLOBAL_FEATURES, node_out, config)
+
+    def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: object, **kwargs: object) -> None:
+        # Buffers sized by the keypoint count take the checkpoint's size.
+        for name in self._sized_buffers():
+            key = prefix + name
+            if key in state_dict and getattr(self, name).shape != state_dict[key].shape:
+                setattr(self, name, torch.zeros_like(state_dict[key]))
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+    def _sized_buffers(self) -> tuple[str, ...]:
+        return ("template",)
+
+    def fit_template(self, rest_keypoints: Tensor) -> None:
+        """The rest template from frame-0 keypoints (E, K, 3) of the training
+        episodes: their mean shape about the centroid."""
+        centred = rest_keypoints.double() - rest_keypoints.double().mean(dim=1, keepdim=True)
+        self.template = centred.mean(dim=0).to(self.template.dtype)
 
     @torch.jit.export
     def graph(
@@ -133,13 +180,28 @@ class SceneGraphModel(nn.Module):
         parts = [positions, radius.unsqueeze(-1), flag.unsqueeze(-1)]
         if self.motion_history:
             parts.append(current - torch.cat([previous_keypoints, previous_spheres], dim=1))
+        n = k + m
+        template = torch.zeros(n, 3, dtype=keypoints.dtype, device=keypoints.device)
+        if self.mesh_space:
+            if self.template.shape[0] != k:
+                raise ValueError(f"the rest template has {self.template.shape[0]} keypoints, the scene {k}")
+            template[:k] = self.template.to(keypoints.dtype)
+            is_keypoint = torch.zeros(n, 1, dtype=keypoints.dtype, device=keypoints.device)
+            is_keypoint[:k] = 1.0
+            parts.append(torch.cat([template, is_keypoint], dim=-1).expand(b, n, 4))
         nodes = torch.cat(parts, dim=-1)
 
-        n = k + m
         connected = torch.zeros(n, n, dtype=keypoints.dtype, device=keypoints.device)
         connected[:k, :k] = connectivity.to(keypoints.dtype)
         difference = positions.unsqueeze(2) - positions.unsqueeze(1)  # [b, receiver, sender]
-        edges = torch.cat([difference, connected.expand(b, n, n).unsqueeze(-1)], dim=-1)
+        edge_parts = [difference, connected.expand(b, n, n).unsqueeze(-1)]
+        if self.mesh_space:
+            both = torch.zeros(n, n, 1, dtype=keypoints.dtype, device=keypoints.device)
+            both[:k, :k] = 1.0
+            mesh = (template.unsqueeze(1) - template.unsqueeze(0)) * both  # [receiver, sender]
+            static = torch.cat([mesh, torch.linalg.vector_norm(mesh, dim=-1, keepdim=True)], dim=-1).expand(b, n, n, 4)
+            edge_parts += [static, torch.linalg.vector_norm(difference, dim=-1, keepdim=True)]
+        edges = torch.cat(edge_parts, dim=-1)
 
         globals_ = torch.cat([action_end - action_start, action_radius.unsqueeze(-1)], dim=-1)
         mask = torch.cat([torch.ones_like(grasped), sphere_mask], dim=1)
@@ -216,28 +278,53 @@ class PositionModel(SceneGraphModel):
         super().__init__(config, node_out=3)
         self.predict_displacement = bool(config.predict_displacement)
         self.velocity_residual = bool(config.velocity_residual)
+        self.linear_prior = bool(config.linear_prior)
         self.target_norm = Normalizer(3)
         # c of the damped-velocity base (fitted with the normalizers; 0 without velocity_residual).
         self.register_buffer("velocity_factor", torch.zeros(()))
+        # The linear prior's maps (fitted with the normalizers): per keypoint (K, 10, 3), one for spheres (10, 3).
+        self.register_buffer("linear_keypoint", torch.zeros(0, LINEAR_FEATURES, 3))
+        self.register_buffer("linear_sphere", torch.zeros(LINEAR_FEATURES, 3))
+
+    def _sized_buffers(self) -> tuple[str, ...]:
+        return ("template", "linear_keypoint")
 
     def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: object, **kwargs: object) -> None:
-        # Checkpoints from before velocity_residual existed have no factor: theirs is 0.
+        # Checkpoints from before velocity_residual and linear_prior existed have neither: theirs are 0.
         state_dict.setdefault(prefix + "velocity_factor", torch.zeros(()))
+        state_dict.setdefault(prefix + "linear_keypoint", torch.zeros(0, LINEAR_FEATURES, 3))
+        state_dict.setdefault(prefix + "linear_sphere", torch.zeros(LINEAR_FEATURES, 3))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     @torch.jit.export
-    def to_positions(self, output: Tensor, current: Tensor, previous: Tensor, action_start: Tensor) -> Tensor:
+    def prior_step(self, current: Tensor, previous: Tensor, action_start: Tensor, action_end: Tensor) -> Tensor:
+        """The displacement (B, N, 3) the head's output corrects: the linear
+        prior's, the damped velocity's, or zero."""
+        if not self.linear_prior:
+            return self.velocity_factor * (current - previous)
+        k = self.linear_keypoint.shape[0]
+        features = linear_features(current, previous, action_start, action_end)
+        keypoints = torch.einsum("bki,kij->bkj", features[:, :k], self.linear_keypoint)
+        spheres = torch.matmul(features[:, k:], self.linear_sphere)
+        return torch.cat([keypoints, spheres], dim=1)
+
+    @torch.jit.export
+    def to_positions(
+        self, output: Tensor, current: Tensor, previous: Tensor, action_start: Tensor, action_end: Tensor
+    ) -> Tensor:
         """A normalized node output (B, N, 3) -> positions (B, N, 3) in the input frame."""
         value = self.target_norm.inverse(output)
         if self.predict_displacement:
-            return current + self.velocity_factor * (current - previous) + value
+            return current + self.prior_step(current, previous, action_start, action_end) + value
         return action_start.unsqueeze(1) + value
 
     @torch.jit.export
-    def normalized_target(self, target: Tensor, current: Tensor, previous: Tensor, action_start: Tensor) -> Tensor:
+    def normalized_target(
+        self, target: Tensor, current: Tensor, previous: Tensor, action_start: Tensor, action_end: Tensor
+    ) -> Tensor:
         """Target positions (B, N, 3) -> the head's normalized target."""
         if self.predict_displacement:
-            return self.target_norm(target - current - self.velocity_factor * (current - previous))
+            return self.target_norm(target - current - self.prior_step(current, previous, action_start, action_end))
         return self.target_norm(target - action_start.unsqueeze(1))
 
     def _add_target(self, target: Tensor, inputs: tuple[Tensor, ...], mask: Tensor, sums: dict[str, Tensor]) -> None:
@@ -248,6 +335,15 @@ class PositionModel(SceneGraphModel):
         d, v = change.double() * w, (current - previous).double() * w
         batch = {"n": w.sum(), "d": d.sum((0, 1)), "dd": (d * d).sum((0, 1)), "v": v.sum((0, 1)),
                  "vv": (v * v).sum((0, 1)), "dv": (d * v).sum((0, 1))}  # fmt: skip
+        if self.linear_prior:
+            k = inputs[0].shape[1]
+            f = linear_features(current.double(), previous.double(), inputs[6].double(), inputs[7].double()) * w
+            fk, dk, fs, ds = f[:, :k], d[:, :k], f[:, k:], d[:, k:]
+            batch.update(
+                kgram=torch.einsum("bki,bkj->kij", fk, fk), kcross=torch.einsum("bki,bkj->kij", fk, dk),
+                kdd=(dk * dk).sum(0), sgram=torch.einsum("bmi,bmj->ij", fs, fs),
+                scross=torch.einsum("bmi,bmj->ij", fs, ds), sdd=(ds * ds).sum((0, 1)),
+            )  # fmt: skip
         for key, value in batch.items():
             sums[key] = sums[key] + value if key in sums else value
 
@@ -255,6 +351,18 @@ class PositionModel(SceneGraphModel):
         if not sums:
             raise ValueError("no samples to fit the target statistics on")
         s = sums
+        if self.linear_prior:
+            wk, ws = _ridge(s["kgram"], s["kcross"]), _ridge(s["sgram"], s["scross"])
+            self.linear_keypoint = wk.to(self.linear_sphere.dtype)
+            self.linear_sphere.copy_(ws.to(self.linear_sphere.dtype))
+            # Moments of the residual r = d - f W per component, from the sums (f[..., 9] is the constant 1).
+            first = (s["kcross"][:, 9] - torch.einsum("ki,kij->kj", s["kgram"][:, 9], wk)).sum(0)
+            first = first + s["scross"][9] - s["sgram"][9] @ ws
+            second = (s["kdd"] - 2 * torch.einsum("kij,kij->kj", wk, s["kcross"])
+                      + torch.einsum("kij,kil,klj->kj", wk, s["kgram"], wk)).sum(0)  # fmt: skip
+            second = second + s["sdd"] - 2 * (ws * s["scross"]).sum(0) + torch.einsum("ij,il,lj->j", ws, s["sgram"], ws)
+            self.target_norm.set_statistics(first, second, float(s["n"]))
+            return
         c = float(s["dv"].sum() / s["vv"].sum().clamp(min=1e-30)) if self.velocity_residual else 0.0
         self.velocity_factor.fill_(c)
         # Moments of the residual r = d - c v, per component, from the sums.
@@ -295,7 +403,7 @@ class PositionModel(SceneGraphModel):
         )
         current = torch.cat([keypoints, spheres], dim=1)
         previous = torch.cat([previous_keypoints, previous_spheres], dim=1)
-        positions = self.to_positions(outputs[-1], current, previous, action_start)
+        positions = self.to_positions(outputs[-1], current, previous, action_start, action_end)
         k = keypoints.shape[1]
         return positions[:, :k], positions[:, k:]
 

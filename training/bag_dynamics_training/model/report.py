@@ -27,13 +27,18 @@ def evaluate_bundle_on_bags(bundle_path: Path | str, splits: dict[str, list[Path
             episodes[split] += contents.episodes
     out = Path(out)
     results = evaluate(bundle.predictor, bundle.spec, episodes, out, steps=steps, title=f"task {bundle.task_index}",
-                       damping=bundle.damping, progress=progress)  # fmt: skip
+                       damping=bundle.damping, linear=bundle.linear, served_mode=bundle.serving_mode,
+                       progress=progress)  # fmt: skip
     (out / "report.md").write_text(markdown(results, bundle.manifest))
     return out
 
 
-MODELS = ("zero-motion", "constant-velocity", "damped-velocity", "one-stage", "two-stage")
-LONG = ("zero-motion", "damped-velocity", "one-stage", "two-stage", "mixed-horizon")
+MODELS = ("zero-motion", "constant-velocity", "damped-velocity", "linear-dynamics", "one-stage", "two-stage")
+LONG = ("zero-motion", "damped-velocity", "linear-dynamics", "linear-follow", "one-stage", "two-stage",
+        "mixed-horizon")  # fmt: skip
+SINGLE_BASELINES = ("zero-motion", "constant-velocity", "damped-velocity", "linear-dynamics")
+# The bar of issue 21: over 60 steps the served mode at most this times the linear dynamics rollout.
+LINEAR_BAR = 0.8
 
 
 def _mm(value: float) -> str:
@@ -45,8 +50,35 @@ def _wins(paired: dict, model: str, other: str) -> str:
     return f"{w['wins']}/{w['episodes']}"
 
 
-def claims(results: dict) -> list[str]:
-    """The paper's three claims and this project's bar, in words, from the numbers."""
+def linear_bars(results: dict, served: str) -> list[str]:
+    """The bar of issue 21 in words: the best single-step mode below the linear
+    dynamics step; over the long horizon the served mode at most 0.8 x the
+    linear dynamics rollout, below linear follow, and better than the linear
+    rollout on most episodes."""
+    test = "test" if "test" in results["single_step"] else next(iter(results["single_step"]))
+    single = results["single_step"][test]
+    if "linear-dynamics" not in single:
+        return []
+    best = min(("one-stage", "two-stage"), key=lambda m: single[m]["keypoints"]["mean"])
+    b, lin = single[best]["keypoints"]["mean"], single["linear-dynamics"]["keypoints"]["mean"]
+    paired = results["single_step_paired"][test]
+    lines = [f"Bar of issue 21, single step: best mode {best} {_mm(b)} mm, linear dynamics {_mm(lin)} mm "
+             f"({b / lin:.2f} x): {'met' if b < lin else 'not met'}; episodes where it beats linear dynamics "
+             f"{_wins(paired, best, 'linear-dynamics')}."]  # fmt: skip
+    for action, models in results["long_horizon"].items():
+        mine = models[served]["mean_over_steps"]
+        lin, follow = models["linear-dynamics"]["mean_over_steps"], models["linear-follow"]["mean_over_steps"]
+        w = results["long_horizon_paired"][action][served]["linear-dynamics"]
+        ok = mine <= LINEAR_BAR * lin and mine < follow and 2 * w["wins"] > w["episodes"]
+        lines.append(f"Bar of issue 21, long horizon ({action}): served mode {served} {_mm(mine)} mm = "
+                     f"{mine / lin:.2f} x linear dynamics {_mm(lin)} mm (needs <= {LINEAR_BAR:.2f}), linear follow "
+                     f"{_mm(follow)} mm: {'met' if ok else 'not met'}; episodes where it beats linear dynamics "
+                     f"{w['wins']}/{w['episodes']}.")  # fmt: skip
+    return lines
+
+
+def claims(results: dict, served: str = "mixed-horizon") -> list[str]:
+    """The paper's three claims and this project's bars, in words, from the numbers."""
     lines = []
     test = "test" if "test" in results["single_step"] else next(iter(results["single_step"]))
     single = results["single_step"][test]
@@ -89,7 +121,31 @@ def claims(results: dict) -> list[str]:
                      f"zero-motion (needs <= 0.80), two-stage {_mm(twol)} mm: {'met' if ok else 'not met'}; "
                      f"episodes where mixed-horizon beats zero-motion {_wins(lp, 'mixed-horizon', 'zero-motion')}, "
                      f"two-stage {_wins(lp, 'mixed-horizon', 'two-stage')}.")  # fmt: skip
-    return lines
+    return lines + linear_bars(results, served)
+
+
+def served_mode(manifest: dict) -> str:
+    """The mode a node serves by default (``mode: auto``): the bundle's choice on validation."""
+    return str(manifest.get("serving", {}).get("mode", "mixed-horizon"))
+
+
+def model_inputs(manifest: dict) -> str:
+    """The models' inputs in words, from their configs (one frame, motion history, mesh space, priors)."""
+    parts = []
+    configs = [m.get("config", {}).get("model", {}) for m in manifest.get("modules", {}).values()]
+    if any(c.get("motion_history") for c in configs):
+        parts.append("motion history (the previous frame)")
+    else:
+        parts.append("single frame")
+    if any(c.get("mesh_space") for c in configs):
+        parts.append("mesh space (rest template)")
+    priors = sorted({"linear prior" if c.get("linear_prior") else "damped-velocity prior"
+                     for c in configs if c.get("linear_prior") or c.get("velocity_residual")})  # fmt: skip
+    parts += priors
+    steps = sorted({int(m.get("config", {}).get("rollout_steps", 1)) for m in manifest.get("modules", {}).values()})
+    if max(steps, default=1) > 1:
+        parts.append(f"PPM trained on {max(steps)}-step rollouts")
+    return ", ".join(parts)
 
 
 def markdown(results: dict, manifest: dict) -> str:
@@ -101,15 +157,21 @@ def markdown(results: dict, manifest: dict) -> str:
         "Mean keypoint error per frame in millimetres (mean ± std over frames). Baselines: zero-motion predicts "
         "no change; constant-velocity repeats each point's last one-step displacement; damped-velocity scales it "
         f"by a factor per horizon fitted by least squares on {', '.join(map(str, damping.get('fitted_on', ['?'])))} "
-        f"(h=1: {damping.get('factors', [0, float('nan')])[1]:.3f}). Single step: every frame t >= 1 (frame t-1 is "
+        f"(h=1: {damping.get('factors', [0, float('nan')])[1]:.3f}). Action-aware baselines of the models' own "
+        "inputs, fitted on the same training data: linear-dynamics is one least-squares map per keypoint of its "
+        "last displacement, the controlled object's step and its offset from it (spheres share one map), fed "
+        "back over the long horizon; linear-follow moves each keypoint by a fitted 3x3 map of the controlled "
+        "object's displacement since frame 0 (open loop). Single step: every frame t >= 1 (frame t-1 is "
         "the motion history). Long horizon: from frame 0 (at rest, so the velocity baselines equal zero-motion), "
         "predictions fed back.",
         "",
-        f"Model inputs: {manifest.get('inputs', 'single-frame')}.",
+        f"Model inputs: {model_inputs(manifest)}. Served by default (`mode: auto`): {served_mode(manifest)}"
+        + (f", chosen on {manifest['serving'].get('chosen_on', 'validation')}" if "serving" in manifest else "")
+        + ".",
         "",
         "## What the numbers say",
         "",
-        *claims(results),
+        *claims(results, served_mode(manifest)),
         "",
         "## Single step",
         "",
@@ -120,31 +182,37 @@ def markdown(results: dict, manifest: dict) -> str:
         cells = [f"{_mm(models[m]['keypoints']['mean'])} ± {_mm(models[m]['keypoints']['std'])}" for m in MODELS]
         lines.append(f"| {split} | {models['zero-motion']['keypoints']['count']} | " + " | ".join(cells) + " |")
     lines += ["", "Paired per episode (episodes where the model's mean single-step error is lower):", "",
-              "| split | model | vs zero-motion | vs constant-velocity | vs damped-velocity |",
-              "|---|---|---|---|---|"]  # fmt: skip
+              "| split | model | " + " | ".join(f"vs {b}" for b in SINGLE_BASELINES) + " |",
+              "|---|---|" + "---|" * len(SINGLE_BASELINES)]  # fmt: skip
     for split, paired in results["single_step_paired"].items():
         for model in ("one-stage", "two-stage"):
-            cells = [_wins(paired, model, b) for b in ("zero-motion", "constant-velocity", "damped-velocity")]
+            cells = [_wins(paired, model, b) if b in paired[model] else "-" for b in SINGLE_BASELINES]
             lines.append(f"| {split} | {model} | " + " | ".join(cells) + " |")
     stiffness = results.get("single_step_by_stiffness", {})
     if stiffness:
         lines += ["", "Per stiffness (all splits):", "", "| stiffness | " + " | ".join(MODELS) + " |",
                   "|---|" + "---|" * len(MODELS)]  # fmt: skip
         for stiff, models in stiffness.items():
-            lines.append(f"| {stiff} | " + " | ".join(_mm(models[m]["mean"]) for m in MODELS) + " |")
+            lines.append(f"| {stiff} | " + " | ".join(_mm(models[m]["mean"]) if m in models else "-" for m in MODELS)
+                         + " |")  # fmt: skip
     lines += ["", "## Long horizon (keypoints, mm; steps 1 / 5 / 20 / 60 and the mean over all steps)", "",
-              "| action | episodes | model | 1 | 5 | 20 | last | mean 1..T | beats zero-motion | beats two-stage |",
-              "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+              "| action | episodes | model | 1 | 5 | 20 | last | mean 1..T | beats zero-motion | beats two-stage "
+              "| beats linear-dynamics |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for action, models in results["long_horizon"].items():
         paired = results["long_horizon_paired"][action]
         for model in LONG:
+            if model not in models:
+                continue
             r = models[model]
             mean = r["keypoints_mean"]
             picks = [_mm(mean[i]) if i < len(mean) else "-" for i in (0, 4, 19)] + [_mm(mean[-1])]
             beats = _wins(paired, model, "zero-motion") if model in paired else "-"
             beats_two = _wins(paired, model, "two-stage") if model in paired and "two-stage" in paired[model] else "-"
+            beats_lin = (_wins(paired, model, "linear-dynamics")
+                         if model in paired and "linear-dynamics" in paired[model] else "-")  # fmt: skip
             lines.append(f"| {action} | {r['episodes']} | {model} | " + " | ".join(picks)
-                         + f" | {_mm(r['mean_over_steps'])} | {beats} | {beats_two} |")  # fmt: skip
+                         + f" | {_mm(r['mean_over_steps'])} | {beats} | {beats_two} | {beats_lin} |")  # fmt: skip
     gates = manifest.get("apm_gates", {})
     if gates:
         lines += ["", "## The two-stage gate (validation split)", "",

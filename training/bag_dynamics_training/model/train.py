@@ -33,6 +33,7 @@ from tqdm import tqdm
 from bag_dynamics_training.atomic import write_json, write_text
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.dataset.samples import HorizonSamples
+from bag_dynamics_training.dataset.windows import RolloutWindow, WindowSamples
 from bag_dynamics_training.errors import ConfigError, DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.memory import keep_freed_memory
@@ -98,8 +99,27 @@ def noise_metres(config: TrainConfig, samples: HorizonSamples) -> float:
     return config.noise_std if config.noise_units == "m" else config.noise_std * step_std(samples)
 
 
+def mean_keypoint_step(episodes: Sequence) -> float:
+    """Mean one-step keypoint displacement (m) of the episodes."""
+    steps = [np.linalg.norm(e.keypoints[1:] - e.keypoints[:-1], axis=-1).ravel() for e in episodes]
+    return float(np.concatenate(steps).mean())
+
+
+def moved_threshold_metres(config: TrainConfig, samples: HorizonSamples) -> float:
+    """The APM's "moved" label threshold in metres: as given, or on the task's
+    own motion scale (the mean one-step keypoint displacement times the horizon)."""
+    if config.moved_threshold_units == "m":
+        return config.moved_threshold
+    return config.moved_threshold * mean_keypoint_step(samples.episodes) * config.horizon
+
+
 def loss_and_metric(
-    model: SceneGraphModel, config: TrainConfig, batch: SceneBatch, targets: SceneTargets, inputs: SceneBatch
+    model: SceneGraphModel,
+    config: TrainConfig,
+    batch: SceneBatch,
+    targets: SceneTargets,
+    inputs: SceneBatch,
+    moved_threshold: float | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """(loss, metric sum, metric count) for one batch; ``inputs`` is the batch
     the model sees (noisy while training), ``batch`` the clean one.
@@ -118,18 +138,78 @@ def loss_and_metric(
         current = torch.cat([inputs.keypoints, inputs.spheres], dim=1)
         previous = torch.cat([inputs.previous_keypoints, inputs.previous_spheres], dim=1)
         target = torch.cat([targets.keypoints, targets.spheres], dim=1)
-        normalized = model.normalized_target(target, current, previous, inputs.action_start)
+        normalized = model.normalized_target(target, current, previous, inputs.action_start, inputs.action_end)
         losses = [(((output - normalized) ** 2).sum(-1) * mask).sum() / (3 * valid) for output in outputs]
-        predicted = model.to_positions(outputs[-1], current, previous, inputs.action_start)
+        predicted = model.to_positions(outputs[-1], current, previous, inputs.action_start, inputs.action_end)
         metric = (predicted[:, :k] - target[:, :k]).norm(dim=-1).sum()
         return torch.stack(losses).mean(), metric.detach(), torch.tensor(float(batch.batch_size * k))
-    labels = moved_labels(batch, targets, config.moved_threshold)
+    threshold = config.moved_threshold if moved_threshold is None else moved_threshold
+    labels = moved_labels(batch, targets, threshold)
     losses = []
     for output in outputs:
         ce = torch.nn.functional.cross_entropy(output.reshape(-1, 2), labels.reshape(-1), reduction="none")
         losses.append((ce.view_as(mask) * mask).sum() / valid)
     correct = ((outputs[-1].argmax(-1) == labels).float() * mask).sum()
     return torch.stack(losses).mean(), correct.detach(), valid.detach()
+
+
+def rollout_loss_and_metric(
+    model: PositionModel, config: TrainConfig, window: RolloutWindow, first: SceneBatch
+) -> tuple[Tensor, Tensor, Tensor]:
+    """(loss, metric sum, metric count) of a PPM rolled out over a window, its
+    own predictions fed back, with gradients through every step (``first`` is
+    the first step's scene as the model sees it, noisy while training).
+
+    Each step's loss is the one-step loss against the truth from the predicted
+    state, so it is the squared position error in units of the target's std,
+    averaged over processing steps; the window's loss is the mean over its
+    steps. The metric is the summed keypoint error at the window's last step."""
+    scene = first
+    mask = node_mask(scene).float()
+    valid = mask.sum()
+    k = scene.num_keypoints
+    h = config.horizon
+    current = torch.cat([scene.keypoints, scene.spheres], dim=1)
+    previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
+    step_losses = []
+    predicted = current
+    for j in range(window.steps):
+        start, end = window.controlled[:, j], window.controlled[:, j + 1]
+        if j > 0:
+            scene = scene.replace(keypoints=current[:, :k], spheres=current[:, k:], previous_keypoints=previous[:, :k],
+                                  previous_spheres=previous[:, k:], action_start=start, action_end=end)  # fmt: skip
+        outputs = model.step_outputs(*scene.inputs())
+        target = torch.cat([window.keypoints[:, j], window.spheres[:, j]], dim=1)
+        normalized = model.normalized_target(target, current, previous, start, end)
+        losses = [(((output - normalized) ** 2).sum(-1) * mask).sum() / (3 * valid) for output in outputs]
+        step_losses.append(torch.stack(losses).mean())
+        predicted = model.to_positions(outputs[-1], current, previous, start, end)
+        # The next step's history: this step's motion (per frame, for h > 1).
+        previous = predicted - (predicted - current) / h
+        current = predicted
+    truth = window.keypoints[:, -1]
+    metric = (predicted[:, :k] - truth).norm(dim=-1).sum()
+    return torch.stack(step_losses).mean(), metric.detach(), torch.tensor(float(window.batch_size * k))
+
+
+def batch_loss(
+    model: SceneGraphModel, config: TrainConfig, item: tuple[SceneBatch, SceneTargets] | RolloutWindow,
+    noise: float = 0.0, generator: torch.Generator | None = None, moved_threshold: float | None = None,
+) -> tuple[Tensor, Tensor, Tensor]:  # fmt: skip
+    """The loss of one batch of either kind of samples (noise on the first state only)."""
+    if isinstance(item, RolloutWindow):
+        first = item.scene if generator is None else with_noise(item.scene, noise, generator)
+        return rollout_loss_and_metric(model, config, item, first)  # type: ignore[arg-type]
+    batch, targets = item
+    inputs = batch if generator is None else with_noise(batch, noise, generator)
+    return loss_and_metric(model, config, batch, targets, inputs, moved_threshold)
+
+
+def training_samples(config: TrainConfig, samples: HorizonSamples) -> HorizonSamples | WindowSamples:
+    """What a run trains and validates on: one-step pairs, or rollout windows."""
+    if config.rollout_steps == 1:
+        return samples
+    return WindowSamples(samples.episodes, samples.spec, config.horizon, config.rollout_steps)
 
 
 @dataclass(frozen=True)
@@ -204,7 +284,9 @@ def _check_config(run_dir: Path, config: TrainConfig) -> None:
 
 
 def fit_normalization(model: SceneGraphModel, samples: HorizonSamples, config: TrainConfig) -> None:
-    """The model's normalizers from the whole clean training split, in order."""
+    """The model's rest template and normalizers from the whole clean training split, in order."""
+    if model.mesh_space:
+        model.fit_template(torch.from_numpy(np.stack([e.keypoints[0] for e in samples.episodes])))
     loader = DataLoader(samples, batch_size=256, shuffle=False, collate_fn=samples.collate)
     device = next(model.parameters()).device
     batches = (
@@ -228,7 +310,9 @@ def _truncate_metrics(path: Path, epochs: int) -> None:
 THRESHOLDS = tuple(round(0.05 * i, 2) for i in range(1, 20))
 
 
-def classification_report(model: SceneGraphModel, config: TrainConfig, samples: HorizonSamples) -> dict:
+def classification_report(
+    model: SceneGraphModel, config: TrainConfig, samples: HorizonSamples, moved_threshold: float | None = None
+) -> dict:
     """The APM's decision threshold tuned on ``samples`` (validation) for the
     best balanced accuracy (the mean of the two classes' recalls: "moved" is
     the rarer class), with precision and recall per class there and at 0.5."""
@@ -242,7 +326,8 @@ def classification_report(model: SceneGraphModel, config: TrainConfig, samples: 
             kp, sp = model(*batch.inputs())
             mask = node_mask(batch)
             probabilities.append(torch.cat([kp, sp], dim=1)[mask].cpu())
-            labels.append(moved_labels(batch, targets, config.moved_threshold)[mask].cpu())
+            threshold = config.moved_threshold if moved_threshold is None else moved_threshold
+            labels.append(moved_labels(batch, targets, threshold)[mask].cpu())
     p, y = torch.cat(probabilities), torch.cat(labels).bool()
 
     def scores(threshold: float) -> dict[str, float]:
@@ -260,7 +345,10 @@ def classification_report(model: SceneGraphModel, config: TrainConfig, samples: 
     return {"tuned": best, "at_0.5": scores(0.5), "moved_share": float(y.float().mean()), "nodes": int(y.numel())}
 
 
-def evaluate_loss(model: SceneGraphModel, config: TrainConfig, samples: HorizonSamples) -> tuple[float, float]:
+def evaluate_loss(
+    model: SceneGraphModel, config: TrainConfig, samples: HorizonSamples | WindowSamples,
+    moved_threshold: float | None = None,
+) -> tuple[float, float]:  # fmt: skip
     """(mean loss, metric) over a whole split, without noise."""
     device = torch.device(config.device)
     loader = DataLoader(samples, batch_size=max(config.batch_size, 64), shuffle=False, collate_fn=samples.collate)
@@ -268,11 +356,12 @@ def evaluate_loss(model: SceneGraphModel, config: TrainConfig, samples: HorizonS
     total = metric = count = 0.0
     batches = 0
     with torch.no_grad():
-        for batch, targets in loader:
-            batch, targets = batch.to(device), targets.to(device)
-            loss, m, n = loss_and_metric(model, config, batch, targets, batch)
-            total += float(loss) * batch.batch_size
-            batches += batch.batch_size
+        for item in loader:
+            item = item.to(device) if isinstance(item, RolloutWindow) else (item[0].to(device), item[1].to(device))
+            loss, m, n = batch_loss(model, config, item, moved_threshold=moved_threshold)
+            size = item.batch_size if isinstance(item, RolloutWindow) else item[0].batch_size
+            total += float(loss) * size
+            batches += size
             metric += float(m)
             count += float(n)
     return total / max(batches, 1), metric / max(count, 1.0)
@@ -323,6 +412,12 @@ def train(
     else:
         fit_normalization(model, data.train, config)
     noise = noise_metres(config, data.train)
+    moved_threshold = moved_threshold_metres(config, data.train)
+    train_samples, valid_samples = training_samples(config, data.train), training_samples(config, data.valid)
+    if len(train_samples) == 0 or len(valid_samples) == 0:
+        raise DatasetError(
+            f"no {config.rollout_steps}-step windows of horizon {config.horizon}: episodes are too short"
+        )
 
     metric_name = "keypoint_error_m" if config.module == "ppm" else "accuracy"
     epoch = start_epoch
@@ -332,21 +427,22 @@ def train(
         shuffle = torch.Generator().manual_seed(config.seed * 1_000_003 + epoch)
         noise_stream = torch.Generator().manual_seed(config.seed * 1_000_033 + epoch)
         loader = DataLoader(
-            data.train, batch_size=config.batch_size, shuffle=True, generator=shuffle, collate_fn=data.train.collate
-        )
+            train_samples, batch_size=config.batch_size, shuffle=True, generator=shuffle,
+            collate_fn=train_samples.collate,
+        )  # fmt: skip
         total = len(loader) if not config.max_batches_per_epoch else min(len(loader), config.max_batches_per_epoch)
         model.train()
         started = time.perf_counter()
         running = 0.0
         bar = tqdm(loader, total=total, desc=f"{config.module} h={config.horizon} epoch {epoch}", disable=not progress,
                    leave=False)  # fmt: skip
-        for i, (batch, targets) in enumerate(bar):
+        for i, item in enumerate(bar):
             if i >= total:
                 break
-            batch, targets = batch.to(device), targets.to(device)
+            item = item.to(device) if isinstance(item, RolloutWindow) else (item[0].to(device), item[1].to(device))
             for group in optimizer.param_groups:
                 group["lr"] = learning_rate(config, epoch + i / total)
-            loss, _, _ = loss_and_metric(model, config, batch, targets, with_noise(batch, noise, noise_stream))
+            loss, _, _ = batch_loss(model, config, item, noise, noise_stream, moved_threshold)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -354,7 +450,7 @@ def train(
             bar.set_postfix(loss=f"{running / (i + 1):.3g}")
         bar.close()
         train_loss = running / max(total, 1)
-        valid_loss, valid_metric = evaluate_loss(model, config, data.valid)
+        valid_loss, valid_metric = evaluate_loss(model, config, valid_samples, moved_threshold)
         improved = valid_loss < best
         if improved:
             best, bad_epochs = valid_loss, 0
@@ -390,6 +486,7 @@ def train(
         "best_valid_loss": best,
         "stopped_early": bad_epochs >= config.patience,
         "noise_std_m": noise,
+        "moved_threshold_m": moved_threshold,
         "normalization": model.normalization(),
         "train_samples": len(data.train),
         "valid_samples": len(data.valid),
@@ -398,7 +495,7 @@ def train(
     }
     if config.module == "apm" and (run_dir / BEST_FILE).is_file():
         model.load_state_dict(torch.load(run_dir / BEST_FILE, map_location=device, weights_only=True))
-        summary["classification"] = classification_report(model, config, data.valid)
+        summary["classification"] = classification_report(model, config, data.valid, moved_threshold)
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
     return summary
 

@@ -55,7 +55,7 @@ class ZooConfig:
     seed: int = 0
     ppm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIGS / "default.json"))
     apm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIGS / "apm.json"))
-    ppm_epochs: int = 36
+    ppm_epochs: int = 24
     apm_epochs: int = 5
     batches: int = 60  # per epoch; 0: all
     steps: int = 60  # long-horizon evaluation

@@ -22,10 +22,14 @@ from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS, published_wit
 SUMMARY = "README.md"
 SINGLE = ("zero-motion", "damped-velocity", "one-stage", "two-stage")
 LONG = ("zero-motion", "damped-velocity", "one-stage", "two-stage", "mixed-horizon")
+LINEAR = ("linear-dynamics", "linear-follow")  # in reports evaluated since the action-aware baselines exist
+LINEAR_BAR = 0.8  # issue 21: over 60 steps the served mode at most this times the linear dynamics rollout
 COLOURS = {
     "zero-motion": "0.6",
     "constant-velocity": "0.4",
     "damped-velocity": "0.25",
+    "linear-dynamics": "tab:red",
+    "linear-follow": "tab:brown",
     "one-stage": "tab:blue",
     "two-stage": "tab:orange",
     "mixed-horizon": "tab:green",
@@ -127,6 +131,53 @@ def _questions(all_results: dict[int, dict]) -> list[str]:
     return lines
 
 
+def _served(results: dict) -> str:
+    return str(results.get("served_mode", "mixed-horizon"))
+
+
+def _linear_section(all_results: dict[int, dict]) -> list[str]:
+    """Every task against the action-aware baselines, where its report has them: the bar of issue 21."""
+    have = {i: r for i, r in all_results.items() if "linear-dynamics" in _test(r)}
+    missing = [i for i in all_results if i not in have]
+    lines = [
+        "## Against the linear baselines of the same inputs",
+        "",
+        "Linear dynamics: one least-squares map per keypoint of its last displacement, the controlled object's "
+        "step and its offset from it (single step, and fed back over 60 steps); linear follow: each keypoint "
+        "moved by a fitted 3x3 map of the controlled object's displacement since frame 0. Both fitted on the "
+        "task's training split. The bar (issue 21): single step, the best mode below linear dynamics; over 60 "
+        f"steps the served mode (`mode: auto`) at most {LINEAR_BAR} x linear dynamics, below linear follow, and "
+        "better than the linear rollout on most test episodes.",
+        "",
+    ]
+    if have:
+        lines += ["| task | action | single: best mode | linear dynamics | best / linear | 60 steps: served mode "
+                  "| served | linear dynamics | linear follow | served / linear | episodes beating linear | bar |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    met = 0
+    for index, r in have.items():
+        t, lh = _test(r), _long(r)
+        best_name = min(("one-stage", "two-stage"), key=lambda m: t[m]["keypoints"]["mean"])
+        best, lin = t[best_name]["keypoints"]["mean"], t["linear-dynamics"]["keypoints"]["mean"]
+        served = _served(r)
+        mine, lin_l, follow = (lh[m]["mean_over_steps"] for m in (served, "linear-dynamics", "linear-follow"))
+        paired = next(iter(r["long_horizon_paired"].values()))[served]["linear-dynamics"]
+        ok = best < lin and mine <= LINEAR_BAR * lin_l and mine < follow and 2 * paired["wins"] > paired["episodes"]
+        met += ok
+        lines.append(f"| {index} | {task(index).action.name.lower()} | {best_name} {_mm(best)} | {_mm(lin)} | "
+                     f"{best / lin:.2f} | {served} | {_mm(mine)} | {_mm(lin_l)} | {_mm(follow)} | "
+                     f"{mine / lin_l:.2f} | {paired['wins']}/{paired['episodes']} | "
+                     f"{'met' if ok else 'not met'} |")  # fmt: skip
+    lines.append("")
+    if have:
+        lines.append(f"The bar is met on {met} of the {len(have)} tasks evaluated against the linear baselines.")
+    if missing:
+        lines.append(f"Not evaluated against them (their reports predate the linear baselines, and the training "
+                     f"data they need is not kept): task{'s' if len(missing) > 1 else ''} "
+                     f"{', '.join(map(str, missing))}.")  # fmt: skip
+    return [*lines, ""]
+
+
 def _budget(root: Path, index: int) -> str:
     path = root / MODELS / f"task{index}" / BUDGET_FILE
     if not path.is_file():
@@ -197,7 +248,10 @@ def markdown(root: Path, all_results: dict[int, dict]) -> str:
         )
     lines += [
         "",
+        *_linear_section(all_results),
         "## Figures",
+        "",
+        "Linear dynamics and linear follow are drawn over the tasks whose reports have them.",
         "",
         "![single step per split](zoo_single_step_per_split.png)",
         "",
@@ -211,14 +265,15 @@ def markdown(root: Path, all_results: dict[int, dict]) -> str:
 
 def _bars(ax: Any, groups: dict[str, dict[str, list[float]]], ylabel: str) -> None:
     names = list(groups)
-    width = 0.8 / len(SINGLE)
-    for i, model in enumerate(SINGLE):
+    models = [m for m in (*SINGLE, "linear-dynamics") if any(m in groups[g] for g in names)]
+    width = 0.8 / len(models)
+    for i, model in enumerate(models):
         values = [np.array(groups[g].get(model, [np.nan])) * 1000 for g in names]
         means = [np.nanmean(v) for v in values]
         spread = [np.nanstd(v) for v in values]
-        x = np.arange(len(names)) + (i - (len(SINGLE) - 1) / 2) * width
+        x = np.arange(len(names)) + (i - (len(models) - 1) / 2) * width
         ax.bar(x, means, width, yerr=spread, capsize=3, label=model, color=COLOURS[model])
-    ax.set_xticks(np.arange(len(names)), [f"{g}\n({len(next(iter(groups[g].values())))} tasks)" for g in names])
+    ax.set_xticks(np.arange(len(names)), [f"{g}\n({len(groups[g]['zero-motion'])} tasks)" for g in names])
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=8)
 
@@ -234,12 +289,14 @@ def plot(out: Path, all_results: dict[int, dict]) -> list[Path]:
     per_stiffness: dict[str, dict[str, list[float]]] = {}
     for index, r in all_results.items():
         for split, models in r["single_step"].items():
-            for m in SINGLE:
-                per_split.setdefault(split, {}).setdefault(m, []).append(models[m]["keypoints"]["mean"])
-        for m in SINGLE:
-            per_stiffness.setdefault(task(index).stiffness, {}).setdefault(m, []).append(
-                _test(r)[m]["keypoints"]["mean"]
-            )
+            for m in (*SINGLE, "linear-dynamics"):
+                if m in models:
+                    per_split.setdefault(split, {}).setdefault(m, []).append(models[m]["keypoints"]["mean"])
+        for m in (*SINGLE, "linear-dynamics"):
+            if m in _test(r):
+                per_stiffness.setdefault(task(index).stiffness, {}).setdefault(m, []).append(
+                    _test(r)[m]["keypoints"]["mean"]
+                )
     for name, groups, title in (
         ("per_split", per_split, "Single-step error per split (bars: spread over tasks)"),
         ("per_stiffness", per_stiffness, "Single-step error per stiffness (test)"),
@@ -256,15 +313,20 @@ def plot(out: Path, all_results: dict[int, dict]) -> list[Path]:
     actions: dict[str, dict[str, list[list[float]]]] = {}
     for r in all_results.values():
         for action, models in r["long_horizon"].items():
-            for m in LONG:
-                actions.setdefault(action, {}).setdefault(m, []).append(models[m]["keypoints_mean"])
+            for m in (*LONG, *LINEAR):
+                if m in models:
+                    actions.setdefault(action, {}).setdefault(m, []).append(models[m]["keypoints_mean"])
     fig, axes = plt.subplots(1, max(1, len(actions)), figsize=(4 * max(1, len(actions)), 3.6), squeeze=False)
     for ax, (action, models) in zip(axes[0], sorted(actions.items()), strict=False):
-        for m in LONG:
+        for m in (*LONG, *LINEAR):
+            if m not in models:
+                continue
             curves = np.array(models[m]) * 1000
             steps = np.arange(1, curves.shape[1] + 1)
-            ax.plot(steps, curves.mean(0), label=m, color=COLOURS[m])
-            ax.fill_between(steps, curves.min(0), curves.max(0), color=COLOURS[m], alpha=0.15)
+            label = m if m not in LINEAR else f"{m} ({len(models[m])} tasks)"
+            ax.plot(steps, curves.mean(0), "--" if m in LINEAR else "-", label=label, color=COLOURS[m])
+            if m not in LINEAR:
+                ax.fill_between(steps, curves.min(0), curves.max(0), color=COLOURS[m], alpha=0.15)
         ax.set_title(f"{action} ({len(models['two-stage'])} tasks; bands: min-max)", fontsize=9)
         ax.set_xlabel("step (0.1 s)")
         ax.set_ylabel("mean keypoint error (mm)")

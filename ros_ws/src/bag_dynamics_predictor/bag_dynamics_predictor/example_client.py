@@ -45,7 +45,7 @@ def build_request(episode: object, steps: int) -> PredictRollout.Request:
     # At rest: the state one step earlier is the current one.
     request.previous_keypoints, request.previous_spheres = request.keypoints, request.spheres
     request.action = Action(header=header, controlled_object=int(episode.controlled_object),
-                            radius=float(episode.controlled_radius), time_step=0.1)  # fmt: skip
+                            radius=float(episode.controlled_radius), time_step=episode.time_step)  # fmt: skip
     request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in episode.controlled[: steps + 1].tolist()]
     return request
 
@@ -54,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n\n")[0])
     parser.add_argument("bag", type=Path, help="a dataset bag folder (e.g. models/task1/test_bag)")
     parser.add_argument("--episode", type=int, default=0, help="which episode of the bag (default 0)")
-    parser.add_argument("--steps", type=int, default=30, help="rollout length in 0.1 s steps (default 30)")
+    parser.add_argument("--steps", type=int, default=30, help="rollout length in the bag's steps (default 30)")
     parser.add_argument("--namespace", default="/bag_dynamics", help="the node's namespace (default /bag_dynamics)")
     parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the service (default 30)")
     return run_tool(PROG, parser, argv, "bag_dynamics_example_client", _ask)
@@ -81,7 +81,7 @@ def _ask(node: Node, args: argparse.Namespace) -> int:
     recorded = 1000 * np.linalg.norm(episode.keypoints[steps] - episode.keypoints[0], axis=1)
     error = 1000 * np.linalg.norm(final - episode.keypoints[steps], axis=1)
     print(f"{response.message}: keypoints move {predicted.mean():.1f} mm on average (at most "
-          f"{predicted.max():.1f} mm) after {steps * 0.1:.1f} s; recorded {recorded.mean():.1f} mm; "
+          f"{predicted.max():.1f} mm) after {steps * episode.time_step:.1f} s; recorded {recorded.mean():.1f} mm; "
           f"mean error {error.mean():.1f} mm")  # fmt: skip
     return 0
 

@@ -74,6 +74,8 @@ PACKAGE = "bag_dynamics_predictor"
 BUNDLES = "bundles"  # in the package's share/: the committed bundles, bundles/task<N>
 DEFAULT_TASK = 1
 QOS_CHOICES = ("sensor_data", "reliable")
+AUTO = "auto"  # the mode parameter's default: the bundle's served mode (chosen on its validation split)
+MODE_CHOICES = (AUTO, *MODES)
 HISTORY = 64  # clouds kept per topic: a few seconds of a fast sensor
 # The previous state must lie within this share of a time step of where it should.
 HISTORY_TOLERANCE = 0.5
@@ -149,7 +151,8 @@ class PredictorNode(LifecycleNode):
         declare("task", DEFAULT_TASK, "task 1..20 whose installed bundle is loaded (when bundle_path is empty)",
                 read_only=True, integer_range=[IntegerRange(from_value=1, to_value=20, step=1)])  # fmt: skip
         declare("bundle_path", "", "model bundle folder; empty: the installed bundle of parameter task", read_only=True)
-        declare("mode", "mixed-horizon", f"default rollout mode: {', '.join(MODES)}")
+        declare("mode", AUTO, f"default rollout mode: {', '.join(MODE_CHOICES)} (auto: the bundle's choice on "
+                "its validation split)")  # fmt: skip
         declare("max_steps", 120, "largest rollout (steps) a request or action may ask for",
                 integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)])  # fmt: skip
         declare("max_candidates", 256, "most candidate actions a predict_rollouts request may carry",
@@ -178,15 +181,15 @@ class PredictorNode(LifecycleNode):
                 integer_range=[IntegerRange(from_value=0, to_value=4096, step=1)])  # fmt: skip
         positive("min_time_step", defaults.min_time_step, "smallest action time_step (s)", 3600.0)
         positive("max_time_step", defaults.max_time_step, "largest action time_step (s)", 3600.0)
-        for name, allowed in (("mode", tuple(MODES)), ("sensor_qos", QOS_CHOICES), ("device", ("cpu", "cuda"))):
+        for name, allowed in (("mode", MODE_CHOICES), ("sensor_qos", QOS_CHOICES), ("device", ("cpu", "cuda"))):
             value = self.get_parameter(name).value
             if value not in allowed:
                 raise BagDynamicsError(f"parameter {name} is {value!r}; allowed: {', '.join(allowed)}")
 
     def _check_parameters(self, parameters: list[Parameter]) -> SetParametersResult:
         for p in parameters:
-            if p.name == "mode" and p.value not in MODES:
-                return SetParametersResult(successful=False, reason=f"mode must be one of {', '.join(MODES)}")
+            if p.name == "mode" and p.value not in MODE_CHOICES:
+                return SetParametersResult(successful=False, reason=f"mode must be one of {', '.join(MODE_CHOICES)}")
         return SetParametersResult(successful=True)
 
     # --- lifecycle -------------------------------------------------------------------------------
@@ -208,7 +211,8 @@ class PredictorNode(LifecycleNode):
         bundle = adapter.bundle
         self.get_logger().info(
             f"loaded bundle {bundle_path}: task {bundle.task_index} ({bundle.manifest['task']['stem']}), "
-            f"{bundle.spec.num_keypoints} keypoints, mode {self.get_parameter('mode').value}, "
+            f"{bundle.spec.num_keypoints} keypoints, mode {self.get_parameter('mode').value} "
+            f"({MODE_NAMES[self._default_mode()]}), steps of {bundle.time_step:g} s, "
             f"{self.workers} workers, warmed up in {took:.2f} s"
         )
         return super().on_configure(state)
@@ -313,7 +317,7 @@ class PredictorNode(LifecycleNode):
             if steps < 1:
                 raise RequestError("an action needs at least 2 positions (now and one step later)")
             clouds = self._fresh_clouds(action.time_step)
-            rollout, kp, sp, radii = self._predict_one(*clouds, action, steps, MODES[self.get_parameter("mode").value])
+            rollout, kp, sp, radii = self._predict_one(*clouds, action, steps, self._default_mode())
         except BagDynamicsError as error:
             self._bad("action", error)
             return
@@ -356,8 +360,13 @@ class PredictorNode(LifecycleNode):
             clouds.append(self._previous(name, latest, time_step) if self.adapter.needs_history else None)
         return clouds[0], clouds[1], clouds[2], clouds[3]
 
+    def _default_mode(self) -> int:
+        value = self.get_parameter("mode").value
+        return self.adapter.default_mode if value == AUTO else MODES[value]
+
     def _previous(self, name: str, latest: PointCloud2, time_step: float) -> PointCloud2:
         self.limits.time_step(time_step)  # before the stamp arithmetic (the adapter checks it again for every path)
+        self.adapter.check_time_step(time_step)
         wanted = stamp_seconds(latest) - time_step
         candidates = [msg for msg, _ in list(self._received[name])[:-1]]
         if not candidates:
@@ -429,7 +438,7 @@ class PredictorNode(LifecycleNode):
         """(mode, clouds) of a service request: its own clouds, or the latest received."""
         if not self.active:
             raise RequestError("the node is not active (lifecycle): activate it first")
-        mode = request.mode or MODES[self.get_parameter("mode").value]
+        mode = request.mode or self._default_mode()
         max_steps = self.get_parameter("max_steps").value
         if not 1 <= request.steps <= max_steps:
             raise RequestError(f"steps must be 1 .. {max_steps} (max_steps), got {request.steps}")

@@ -59,9 +59,12 @@ class ServicePredictor:
     Each scene of a batch becomes one service request.
     """
 
-    def __init__(self, node: Node, controlled: int, timeout: float = 60.0, rate: str = "fast") -> None:
+    def __init__(
+        self, node: Node, controlled: int, time_step: float, timeout: float = 60.0, rate: str = "fast"
+    ) -> None:
         self.node = node
         self.controlled = controlled
+        self.time_step = time_step  # the recording's frame period: every action's time_step
         self.timeout = timeout
         self.rate = rate
         self.client = node.create_client(PredictRollout, SERVICE)
@@ -100,7 +103,7 @@ class ServicePredictor:
                 previous_spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], header
             )
             request.action = Action(header=header, controlled_object=self.controlled,
-                                    radius=float(action_radius[i]), time_step=0.1)  # fmt: skip
+                                    radius=float(action_radius[i]), time_step=self.time_step)  # fmt: skip
             request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in trajectory[i, : steps + 1].tolist()]
             response = self._call(request)
             out_kp[i] = [pose_array_points(a) for a in response.rollout.keypoints]
@@ -121,8 +124,8 @@ class ServicePredictor:
         self.round_trips.append(elapsed)
         if not response.success:
             raise ReplayError(f"the node refused a request: {response.message}")
-        if self.rate == "recorded":  # one request per recorded frame (0.1 s), as a live robot would send
-            time.sleep(max(0.0, 0.1 - elapsed))
+        if self.rate == "recorded":  # one request per recorded frame, as a live robot would send
+            time.sleep(max(0.0, self.time_step - elapsed))
         return response
 
 
@@ -160,7 +163,7 @@ def write_replay_bag(
             t0 = 1_000_000_000
             for e, (episode, (kp, sp)) in enumerate(zip(episodes, recorded, strict=False)):
                 for k in range(kp.shape[0] + 1):
-                    stamp = t0 + round((e * (episode.num_frames + 10) + k) * 0.1 * 1e9)
+                    stamp = t0 + round((e * (episode.num_frames + 10) + k) * episode.time_step * 1e9)
                     header = Header(frame_id=schema.DATA_FRAME)
                     header.stamp.sec, header.stamp.nanosec = divmod(stamp, 1_000_000_000)
                     radii = episode.sphere_radii[k]
@@ -220,7 +223,7 @@ def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, f
     rollouts = node.create_subscription(Rollout, "rollout", lambda _: arrived.append(time.perf_counter()), 10)
     steps = min(60, episode.num_frames - 1)
     action = Action(controlled_object=int(episode.controlled_object), radius=float(episode.controlled_radius),
-                    time_step=0.1)  # fmt: skip
+                    time_step=episode.time_step)  # fmt: skip
     action.positions = [Point(x=x, y=y, z=z) for x, y, z in episode.controlled[: steps + 1].tolist()]
     sent_clouds = itertools.count()
 
@@ -313,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=0,
                         help="replay only the bag's first N episodes (default 0: all)")  # fmt: skip
     parser.add_argument("--rate", choices=["fast", "recorded"], default="fast",
-                        help="fast: as fast as the node answers; recorded: one request per 0.1 s frame")  # fmt: skip
+                        help="fast: as fast as the node answers; recorded: one request per recorded frame")  # fmt: skip
     parser.add_argument(
         "--latency-repeats", type=int, default=20, help="timed round trips per latency figure (default 20)"
     )
@@ -333,7 +336,8 @@ def _replay(node: Node, args: argparse.Namespace) -> int:
         contents.episodes = contents.episodes[: args.episodes]
     task_index = int(contents.episodes[0].meta["task_index"])
     damping = read_damping(args.bundle, task_index) if args.bundle else None
-    predictor = ServicePredictor(node, contents.episodes[0].controlled_object, args.timeout, args.rate)
+    predictor = ServicePredictor(node, contents.episodes[0].controlled_object, contents.episodes[0].time_step,
+                                 args.timeout, args.rate)  # fmt: skip
     results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
                        title="replay through predictor_node", damping=damping, progress=True)  # fmt: skip
     pairs = edges(contents.spec.connectivity())

@@ -11,6 +11,7 @@ whose message says what is wrong; nothing here keeps state between calls.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,6 +32,8 @@ from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_sphe
 __all__ = ["RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
+# Relative: a client's 0.1 may reach us as 0.1 + 1e-9 after a float32 detour, never as 0.05 or 0.2.
+TIME_STEP_TOLERANCE = 1e-3
 CONTROLLED = {"sphere_effector": Action.CONTROLLED_SPHERE_EFFECTOR, "left_handle": Action.CONTROLLED_LEFT_HANDLE,
               "right_handle": Action.CONTROLLED_RIGHT_HANDLE}  # fmt: skip
 
@@ -61,6 +64,21 @@ class RolloutAdapter:
     @property
     def needs_history(self) -> bool:
         return self.bundle.needs_history
+
+    @property
+    def default_mode(self) -> int:
+        """The mode the bundle serves by default (``mode: auto``)."""
+        return MODES[self.bundle.serving_mode]
+
+    def check_time_step(self, time_step: float) -> None:
+        """Refuse an action whose steps are not the bundle's: the models predict
+        one step of the training data's frame period, whatever is asked."""
+        expected = self.bundle.time_step
+        if not math.isclose(time_step, expected, rel_tol=TIME_STEP_TOLERANCE):
+            raise RequestError(
+                f"action time_step is {time_step:g} s, the bundle's models predict steps of {expected:g} s "
+                "(its manifest's time_step): resample the plan to that step"
+            )
 
     def scene(
         self,
@@ -134,6 +152,7 @@ class RolloutAdapter:
                 f"a {steps}-step rollout needs {steps + 1} action positions, got {len(action.positions)}"
             )
         self.limits.time_step(action.time_step)
+        self.check_time_step(action.time_step)
         self.limits.radius(action.radius)
         # float64 first: a float32 cast would turn 1e300 into inf and hide the value from the message.
         points = np.array([[p.x, p.y, p.z] for p in action.positions[: steps + 1]], dtype=np.float64)

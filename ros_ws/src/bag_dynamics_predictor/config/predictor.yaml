@@ -6,7 +6,7 @@
   ros__parameters:
     task: 1                    # the installed bundle to load: share/bag_dynamics_predictor/bundles/task<N>
     bundle_path: ""            # a bundle folder; empty: the installed bundle of task
-    mode: mixed-horizon        # one-stage | two-stage | mixed-horizon
+    mode: auto                 # auto (the bundle's choice on validation) | one-stage | two-stage | mixed-horizon
     max_steps: 120             # largest rollout a request or action may ask for
     max_input_age: 1.0         # s a received cloud stays usable for an action
     frame_id: ""               # frame clouds and actions must be in; empty: any
