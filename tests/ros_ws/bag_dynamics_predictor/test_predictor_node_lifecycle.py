@@ -121,3 +121,101 @@ def test_every_name_moves_with_the_namespace(processes, ros_domain, bundle, rclp
         assert not any(name.startswith("/bag_dynamics/") for name in topics | client.services())
     finally:
         client.close()
+
+
+def _long_batch(candidates: int, steps: int):
+    """A predict_rollouts request that keeps the node busy for seconds: straight pushes at the bag."""
+    from .test_predictor_node import batch
+
+    trajectories = [[(0.3 - 0.002 * k, 0.01 * i, 0.03) for k in range(steps + 1)] for i in range(candidates)]
+    return batch(trajectories, steps=steps, mode=3)
+
+
+def _answered(client, future, timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not future.done() and time.monotonic() < deadline:
+        client.executor.spin_once(timeout_sec=0.05)
+    return future.done()
+
+
+@pytest.mark.dds
+@pytest.mark.slow
+@pytest.mark.parametrize("transitions", [("deactivate", "cleanup"), ("deactivate", "shutdown"), ("shutdown",)])
+def test_transitions_with_calls_in_flight_answer_every_call_and_the_node_lives(
+    processes, ros_domain, bundle, rclpy_context, transitions
+):
+    """cleanup or shutdown while batched and single calls run: each call is answered (success or
+    'cancelled: ...'), the node stays up, and after cleanup it configures and serves again."""
+    from bag_dynamics_msgs.srv import PredictRollouts
+    from lifecycle_msgs.msg import Transition
+
+    # Shut down from active when it comes first, from inactive after a deactivate.
+    shutdown = Transition.TRANSITION_ACTIVE_SHUTDOWN if transitions[0] == "shutdown" else (
+        Transition.TRANSITION_INACTIVE_SHUTDOWN)  # fmt: skip
+    ids = {"deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP,
+           "shutdown": shutdown}  # fmt: skip
+    node = start_node(processes, f"bundle_path:={bundle}", "max_steps:=120", namespace="/busy")
+    wait_for_line(node, "loaded bundle", timeout=60)
+    client = LifecycleClient(rclpy_context, "/busy")
+    batch_client = client.node.create_client(PredictRollouts, "/busy/predict_rollouts")
+    try:
+        assert batch_client.wait_for_service(timeout_sec=30)
+        started = time.monotonic()
+        assert _answered(client, batch_client.call_async(_long_batch(256, 120)), 120)
+        alone = time.monotonic() - started
+        assert alone > 1.0, f"the long call took {alone:.2f} s: too short to be in flight"
+        calls = [batch_client.call_async(_long_batch(256, 120)), client.predict.call_async(request(steps=10))]
+        time.sleep(0.3 * alone)  # the long one in flight
+        for name in transitions:
+            assert client.transition(ids[name]), name
+        for call in calls:
+            assert _answered(client, call, 30), "a call in flight was never answered"
+            response = call.result()
+            assert response.success or response.message.startswith("cancelled: the node is"), response.message
+        assert not any(c.result().success for c in calls[:1]), "the long call should have been cancelled"
+        assert node.poll() is None, "the node died"
+        if transitions[-1] == "cleanup":
+            assert client.state() == "unconfigured"
+            assert client.transition(Transition.TRANSITION_CONFIGURE)
+            assert client.transition(Transition.TRANSITION_ACTIVATE)
+            assert client.wait_services(True, "/busy/predict_rollout")
+            assert client.call(client.predict, request(steps=5)).success
+        else:
+            assert client.state() == "finalized"
+    finally:
+        client.node.destroy_client(batch_client)
+        client.close()
+
+
+@pytest.mark.dds
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", ["SIGINT", "SIGTERM"])
+def test_a_signal_during_the_largest_call_ends_the_node_with_an_answer(
+    processes, ros_domain, bundle, rclpy_context, signum
+):
+    import signal
+
+    from bag_dynamics_msgs.srv import PredictRollouts
+
+    node = start_node(processes, f"bundle_path:={bundle}", "max_steps:=120", namespace="/signal")
+    wait_for_line(node, "loaded bundle", timeout=60)
+    client = LifecycleClient(rclpy_context, "/signal")
+    batch_client = client.node.create_client(PredictRollouts, "/signal/predict_rollouts")
+    try:
+        assert batch_client.wait_for_service(timeout_sec=30)
+        call = batch_client.call_async(_long_batch(256, 120))  # the largest call the defaults allow
+        _answered(client, call, 1.0)  # under way
+        assert not call.done(), "the call ended before the signal"
+        sent = time.monotonic()
+        node.send_signal(getattr(signal, signum))
+        assert _answered(client, call, 5.0), "the caller got no answer"
+        assert call.result().message.startswith("cancelled: the node is stopping"), call.result().message
+        # Before the cancellation the call ran to its end (24 s for 64 x 120 with the default model) and was
+        # never answered; the node now stops at the next chunk. The time is a figure, not a bar: under load
+        # it varies (measured here: 1.2-2.0 s with three busy processes on two cores).
+        node.wait(timeout=15)
+        print(f"{signum}: the node ended {time.monotonic() - sent:.2f} s after the signal, the call answered")
+        assert node.returncode == 0
+    finally:
+        client.node.destroy_client(batch_client)
+        client.close()

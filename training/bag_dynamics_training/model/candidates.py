@@ -6,6 +6,8 @@ service and :mod:`bag_dynamics_training.planning` both call this)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
 
@@ -19,10 +21,39 @@ def rollout_candidates(
     trajectories: np.ndarray,
     action_radii: np.ndarray,
     device: str | torch.device = "cpu",
+    *,
+    chunk: int | None = None,
+    check: Callable[[], None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``scene`` is (keypoints (K, 3), grasped (K,), spheres (M, 3), sphere radii (M,), previous
     keypoints (K, 3), previous spheres (M, 3)); ``trajectories`` (N, steps + 1, 3) and ``action_radii``
-    (N,). Returns (keypoints (N, T, K, 3), spheres (N, T, M, 3)) as float32 arrays."""
+    (N,). Returns (keypoints (N, T, K, 3), spheres (N, T, M, 3)) as float32 arrays.
+
+    With ``chunk``, the candidates are rolled out ``chunk`` at a time and ``check`` is called before
+    each chunk (it raises to stop: a node leaving the active state); the outputs equal one batch's."""
+    n = trajectories.shape[0]
+    size = n if chunk is None else max(1, int(chunk))
+    kps, sps = [], []
+    for start in range(0, n, size):
+        if check is not None:
+            check()
+        part = slice(start, min(start + size, n))
+        kp, sp = _rollout(predictor, connectivity, mode, steps, scene, trajectories[part], action_radii[part], device)
+        kps.append(kp)
+        sps.append(sp)
+    return np.concatenate(kps), np.concatenate(sps)
+
+
+def _rollout(
+    predictor: torch.jit.ScriptModule,
+    connectivity: torch.Tensor,
+    mode: int,
+    steps: int,
+    scene: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    trajectories: np.ndarray,
+    action_radii: np.ndarray,
+    device: str | torch.device,
+) -> tuple[np.ndarray, np.ndarray]:
     keypoints, grasped, spheres, radii, previous_keypoints, previous_spheres = scene
     n, m = trajectories.shape[0], spheres.shape[0]
 

@@ -11,6 +11,9 @@ What the node needs to serve requests in parallel and keep only the latest actio
   over one nobody took counts a drop, so a burst of actions ends in a
   rollout of the latest one instead of a queue of stale ones.
 * :class:`Counters`: thread-safe event counts for diagnostics.
+* :class:`Cancellation`: a flag that long predictions check between chunks,
+  so a lifecycle transition or a signal ends them with an answer instead of
+  waiting for them (or destroying the service under them).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import threading
 from collections import Counter
 from typing import Generic, TypeVar
 
+from bag_dynamics_training.errors import BagDynamicsError
 from rclpy.callback_groups import CallbackGroup
 
 T = TypeVar("T")
@@ -33,7 +37,7 @@ class BoundedCallbackGroup(CallbackGroup):
             raise ValueError(f"a callback group needs a limit >= 1, got {limit}")
         self.limit = limit
         self._active = 0
-        self._lock = threading.Lock()
+        self._lock = threading.Condition()
 
     def can_execute(self, entity: object) -> bool:
         with self._lock:
@@ -47,8 +51,53 @@ class BoundedCallbackGroup(CallbackGroup):
             return False
 
     def ending_execution(self, entity: object) -> None:
+        # The executor calls this after a service callback's response was sent.
         with self._lock:
             self._active -= 1
+            self._lock.notify_all()
+
+    @property
+    def active(self) -> int:
+        with self._lock:
+            return self._active
+
+    def drain(self, timeout: float) -> bool:
+        """Wait until no callback of the group runs (responses sent); False on timeout."""
+        with self._lock:
+            return self._lock.wait_for(lambda: self._active == 0, timeout)
+
+
+class CancelledError(BagDynamicsError):
+    """A prediction stopped between chunks because the node is leaving the active state."""
+
+
+class Cancellation:
+    """Set by a lifecycle transition or a signal; checked by predictions between chunks."""
+
+    def __init__(self) -> None:
+        self._reason = ""
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+
+    def cancel(self, reason: str) -> None:
+        with self._lock:
+            self._reason = reason
+            self._event.set()
+
+    def reset(self) -> None:
+        with self._lock:
+            self._reason = ""
+            self._event.clear()
+
+    @property
+    def cancelled(self) -> bool:
+        return self._event.is_set()
+
+    def check(self) -> None:
+        """Raise :class:`CancelledError` with the reason once cancelled."""
+        if self._event.is_set():
+            with self._lock:
+                raise CancelledError(f"cancelled: {self._reason}")
 
 
 class LatestSlot(Generic[T]):

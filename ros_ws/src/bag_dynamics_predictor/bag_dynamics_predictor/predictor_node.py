@@ -34,7 +34,9 @@ node down.
 
 from __future__ import annotations
 
+import signal
 import sys
+import threading
 import time
 import traceback
 from collections import deque
@@ -60,11 +62,12 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 from visualization_msgs.msg import MarkerArray
 
-from bag_dynamics_predictor.concurrency import BoundedCallbackGroup, Counters, LatestSlot
+from bag_dynamics_predictor.concurrency import BoundedCallbackGroup, Cancellation, Counters, LatestSlot
 from bag_dynamics_predictor.limits import Limits
 from bag_dynamics_predictor.markers import edges, rollout_markers
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
@@ -74,6 +77,9 @@ PACKAGE = "bag_dynamics_predictor"
 BUNDLES = "bundles"  # in the package's share/: the committed bundles, bundles/task<N>
 DEFAULT_TASK = 1
 QOS_CHOICES = ("sensor_data", "reliable")
+SPIN_PERIOD = 0.1  # s between looks at the stop flag
+STOP_TIMEOUT = 1.5  # s a signal waits for cancelled predictions to answer (the bar: the node ends within 2 s)
+DRAIN_TIMEOUT = 10.0  # s a transition waits for cancelled predictions to answer (one chunk each)
 AUTO = "auto"  # the mode parameter's default: the bundle's served mode (chosen on its validation split)
 MODE_CHOICES = (AUTO, *MODES)
 HISTORY = 64  # clouds kept per topic: a few seconds of a fast sensor
@@ -123,13 +129,12 @@ class PredictorNode(LifecycleNode):
         self.workers = self.get_parameter("workers").value
         self.autostart = self.get_parameter("autostart").value
         self.limits = Limits(**{name: self.get_parameter(name).value for name in LIMIT_NAMES})
-        threads = self.get_parameter("torch_threads").value
-        if threads:
-            torch.set_num_threads(threads)
         self.adapter: RolloutAdapter | None = None
         self.active = False
         self.start_error = ""
         self.counters = Counters()
+        self.cancellation = Cancellation()
+        self._busy_groups: list[BoundedCallbackGroup] = []
         self.latest_action: LatestSlot[Action] = LatestSlot()
         self._reported = {"dropped_actions": 0, "bad_messages": 0}
         self._received: dict[str, deque[tuple[PointCloud2, int]]] = {
@@ -228,6 +233,8 @@ class PredictorNode(LifecycleNode):
         return super().on_deactivate(state)
 
     def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.active = False
+        self._drain("the node is cleaning up (lifecycle)")
         self._destroy_entities()
         self.adapter = None
         for kept in self._received.values():
@@ -237,9 +244,28 @@ class PredictorNode(LifecycleNode):
 
     def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
         self.active = False
+        self._drain("the node is shutting down (lifecycle)")
         self._destroy_entities()
         self.adapter = None
         return super().on_shutdown(state)
+
+    def _drain(self, reason: str, timeout: float = DRAIN_TIMEOUT) -> bool:
+        """Stop the predictions in flight at their next chunk and wait until each
+        was answered (its response sent): the services are destroyed only after."""
+        self.cancellation.cancel(reason)
+        drained = all(group.drain(timeout) for group in self._busy_groups)
+        if not drained:
+            self.get_logger().error(f"{reason}: predictions still running after {timeout:.0f} s")
+        self.cancellation.reset()
+        return drained
+
+    def cancel_in_flight(self, reason: str) -> None:
+        """Make every prediction in flight stop at its next chunk with ``cancelled: reason``."""
+        self.cancellation.cancel(reason)
+
+    @property
+    def in_flight(self) -> int:
+        return sum(group.active for group in self._busy_groups)
 
     def start(self) -> None:
         """Configure and activate (autostart); raises BagDynamicsError with the reason."""
@@ -250,8 +276,9 @@ class PredictorNode(LifecycleNode):
 
     def _create_entities(self) -> None:
         intake = MutuallyExclusiveCallbackGroup()  # clouds, actions, diagnostics: quick callbacks
-        topic = MutuallyExclusiveCallbackGroup()  # one topic rollout at a time
+        topic = BoundedCallbackGroup(1)  # one topic rollout at a time
         service = BoundedCallbackGroup(self.workers)
+        self._busy_groups = [service, topic]  # what a lifecycle transition waits for
         qos = (
             qos_profile_sensor_data if self.get_parameter("sensor_qos").value == "sensor_data" else QoSProfile(depth=10)
         )
@@ -505,7 +532,7 @@ class PredictorNode(LifecycleNode):
                     raise RequestError(f"actions[{i}]: {error}") from error
                 raise
         radii = np.array([a.radius for a in actions], dtype=np.float32)
-        kp, sp = adapter.predict(scene, np.stack(trajectories), radii, steps, mode)
+        kp, sp = adapter.predict(scene, np.stack(trajectories), radii, steps, mode, check=self.cancellation.check)
         rollouts = [adapter.rollout_message(scene, kp[i], sp[i], mode, a.time_step) for i, a in enumerate(actions)]
         return rollouts, kp, sp, scene.radii
 
@@ -553,9 +580,16 @@ def warm_up(adapter: RolloutAdapter) -> float:
 
 
 def main(args: list[str] | None = None) -> None:
-    rclpy.init(args=args)
+    # Our own SIGINT / SIGTERM handling: a signal first cancels the predictions in flight, which then
+    # answer their callers ("cancelled: ...") while the executor still spins; rclpy's default handler
+    # would shut the context down under them (a 64 x 120 call used to run on for 24 s, unanswered).
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stopping = threading.Event()
     try:
         node = PredictorNode()
+        threads = node.get_parameter("torch_threads").value
+        if threads:  # process-wide, so here and not in the node
+            torch.set_num_threads(threads)
         if node.autostart:
             node.start()
     except (BagDynamicsError, ParameterException) as error:
@@ -563,14 +597,28 @@ def main(args: list[str] | None = None) -> None:
         rclpy.logging.get_logger("bag_dynamics_predictor").fatal(f"cannot start: {error}")
         rclpy.try_shutdown()
         sys.exit(1)
-    # Workers for the service, one thread for the quick callbacks, one for the topic rollout.
-    executor = MultiThreadedExecutor(num_threads=node.workers + 2)
+
+    def on_signal(signum: int, frame: object) -> None:
+        node.cancel_in_flight(f"the node is stopping ({signal.Signals(signum).name})")
+        stopping.set()
+
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, on_signal)
+    # Workers for the service, one thread for the quick callbacks, one for the topic rollout, one for
+    # lifecycle transitions (which wait for the others' answers).
+    executor = MultiThreadedExecutor(num_threads=node.workers + 3)
     executor.add_node(node)
     try:
-        executor.spin()
+        while rclpy.ok() and not stopping.is_set():
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
+        # Let the cancelled predictions answer (each stops at its next chunk), then go.
+        deadline = time.monotonic() + STOP_TIMEOUT
+        while rclpy.ok() and node.in_flight and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=SPIN_PERIOD)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown(timeout_sec=0)
         node.destroy_node()
         rclpy.try_shutdown()
 

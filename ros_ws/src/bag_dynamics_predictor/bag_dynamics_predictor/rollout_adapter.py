@@ -12,6 +12,7 @@ whose message says what is wrong; nothing here keeps state between calls.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -32,6 +33,9 @@ from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_sphe
 __all__ = ["RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
+# Candidates rolled out at once: a cancellation waits for at most one chunk (about 0.2 s for 8 x 60 steps
+# of the default model on one core here), and batches beyond a few dozen scenes gain nothing (predictor.chunk).
+CHUNK = 8
 # Relative: a client's 0.1 may reach us as 0.1 + 1e-9 after a float32 detour, never as 0.05 or 0.2.
 TIME_STEP_TOLERANCE = 1e-3
 CONTROLLED = {"sphere_effector": Action.CONTROLLED_SPHERE_EFFECTOR, "left_handle": Action.CONTROLLED_LEFT_HANDLE,
@@ -160,14 +164,16 @@ class RolloutAdapter:
         return points.astype(np.float32)
 
     def predict(
-        self, scene: Scene, trajectories: np.ndarray, radii: np.ndarray, steps: int, mode: int
-    ) -> tuple[np.ndarray, np.ndarray]:
+        self, scene: Scene, trajectories: np.ndarray, radii: np.ndarray, steps: int, mode: int,
+        check: Callable[[], None] | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """
-        Roll one scene out under N candidate trajectories as one batch.
+        Roll one scene out under N candidate trajectories, ``CHUNK`` at a time.
 
         ``trajectories`` float32 (N, steps + 1, 3) and ``radii`` (N,) (0: a
         handle's grasp) from :meth:`trajectory`; returns (keypoints
-        (N, T, K, 3), spheres (N, T, M, 3)).
+        (N, T, K, 3), spheres (N, T, M, 3)). ``check`` runs before each
+        chunk and raises to stop the prediction (cancellation).
         """
         if mode not in MODE_NAMES:
             raise RequestError(f"unknown mode {mode}: modes are " + ", ".join(f"{v} ({k})" for k, v in MODES.items()))
@@ -178,7 +184,7 @@ class RolloutAdapter:
                  scene.previous_spheres)  # fmt: skip
         action_radii = np.where(radii > 0, radii, HANDLE_RADIUS)
         return rollout_candidates(self.predictor, self.connectivity, mode, steps, state, trajectories, action_radii,
-                                  self.device)  # fmt: skip
+                                  self.device, chunk=CHUNK, check=check)  # fmt: skip
 
     def rollout_message(
         self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float
