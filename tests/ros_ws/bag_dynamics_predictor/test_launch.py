@@ -29,7 +29,7 @@ def test_launch_file_starts_the_node_under_its_namespace_with_the_params_file():
     assert ast.literal_eval(_keywords(arguments["namespace"])["default_value"]) == "bag_dynamics"
     assert {"params_file", "task", "bundle_path", "use_sim_time"} <= set(arguments)
     assert "predictor.yaml" in ast.unparse(_keywords(arguments["params_file"])["default_value"])
-    (node,) = _calls(tree, "Node")
+    (node,) = _calls(tree, "LifecycleNode")
     kw = _keywords(node)
     assert ast.literal_eval(kw["executable"]) == "predictor_node"
     assert "namespace" in ast.unparse(kw["namespace"]) and "params_file" in ast.unparse(kw["parameters"])
@@ -65,3 +65,28 @@ def test_rviz_config_and_foxglove_layout_show_the_nodes_topics():
     assert {"/bag_dynamics/rollout_markers", "/truth/markers", "/predicted/markers"} <= set(topics)
     for name in ("predictor.rviz", "foxglove_layout.json"):
         assert (INSTALLED / "viz" / name).is_file(), name
+
+
+def test_only_the_launch_arguments_given_override_the_params_file():
+    """A user YAML with task: 5 loads task 5 unless task:=... is passed (the launch file used to
+    pass task 1, an empty bundle_path and use_sim_time false after the file, over it)."""
+    import pytest
+    from bag_dynamics_predictor.launch_arguments import parameter_overrides
+    from bag_dynamics_training.errors import BagDynamicsError
+
+    assert parameter_overrides({"task": "", "bundle_path": "", "use_sim_time": ""}) == {}
+    assert parameter_overrides({"task": "5"}) == {"task": 5}
+    assert parameter_overrides({"bundle_path": "/b", "use_sim_time": "True"}) == {"bundle_path": "/b",
+                                                                                  "use_sim_time": True}  # fmt: skip
+    with pytest.raises(BagDynamicsError, match="launch argument task is 'five'"):
+        parameter_overrides({"task": "five"})
+    with pytest.raises(BagDynamicsError, match="use_sim_time is 'yes'"):
+        parameter_overrides({"use_sim_time": "yes"})
+    tree = ast.parse(LAUNCH.read_text())
+    arguments = {ast.literal_eval(c.args[0]): c for c in _calls(tree, "DeclareLaunchArgument") if c.args
+                 and isinstance(c.args[0], ast.Constant)}  # fmt: skip
+    for name in ("task", "bundle_path", "use_sim_time"):  # not given: nothing over the file
+        assert ast.literal_eval(_keywords(arguments[name])["default_value"]) == "", name
+    (node,) = _calls(tree, "LifecycleNode")
+    parameters = ast.unparse(_keywords(node)["parameters"])
+    assert parameters.startswith("[LaunchConfiguration('params_file')") and "parameter_overrides" in parameters

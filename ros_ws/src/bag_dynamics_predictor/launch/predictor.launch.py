@@ -11,17 +11,20 @@ Launch predictor_node under a namespace with the installed parameters file.
 
 Topics, the service and the parameters are relative to ``namespace``
 (default ``bag_dynamics``, so ``/bag_dynamics/keypoints`` and so on); the
-``*_topic`` arguments remap the inputs to a robot's own topics.
+``*_topic`` arguments remap the inputs to a robot's own topics. The
+parameters file wins over the node's defaults; ``task``, ``bundle_path`` and
+``use_sim_time`` override it only when they are passed. The node is a
+lifecycle node that configures and activates itself (``autostart``).
 """
 
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from bag_dynamics_predictor.launch_arguments import OVERRIDES, parameter_overrides
+from launch import LaunchContext, LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
-from launch_ros.parameter_descriptions import ParameterValue
+from launch_ros.actions import LifecycleNode
 
 PACKAGE = "bag_dynamics_predictor"
 INPUTS = ("keypoints", "spheres", "action")
@@ -36,30 +39,28 @@ def generate_launch_description() -> LaunchDescription:
             default_value=os.path.join(share, "config", "predictor.yaml"),
             description="parameters file (keys under /**: any node name)",
         ),
-        DeclareLaunchArgument("task", default_value="1", description="task whose installed bundle is loaded"),
-        DeclareLaunchArgument(
-            "bundle_path", default_value="", description="model bundle; empty: the task's installed one"
-        ),
-        DeclareLaunchArgument("use_sim_time", default_value="false", description="use /clock for freshness"),
+        # Empty: not given, the parameters file's value (or the node's default) stands.
+        DeclareLaunchArgument("task", default_value="", description="task whose installed bundle is loaded"),
+        DeclareLaunchArgument("bundle_path", default_value="", description="model bundle folder"),
+        DeclareLaunchArgument("use_sim_time", default_value="", description="true: use /clock for freshness"),
         *(
             DeclareLaunchArgument(f"{name}_topic", default_value=name, description=f"topic the {name} come from")
             for name in INPUTS
         ),
     ]
-    node = Node(
-        package=PACKAGE,
-        executable="predictor_node",
-        name="bag_dynamics_predictor",
-        namespace=LaunchConfiguration("namespace"),
-        parameters=[
-            LaunchConfiguration("params_file"),
-            {
-                "task": ParameterValue(LaunchConfiguration("task"), value_type=int),
-                "bundle_path": LaunchConfiguration("bundle_path"),
-                "use_sim_time": LaunchConfiguration("use_sim_time"),
-            },
-        ],
-        remappings=[(name, LaunchConfiguration(f"{name}_topic")) for name in INPUTS],
-        output="screen",
-    )
-    return LaunchDescription([*arguments, node])
+    return LaunchDescription([*arguments, OpaqueFunction(function=_node)])
+
+
+def _node(context: LaunchContext) -> list[LifecycleNode]:
+    given = {name: LaunchConfiguration(name).perform(context) for name in OVERRIDES}
+    return [
+        LifecycleNode(
+            package=PACKAGE,
+            executable="predictor_node",
+            name="bag_dynamics_predictor",
+            namespace=LaunchConfiguration("namespace"),
+            parameters=[LaunchConfiguration("params_file"), parameter_overrides(given)],
+            remappings=[(name, LaunchConfiguration(f"{name}_topic")) for name in INPUTS],
+            output="screen",
+        )
+    ]
