@@ -262,6 +262,10 @@ def test_topic_path_and_latest_clouds(client, node):
     rollout = client.rollouts[-1]
     assert len(rollout.keypoints) == 7 and rollout.mode == 3  # the node's default mode
     assert len(client.finals[-1].poses) == K
+    # The final step's PoseArray carries the input's stamp (a future one makes RViz extrapolate tf);
+    # the Rollout's own PoseArrays carry the step times.
+    assert client.finals[-1].header.stamp == kp.header.stamp == rollout.header.stamp
+    assert rollout.keypoints[-1].header.stamp.sec == 100 and rollout.keypoints[-1].header.stamp.nanosec == 700_000_000
     response = client.call(empty)  # the latest clouds now stand in for an empty request
     assert response.success and len(response.rollout.keypoints) == 5
 
@@ -341,6 +345,7 @@ def test_a_history_bundle_needs_the_previous_state(history_client):
     refused = client.call(request())
     assert not refused.success and "this bundle uses motion history" in refused.message
     moving = request()
+    moving.keypoints, moving.spheres = clouds(nanosec=100_000_000)
     moving.previous_keypoints, moving.previous_spheres = clouds(shift=-0.004)
     still = request()
     still.previous_keypoints, still.previous_spheres = still.keypoints, still.spheres
@@ -352,11 +357,64 @@ def test_a_history_bundle_needs_the_previous_state(history_client):
     other.previous_keypoints, other.previous_spheres = clouds(spheres=2)
     response = client.call(other)
     assert not response.success and "previous sphere cloud has 2 spheres, the current one 1" in response.message
+    for case, (previous, message) in _stamp_cases().items():
+        bad = request()
+        bad.keypoints, bad.spheres = clouds(nanosec=100_000_000)
+        bad.previous_keypoints, bad.previous_spheres = previous
+        response = client.call(bad)
+        assert not response.success and message in response.message, (case, response.message)
     lonely = request()
     lonely.keypoints = lonely.keypoints.__class__()
     lonely.previous_keypoints, lonely.previous_spheres = clouds()
     response = client.call(lonely)
     assert not response.success and "previous clouds were given without the current ones" in response.message
+
+
+def _stamp_cases():
+    """Previous clouds that are not one step (0.1 s) before current clouds stamped 100.1 s."""
+    from std_msgs.msg import Header
+
+    def restamped(sec, nanosec, sphere_sec=None, frame="world", sphere_frame="world"):
+        kp, sp = clouds(shift=-0.004)
+        kp.header = Header(frame_id=frame)
+        kp.header.stamp.sec, kp.header.stamp.nanosec = sec, nanosec
+        sp.header = Header(frame_id=sphere_frame)
+        sp.header.stamp.sec, sp.header.stamp.nanosec = sec if sphere_sec is None else sphere_sec, nanosec
+        return kp, sp
+
+    before = "it must be one time step (0.1 s, within 0.05 s) before it"
+    return {
+        "equal stamp, other points": (restamped(100, 100_000_000), "stamped 0.000 s before the current one; " + before),
+        "after the current": (restamped(100, 200_000_000), "stamped -0.100 s before the current one"),
+        "an hour before": (restamped(100 - 3600, 100_000_000), "stamped 3600.000 s before the current one"),
+        "previous spheres an hour older": (restamped(100, 0, sphere_sec=100 - 3600),
+                                           "previous sphere cloud is stamped -3500.000 s, the previous keypoint cloud "
+                                           "100.000 s: more than half a time step (0.05 s) apart"),
+        "previous keypoints in another frame": (restamped(100, 0, frame="camera", sphere_frame="world"),
+                                                "previous keypoint cloud is in frame 'camera', the keypoints in "
+                                                "'world'"),
+    }  # fmt: skip
+
+
+@pytest.mark.dds
+def test_clouds_of_one_instant_and_stamps_that_fit_the_output(service_client):
+    from std_msgs.msg import Header
+
+    old_spheres = request()
+    old_spheres.spheres.header = Header(frame_id="world")
+    old_spheres.spheres.header.stamp.sec = 100 - 3600
+    response = service_client.call(old_spheres)
+    assert not response.success and "sphere cloud is stamped -3500.000 s, the keypoint cloud 100.000 s" in (
+        response.message
+    ), response.message
+    late = request(steps=10)
+    for cloud in (late.keypoints, late.spheres):
+        cloud.header.stamp.sec, cloud.header.stamp.nanosec = 2**31 - 1, 500_000_000
+    response = service_client.call(late)
+    assert not response.success and "past 2147483647 s, which builtin_interfaces/Time cannot hold" in (
+        response.message
+    ), response.message
+    assert service_client.call(request()).success
 
 
 @pytest.mark.dds

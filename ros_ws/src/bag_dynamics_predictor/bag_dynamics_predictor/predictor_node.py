@@ -353,8 +353,10 @@ class PredictorNode(LifecycleNode):
             return
         self.counters.add("topic_rollouts")
         self.rollout_pub.publish(rollout)
-        self.final_keypoints_pub.publish(rollout.keypoints[-1])
-        self.final_spheres_pub.publish(rollout.spheres[-1])
+        # Stamped with the input's stamp, like every header we publish: a stamp in the future makes RViz
+        # extrapolate tf. The step times are in the Rollout's own PoseArrays.
+        self.final_keypoints_pub.publish(PoseArray(header=rollout.header, poses=rollout.keypoints[-1].poses))
+        self.final_spheres_pub.publish(PoseArray(header=rollout.header, poses=rollout.spheres[-1].poses))
         self.markers_pub.publish(rollout_markers(rollout.header, kp, sp, radii, self.pairs))
 
     def _internal_error(self, what: str, error: Exception) -> str:

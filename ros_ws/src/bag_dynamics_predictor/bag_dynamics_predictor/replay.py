@@ -94,13 +94,16 @@ class ServicePredictor:
         out_sp = np.repeat(spheres.numpy()[:, None], steps, axis=1)  # padding slots stay as given
         for i in range(b):
             valid = sphere_mask[i].numpy()
-            header = Header(frame_id=schema.DATA_FRAME)
+            # The previous state one time step before the current one (the node checks it), or the
+            # current one again, same stamp, for a scene at rest.
+            at_rest = torch.equal(previous_keypoints[i], keypoints[i]) and torch.equal(previous_spheres[i], spheres[i])
+            header, before = self._headers(0 if at_rest else self.time_step)
             request = PredictRollout.Request(steps=steps, mode=mode)
             request.keypoints = keypoints_to_cloud(keypoints[i].numpy(), grasped[i].numpy(), header)
             request.spheres = spheres_to_cloud(spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], header)
-            request.previous_keypoints = keypoints_to_cloud(previous_keypoints[i].numpy(), grasped[i].numpy(), header)
+            request.previous_keypoints = keypoints_to_cloud(previous_keypoints[i].numpy(), grasped[i].numpy(), before)
             request.previous_spheres = spheres_to_cloud(
-                previous_spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], header
+                previous_spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], before
             )
             request.action = Action(header=header, controlled_object=self.controlled,
                                     radius=float(action_radius[i]), time_step=self.time_step)  # fmt: skip
@@ -112,6 +115,13 @@ class ServicePredictor:
             if mode == 3 and steps > 1:
                 self.recorded.append((out_kp[i], out_sp[i][:, valid]))
         return torch.from_numpy(out_kp), torch.from_numpy(out_sp)
+
+    def _headers(self, gap: float) -> tuple[Header, Header]:
+        """Headers of the current clouds (stamped at 1 s) and of the previous ones ``gap`` seconds earlier."""
+        now, before = Header(frame_id=schema.DATA_FRAME), Header(frame_id=schema.DATA_FRAME)
+        now.stamp.sec = 1
+        before.stamp.sec, before.stamp.nanosec = divmod(1_000_000_000 - round(gap * 1e9), 1_000_000_000)
+        return now, before
 
     def _call(self, request: PredictRollout.Request) -> PredictRollout.Response:
         start = time.perf_counter()

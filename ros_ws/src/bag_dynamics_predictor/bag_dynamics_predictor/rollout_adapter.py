@@ -36,6 +36,9 @@ MODE_NAMES = {value: name for name, value in MODES.items()}
 # Candidates rolled out at once: a cancellation waits for at most one chunk (about 0.2 s for 8 x 60 steps
 # of the default model on one core here), and batches beyond a few dozen scenes gain nothing (predictor.chunk).
 CHUNK = 8
+# Clouds of one instant, and a previous state one step back, within this many time steps.
+SYNC_TOLERANCE = 0.5
+MAX_STAMP_SECONDS = 2**31 - 1  # builtin_interfaces/Time.sec is int32
 # Relative: a client's 0.1 may reach us as 0.1 + 1e-9 after a float32 detour, never as 0.05 or 0.2.
 TIME_STEP_TOLERANCE = 1e-3
 CONTROLLED = {"sphere_effector": Action.CONTROLLED_SPHERE_EFFECTOR, "left_handle": Action.CONTROLLED_LEFT_HANDLE,
@@ -98,6 +101,7 @@ class RolloutAdapter:
         current state stands in) by a single-frame one.
         """
         current = self._state(keypoints, spheres, "")
+        self._check_together(keypoints, spheres, "")
         if not self.needs_history:
             return Scene(keypoints.header, *current, current[0], current[2])
         if previous_keypoints is None or previous_keypoints.width * previous_keypoints.height == 0:
@@ -106,17 +110,47 @@ class RolloutAdapter:
                 "(the state one action time_step earlier; for a scene at rest, the current clouds again)"
             )
         assert previous_spheres is not None
-        previous = self._state(previous_keypoints, previous_spheres, "previous ")
+        # The previous keypoints' frame first: a mismatch there is theirs, not the previous spheres'.
         if previous_keypoints.header.frame_id != keypoints.header.frame_id:
             raise RequestError(f"previous keypoint cloud is in frame '{previous_keypoints.header.frame_id}', "
                                f"the keypoints in '{keypoints.header.frame_id}'")  # fmt: skip
+        previous = self._state(previous_keypoints, previous_spheres, "previous ")
+        self._check_together(previous_keypoints, previous_spheres, "previous ")
         if previous[2].shape != current[2].shape:
             raise RequestError(
                 f"previous sphere cloud has {previous[2].shape[0]} spheres, the current one {current[2].shape[0]}"
             )
         if not np.array_equal(previous[3], current[3]):
             raise RequestError("previous sphere cloud's radii differ from the current one's: not the same spheres")
+        self._check_one_step_before(previous_keypoints, keypoints, previous, current)
         return Scene(keypoints.header, *current, previous[0], previous[2])
+
+    def _check_together(self, keypoints: PointCloud2, spheres: PointCloud2, which: str) -> None:
+        """A keypoint and a sphere cloud describe one instant: stamped within half a time step."""
+        if spheres.width * spheres.height == 0:
+            return
+        gap = abs(stamp_ns(spheres) - stamp_ns(keypoints)) / 1e9
+        if gap > SYNC_TOLERANCE * self.bundle.time_step:
+            raise RequestError(
+                f"{which}sphere cloud is stamped {stamp_ns(spheres) / 1e9:.3f} s, the {which}keypoint cloud "
+                f"{stamp_ns(keypoints) / 1e9:.3f} s: more than half a time step "
+                f"({SYNC_TOLERANCE * self.bundle.time_step:g} s) apart"
+            )
+
+    def _check_one_step_before(
+        self, previous_cloud: PointCloud2, current_cloud: PointCloud2, previous: tuple, current: tuple
+    ) -> None:
+        """The previous state is one time step before the current one, or the current one again (at rest)."""
+        step = self.bundle.time_step
+        before = (stamp_ns(current_cloud) - stamp_ns(previous_cloud)) / 1e9
+        at_rest = before == 0 and all(np.array_equal(a, b) for a, b in zip(previous, current, strict=True))
+        if at_rest or abs(before - step) <= SYNC_TOLERANCE * step:
+            return
+        raise RequestError(
+            f"previous keypoint cloud is stamped {before:.3f} s before the current one; it must be one time step "
+            f"({step:g} s, within {SYNC_TOLERANCE * step:g} s) before it, or the current clouds again for a "
+            "scene at rest"
+        )
 
     def _state(
         self, keypoints: PointCloud2, spheres: PointCloud2, which: str
@@ -190,7 +224,11 @@ class RolloutAdapter:
         self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float
     ) -> Rollout:
         rollout = Rollout(header=scene.header, mode=mode, time_step=float(time_step))
-        start = scene.header.stamp.sec * 1_000_000_000 + scene.header.stamp.nanosec
+        start = stamp_ns(scene.header)
+        last = start + round(keypoints.shape[0] * time_step * 1e9)
+        if last // 1_000_000_000 > MAX_STAMP_SECONDS:
+            raise RequestError(f"the input is stamped {start / 1e9:.3f} s: the rollout's last step would be stamped "
+                               f"past {MAX_STAMP_SECONDS} s, which builtin_interfaces/Time cannot hold")  # fmt: skip
         for k in range(keypoints.shape[0]):
             stamp = start + round((k + 1) * time_step * 1e9)
             header = Header(frame_id=scene.header.frame_id)
@@ -198,6 +236,12 @@ class RolloutAdapter:
             rollout.keypoints.append(pose_array(keypoints[k], header))
             rollout.spheres.append(pose_array(spheres[k], header))
         return rollout
+
+
+def stamp_ns(msg: PointCloud2 | Header) -> int:
+    """A message's (or a header's) stamp in integer nanoseconds: exact, and no float rounding near 2^31 s."""
+    header = msg if isinstance(msg, Header) else msg.header
+    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 def pose_array(points: np.ndarray, header: Header) -> PoseArray:
