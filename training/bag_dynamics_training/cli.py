@@ -113,6 +113,27 @@ def _ablate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ablate_summary(args: argparse.Namespace) -> int:
+    import json
+    import shutil
+
+    from bag_dynamics_training.model.ablation import summarize
+
+    results = {}
+    for folder in args.ablations:
+        path = folder / "ablation.json"
+        if not path.is_file():
+            raise BagDynamicsError(f"{path}: missing; has `bagdyn ablate` finished there?")
+        name = folder.name
+        results[name] = json.loads(path.read_text())
+        target = args.out / name
+        target.mkdir(parents=True, exist_ok=True)
+        for file in ("ablation.json", "ablation.md", "ablation.png", "chosen_config.json"):
+            shutil.copy2(folder / file, target / file)
+    print(summarize(results, args.out).read_text())
+    return 0
+
+
 def _plan(args: argparse.Namespace) -> int:
     import torch
 
@@ -273,6 +294,11 @@ def build_parser() -> argparse.ArgumentParser:
     ablation.add_argument("--choose-by", choices=["test", "rollout"], default="test",
                           help="choose by the single-step (test) or the 60-step rollout error")  # fmt: skip
     ablation.set_defaults(handler=_ablate)
+
+    summary = commands.add_parser("ablate-summary", help="one table and figure across the ablations of several tasks")
+    summary.add_argument("ablations", nargs="+", type=Path, help="finished `bagdyn ablate` folders (named by task)")
+    summary.add_argument("--out", type=Path, required=True, help="folder for README.md, ablation.png and copies")
+    summary.set_defaults(handler=_ablate_summary)
 
     zoo = commands.add_parser("zoo", help="every stage of many tasks, run by Ray (locally or on a cluster); resumed")
     zoo.add_argument(

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from bag_dynamics_training.atomic import write_json
+from bag_dynamics_training.atomic import write_json, write_text
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.dataset.samples import HorizonSamples
 from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict, to_dict
@@ -319,4 +319,71 @@ def _plot(result: dict, path: Path) -> None:
     plt.close(fig)
 
 
-__all__ = ["VARIANTS", "ablate", "choose", "variant_config"]
+def summarize(results: dict[str, dict], out: Path | str) -> Path:
+    """One table and figure across tasks from each task's ``ablation.json``
+    (``results``: task name -> that result): per variant and task the
+    single-step error, the rollout error over the linear dynamics rollout's
+    and the episodes beating it. Writes ``out/README.md`` and ``out/ablation.png``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tasks = list(results)
+    variants = list(dict.fromkeys(r["variant"] for result in results.values() for r in result["rows"]))
+    rows = {(t, r["variant"]): r for t, result in results.items() for r in result["rows"]}
+    steps = next(iter(results.values())).get("rollout_steps", ROLLOUT_STEPS)
+    lines = [
+        "# The recipe ablation: PPM h=1 options on several tasks",
+        "",
+        "Each variant is trained on the same bags at the same budget per task (the base is the recipe the zoo "
+        "used before: motion history, damped-velocity prior, one-step loss) and scored on the task's test split: "
+        f"single step (mm) and a one-stage rollout from frame 0 over {steps} steps (mean over steps, mm), beside "
+        "the linear dynamics baseline fitted on the same training bags. Per task: `<task>/ablation.md`, "
+        "`ablation.json` (per-episode errors) and `ablation.png`.",
+        "",
+        "| variant | GFLOP/pass | "
+        + " | ".join(f"{t}: single | {t}: rollout | {t}: / linear | {t}: beats linear" for t in tasks)
+        + " |",
+        "|---|---|" + "---|---|---|---|" * len(tasks),
+    ]
+    for v in variants:
+        cells = []
+        for t in tasks:
+            r = rows.get((t, v))
+            cells += ([f"{r['test_error_m'] * 1000:.3f}", f"{r['rollout_error_m'] * 1000:.2f}",
+                       f"{r['rollout_error_m'] / r['rollout_linear_dynamics_m']:.2f}",
+                       f"{r['rollout_beats_linear']}/{r['episodes']}"] if r else ["-"] * 4)  # fmt: skip
+        gflop = next(rows[(t, v)]["gflop_per_pass"] for t in tasks if (t, v) in rows)
+        lines.append(f"| {v} | {gflop:.3f} | " + " | ".join(cells) + " |")
+    lines += ["", "Baselines per task (test split):", ""]
+    for t in tasks:
+        r = results[t]["rows"][0]
+        lines.append(f"- {t}: single step zero-motion {r['zero_motion_m'] * 1000:.3f}, damped-velocity "
+                     f"{r['damped_velocity_m'] * 1000:.3f}, linear dynamics {r['linear_dynamics_m'] * 1000:.3f} mm; "
+                     f"rollout zero-motion {r['rollout_zero_motion_m'] * 1000:.2f}, linear dynamics "
+                     f"{r['rollout_linear_dynamics_m'] * 1000:.2f}, linear follow "
+                     f"{r['rollout_linear_follow_m'] * 1000:.2f} mm; chosen there: "
+                     f"{results[t]['chosen']}.")  # fmt: skip
+    lines.append("")
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(7.0, 1.1 * len(variants) + 2), 4.2))
+    width = 0.8 / len(tasks)
+    for j, t in enumerate(tasks):
+        ratios = [rows[(t, v)]["rollout_error_m"] / rows[(t, v)]["rollout_linear_dynamics_m"] if (t, v) in rows
+                  else np.nan for v in variants]  # fmt: skip
+        ax.bar(np.arange(len(variants)) + (j - (len(tasks) - 1) / 2) * width, ratios, width, label=t)
+    ax.axhline(1.0, color="tab:red", ls="--", label="linear dynamics")
+    ax.axhline(0.8, color="tab:red", ls=":", label="the bar: 0.8 x linear")
+    ax.set_xticks(np.arange(len(variants)), variants, rotation=25, ha="right", fontsize=7)
+    ax.set_ylabel(f"rollout error / linear dynamics ({steps} steps)")
+    ax.set_title("PPM h=1 options: one-stage rollout error against the linear baseline (test split)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "ablation.png", dpi=120)
+    plt.close(fig)
+    return write_text(out / "README.md", "\n".join(lines))
+
+
+__all__ = ["VARIANTS", "ablate", "choose", "summarize", "variant_config"]
