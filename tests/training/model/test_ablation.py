@@ -50,7 +50,7 @@ def test_rows_carry_single_step_and_rollout_errors_beside_the_linear_baselines(a
 
 
 def test_a_scored_variant_is_not_scored_again(ablation, tmp_path):
-    result, (train, valid, test), out = ablation
+    _, (train, valid, test), out = ablation
     score = out / "base" / "score.json"
     saved = json.loads(score.read_text())
     saved["test_error_m"] = 123.0  # what a second scoring would overwrite
