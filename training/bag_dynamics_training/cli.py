@@ -85,9 +85,11 @@ def _train(args: argparse.Namespace) -> int:
     import json
 
     from bag_dynamics_training.model.train import train
+    from bag_dynamics_training.process import configure_training_process
 
     names = ("module", "horizon", "seed", "device", "max_epochs", "max_batches_per_epoch", "threads", "patience")
     config = _config_from(args.config, args, names)
+    configure_training_process(config.threads)
     summary = train(config, args.train, args.valid, args.run, progress=not args.quiet)
     print(json.dumps({k: v for k, v in summary.items() if k not in ("bags", "content_keys", "normalization")}))
     return 0

@@ -155,8 +155,10 @@ def rollout_error(
 
 
 def _train_one(args: tuple[TrainConfig, list[Path], list[Path], Path]) -> str:
+    from bag_dynamics_training.process import configure_training_process
+
     config, train_bags, valid_bags, run = args
-    torch.set_num_threads(1)
+    configure_training_process(1)  # a worker process's entry point: one core each
     train(config, train_bags, valid_bags, run, progress=False)
     return run.name
 

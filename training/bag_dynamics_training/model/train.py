@@ -36,7 +36,6 @@ from bag_dynamics_training.dataset.samples import HorizonSamples
 from bag_dynamics_training.dataset.windows import RolloutWindow, WindowSamples
 from bag_dynamics_training.errors import ConfigError, DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
-from bag_dynamics_training.memory import keep_freed_memory
 from bag_dynamics_training.model.config import TrainConfig, from_dict, to_dict
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel, SceneGraphModel
 from bag_dynamics_training.scene import SceneBatch, SceneTargets
@@ -375,14 +374,12 @@ def train(
     *,
     progress: bool = True,
 ) -> dict:
-    """Train (or resume) a run; returns the summary also written to metrics."""
+    """Train (or resume) a run; returns the summary also written to metrics.
+    ``config.threads`` is applied by the entry point (process.configure_training_process)."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     if config.device == "cuda" and not torch.cuda.is_available():
         raise ConfigError("device 'cuda' was asked for but torch sees no CUDA device")
-    if config.threads:
-        torch.set_num_threads(config.threads)
-    keep_freed_memory()  # process-wide: a training step's large tensors keep their pages (memory.py)
     _check_config(run_dir, config)
     data = load_data(config, train_bags, valid_bags)
     if len(data.train) == 0 or len(data.valid) == 0:

@@ -178,16 +178,17 @@ def train_run(config: ZooConfig, folder: TaskFolder, module: str, horizon: int) 
     import json
 
     from bag_dynamics_training.model.train import SUMMARY_FILE, train
+    from bag_dynamics_training.process import configure_training_process
 
     started = time.perf_counter()
     run = folder.run(module, horizon)
+    train_config = config.train_config(module, horizon)
+    configure_training_process(train_config.threads)  # a Ray task is its worker's entry point
     with logged(folder, f"train_{module}_h{horizon}"):
         if folder.run_done(module, horizon):
             summary = json.loads((run / SUMMARY_FILE).read_text())
         else:
-            summary = train(
-                config.train_config(module, horizon), [folder.bag("train")], [folder.bag("valid")], run, progress=False
-            )
+            summary = train(train_config, [folder.bag("train")], [folder.bag("valid")], run, progress=False)
         print(
             f"{module} h={horizon}: {summary['epochs']} epochs, best validation loss {summary['best_valid_loss']:.4g}"
         )
