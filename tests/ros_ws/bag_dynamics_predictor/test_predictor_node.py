@@ -227,6 +227,15 @@ def test_every_bad_batched_request_is_refused_with_a_reason(service_client):
         "steps": (batch(good, steps=21), "steps must be 1 .. 20 (max_steps), got 21"),
         "mode": (batch(good, mode=9), "unknown mode 9"),
         "keypoints": (batch(good, keypoints=31), "keypoint cloud has 31 points, the bundle's task has 6"),
+        # 256 x 300 positions (the default max_request_positions is 65536): refused before one is read.
+        "request size": (
+            batch(candidates(256, points=300)),
+            "the request carries 76800 positions in all, more than max_request_positions (65536)",
+        ),
+        "action length": (
+            batch(candidates(2, points=2002)),
+            "actions[0] has 2002 positions, more than max_action_positions (2001)",
+        ),
     }
     for case, (req, message) in cases.items():
         response = service_client.call(req)

@@ -32,7 +32,10 @@ class Limits:
     workspace_limit: largest |coordinate| in metres of any position (clouds
     and action); max_radius: largest sphere or action radius in metres;
     max_spheres: most free spheres in a scene; min_time_step / max_time_step:
-    the range of an action's time_step in seconds.
+    the range of an action's time_step in seconds; max_action_positions: most
+    positions one action may carry; max_request_positions: most positions of
+    all the actions of one request together (candidates x positions), the
+    bound on the work and memory of one call.
     """
 
     workspace_limit: float = 10.0
@@ -40,6 +43,8 @@ class Limits:
     max_spheres: int = 64
     min_time_step: float = 1e-3
     max_time_step: float = 10.0
+    max_action_positions: int = 2001
+    max_request_positions: int = 65536
 
     def __post_init__(self) -> None:
         for name in ("workspace_limit", "max_radius", "min_time_step", "max_time_step"):
@@ -50,6 +55,22 @@ class Limits:
             raise BagDynamicsError(f"limit min_time_step {self.min_time_step} > max_time_step {self.max_time_step}")
         if self.max_spheres < 0:
             raise BagDynamicsError(f"limit max_spheres must be >= 0, got {self.max_spheres}")
+        for name in ("max_action_positions", "max_request_positions"):
+            if getattr(self, name) < 2:
+                raise BagDynamicsError(f"limit {name} must be >= 2, got {getattr(self, name)}")
+
+    def action_sizes(self, sizes: list[int], what: str = "action") -> None:
+        """Refuse actions longer than max_action_positions, or more positions in all than
+        max_request_positions, before any of their positions is read."""
+        for i, size in enumerate(sizes):
+            if size > self.max_action_positions:
+                name = f"actions[{i}]" if len(sizes) > 1 or what != "action" else "action"
+                raise RequestError(f"{name} has {size} positions, more than max_action_positions "
+                                   f"({self.max_action_positions})")  # fmt: skip
+        total = sum(sizes)
+        if total > self.max_request_positions:
+            raise RequestError(f"the {what} carries {total} positions in all, more than max_request_positions "
+                               f"({self.max_request_positions}): send fewer candidates or shorter plans")  # fmt: skip
 
     def positions(self, points: np.ndarray, field: str) -> None:
         """Refuse NaN, infinities and coordinates beyond the workspace."""

@@ -184,6 +184,11 @@ class PredictorNode(LifecycleNode):
         positive("max_radius", defaults.max_radius, "largest sphere or action radius (m)", 1e3)
         declare("max_spheres", defaults.max_spheres, "most free spheres in a scene", read_only=True,
                 integer_range=[IntegerRange(from_value=0, to_value=4096, step=1)])  # fmt: skip
+        declare("max_action_positions", defaults.max_action_positions, "most positions one action may carry",
+                read_only=True, integer_range=[IntegerRange(from_value=2, to_value=1_000_000, step=1)])  # fmt: skip
+        declare("max_request_positions", defaults.max_request_positions,
+                "most action positions of one request in all (candidates x positions)", read_only=True,
+                integer_range=[IntegerRange(from_value=2, to_value=100_000_000, step=1)])  # fmt: skip
         positive("min_time_step", defaults.min_time_step, "smallest action time_step (s)", 3600.0)
         positive("max_time_step", defaults.max_time_step, "largest action time_step (s)", 3600.0)
         for name, allowed in (("mode", MODE_CHOICES), ("sensor_qos", QOS_CHOICES), ("device", ("cpu", "cuda"))):
@@ -340,6 +345,7 @@ class PredictorNode(LifecycleNode):
         if action is None or self.adapter is None:
             return
         try:
+            self.limits.action_sizes([len(action.positions)])
             steps = min(len(action.positions) - 1, self.get_parameter("max_steps").value)
             if steps < 1:
                 raise RequestError("an action needs at least 2 positions (now and one step later)")
@@ -414,6 +420,7 @@ class PredictorNode(LifecycleNode):
         self, request: PredictRollout.Request, response: PredictRollout.Response
     ) -> PredictRollout.Response:
         def predict() -> str:
+            self.limits.action_sizes([len(request.action.positions)])
             mode, clouds = self._request_state(request, request.action.time_step)
             response.rollout, kp, sp, radii = self._predict_one(*clouds, request.action, request.steps, mode)
             if self.get_parameter("service_markers").value:
@@ -429,6 +436,7 @@ class PredictorNode(LifecycleNode):
             most = self.get_parameter("max_candidates").value
             if not 1 <= len(request.actions) <= most:
                 raise RequestError(f"a request needs 1 .. {most} actions (max_candidates), got {len(request.actions)}")
+            self.limits.action_sizes([len(a.positions) for a in request.actions], "request")
             time_steps = {a.time_step for a in request.actions}
             if len(time_steps) > 1:
                 raise RequestError(f"candidate actions must share one time_step, got {sorted(time_steps)}")
@@ -555,7 +563,8 @@ class PredictorNode(LifecycleNode):
         self.diagnostics_pub.publish(array)
 
 
-LIMIT_NAMES = ("workspace_limit", "max_radius", "max_spheres", "min_time_step", "max_time_step")
+LIMIT_NAMES = ("workspace_limit", "max_radius", "max_spheres", "min_time_step", "max_time_step",
+               "max_action_positions", "max_request_positions")  # fmt: skip
 
 
 def warm_up(adapter: RolloutAdapter) -> float:

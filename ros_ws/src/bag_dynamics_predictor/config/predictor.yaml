@@ -19,6 +19,8 @@
     workspace_limit: 10.0      # m, largest |coordinate| of any position
     max_radius: 1.0            # m, largest sphere or action radius
     max_spheres: 64            # most free spheres in a scene
+    max_action_positions: 2001 # most positions one action may carry
+    max_request_positions: 65536  # most positions of one request in all (candidates x positions)
     min_time_step: 0.001       # s, range of an action's time_step
     max_time_step: 10.0
     device: cpu                # cpu | cuda

@@ -21,6 +21,7 @@ def test_values_inside_the_limits_pass():
     limits.time_step(0.001)
     limits.time_step(10.0)
     limits.radius(0.0)
+    limits.action_sizes([2001] * 32, "request")
 
 
 @pytest.mark.parametrize(
@@ -37,6 +38,10 @@ def test_values_inside_the_limits_pass():
         (lambda lim: lim.time_step(0.0009), r"got 0.0009"),
         (lambda lim: lim.radius(-1e-9), r"radius must be in \[0, 1.0\] metres"),
         (lambda lim: lim.radius(math.inf), r"got inf"),
+        (lambda lim: lim.action_sizes([2002]), r"action has 2002 positions, more than max_action_positions \(2001\)"),
+        (lambda lim: lim.action_sizes([11, 2002], "request"), r"actions\[1\] has 2002 positions"),
+        (lambda lim: lim.action_sizes([2001] * 33, "request"),
+         r"the request carries 66033 positions in all, more than max_request_positions \(65536\)"),
     ],
 )  # fmt: skip
 def test_each_bound_refuses_with_field_and_value(check, message):
@@ -51,6 +56,7 @@ def test_each_bound_refuses_with_field_and_value(check, message):
         (dict(max_radius=math.inf), "max_radius must be finite and > 0"),
         (dict(min_time_step=2.0, max_time_step=1.0), "min_time_step 2.0 > max_time_step 1.0"),
         (dict(max_spheres=-1), "max_spheres must be >= 0"),
+        (dict(max_request_positions=1), "max_request_positions must be >= 2"),
     ],
 )
 def test_bad_limits_are_refused(kwargs, message):
