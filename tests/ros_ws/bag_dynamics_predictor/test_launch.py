@@ -44,7 +44,7 @@ def test_launch_file_starts_the_node_under_its_namespace_with_the_params_file():
 def test_params_file_sets_only_declared_parameters_for_any_node_name():
     params = yaml.safe_load((PACKAGE / "config" / "predictor.yaml").read_text())
     assert list(params) == ["/**"], "a wildcard key applies the file under any namespace and node name"
-    declared = (PACKAGE / "bag_dynamics_predictor" / "predictor_node.py").read_text()
+    declared = (PACKAGE / "bag_dynamics_predictor" / "parameters.py").read_text()
     names = params["/**"]["ros__parameters"]
     for name in names:
         assert f'"{name}"' in declared, f"predictor.yaml sets {name}, which the node does not declare"

@@ -489,7 +489,7 @@ def test_topic_refusals_are_counted_and_name_the_reason(processes, ros_domain, b
 @pytest.mark.parametrize(
     ("param", "message"),
     [
-        ("mode:=sideways", "parameter mode is 'sideways'; allowed: one-stage, two-stage, mixed-horizon"),
+        ("mode:=sideways", "parameter mode is 'sideways'; allowed: auto, one-stage, two-stage, mixed-horizon"),
         ("sensor_qos:=loud", "parameter sensor_qos is 'loud'; allowed: sensor_data, reliable"),
         ("device:=tpu", "parameter device is 'tpu'; allowed: cpu, cuda"),
         # Out of a declared range or of the wrong type: rclpy refuses at declaration, in one line too.

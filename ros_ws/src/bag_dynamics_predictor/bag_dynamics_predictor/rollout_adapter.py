@@ -30,12 +30,14 @@ from std_msgs.msg import Header
 from bag_dynamics_predictor.limits import Limits, RequestError
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres, num_points
 
-__all__ = ["RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
+__all__ = ["Clouds", "RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
 # Candidates rolled out at once: a cancellation waits for at most one chunk (about 0.2 s for 8 x 60 steps
 # of the default model on one core here), and batches beyond a few dozen scenes gain nothing (predictor.chunk).
 CHUNK = 8
+# A scene's clouds: keypoints, spheres, and (for a history bundle) the previous keypoints and spheres.
+Clouds = tuple[PointCloud2, PointCloud2, PointCloud2 | None, PointCloud2 | None]
 # Clouds of one instant, and a previous state one step back, within this many time steps.
 SYNC_TOLERANCE = 0.5
 MAX_STAMP_SECONDS = 2**31 - 1  # builtin_interfaces/Time.sec is int32
@@ -219,6 +221,51 @@ class RolloutAdapter:
         action_radii = np.where(radii > 0, radii, HANDLE_RADIUS)
         return rollout_candidates(self.predictor, self.connectivity, mode, steps, state, trajectories, action_radii,
                                   self.device, chunk=CHUNK, check=check)  # fmt: skip
+
+    def predict_actions(
+        self,
+        clouds: Clouds,
+        actions: list[Action],
+        steps: int,
+        mode: int,
+        *,
+        frame_id: str = "",
+        stamp_tolerance: float = math.inf,
+        batch: bool = False,
+        check: Callable[[], None] | None = None,
+    ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:
+        """
+        Predict one scene, (keypoints, spheres, previous keypoints, previous spheres), under N actions.
+
+        Returns (rollouts, keypoints (N, T, K, 3), spheres (N, T, M, 3),
+        radii (M,)). ``frame_id``: the frame the clouds must be in (empty:
+        any); an action stamped (non-zero) more than ``stamp_tolerance`` s
+        from its clouds is refused; with ``batch``, refusals name the
+        candidate (``actions[i]: ...``).
+        """
+        keypoints = clouds[0]
+        scene = self.scene(*clouds)
+        if frame_id and scene.header.frame_id != frame_id:
+            raise RequestError(f"clouds are in frame '{scene.header.frame_id}', parameter frame_id is '{frame_id}'")
+        trajectories = []
+        for i, action in enumerate(actions):
+            try:
+                if (action.header.stamp.sec or action.header.stamp.nanosec) and abs(
+                    stamp_ns(action.header) - stamp_ns(keypoints)
+                ) > stamp_tolerance * 1e9:
+                    raise RequestError(
+                        f"action is stamped {stamp_ns(action.header) / 1e9:.3f} s, its clouds "
+                        f"{stamp_ns(keypoints) / 1e9:.3f} s: more than stamp_tolerance {stamp_tolerance} s apart"
+                    )
+                trajectories.append(self.trajectory(action, steps, scene.header.frame_id))
+            except RequestError as error:
+                if batch:
+                    raise RequestError(f"actions[{i}]: {error}") from error
+                raise
+        radii = np.array([a.radius for a in actions], dtype=np.float32)
+        kp, sp = self.predict(scene, np.stack(trajectories), radii, steps, mode, check=check)
+        rollouts = [self.rollout_message(scene, kp[i], sp[i], mode, a.time_step) for i, a in enumerate(actions)]
+        return rollouts, kp, sp, scene.radii
 
     def rollout_message(
         self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float
