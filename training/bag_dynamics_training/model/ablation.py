@@ -364,8 +364,9 @@ def summarize(results: dict[str, dict], out: Path | str) -> Path:
                      f"{r['rollout_linear_dynamics_m'] * 1000:.2f}, linear follow "
                      f"{r['rollout_linear_follow_m'] * 1000:.2f} mm; chosen there: "
                      f"{results[t]['chosen']}.")  # fmt: skip
-    budgets = sorted({(r["config"]["max_epochs"], r["config"]["max_batches_per_epoch"], r["config"]["batch_size"],
-                       r["config"].get("rollout_steps", 1)) for result in results.values() for r in result["rows"]})  # fmt: skip
+    configs = [r["config"] for result in results.values() for r in result["rows"]]
+    budgets = sorted({(c["max_epochs"], c["max_batches_per_epoch"], c["batch_size"], c.get("rollout_steps", 1))
+                      for c in configs})  # fmt: skip
     lines += ["", "Budget per row: " + "; ".join(
         f"{e} epochs x {b or 'all'} batches of {n} {'windows of ' + str(k) + ' steps' if k > 1 else 'pairs'}"
         for e, b, n, k in budgets) + " (one core each).", ""]  # fmt: skip
