@@ -526,3 +526,26 @@ def test_mode_auto_serves_the_bundles_choice(processes, ros_domain, rclpy_contex
         assert not client.set_parameter("mode", "best").successful
     finally:
         client.close()
+
+
+@pytest.mark.dds
+def test_queue_depths_are_qos_overrides(processes, ros_domain, bundle, rclpy_context):
+    """rclpy's qos_overrides parameters set the subscriptions' depth (QoSOverridingOptions)."""
+    from rcl_interfaces.srv import GetParameters
+
+    process = start_node(processes, f"bundle_path:={bundle}", "qos_overrides./qos/action.subscription.depth:=500",
+                         namespace="/qos")  # fmt: skip
+    wait_for_line(process, "loaded bundle", timeout=60)
+    client = Client(rclpy_context, "/qos")
+    getter = client.node.create_client(GetParameters, "/qos/bag_dynamics_predictor/get_parameters")
+    try:
+        assert getter.wait_for_service(timeout_sec=20)
+        names = ["qos_overrides./qos/action.subscription.depth", "qos_overrides./qos/keypoints.subscription.depth"]
+        future = getter.call_async(GetParameters.Request(names=names))
+        assert client.spin_until(future.done)
+        action_depth, keypoint_depth = (v.integer_value for v in future.result().values)
+        assert action_depth == 500 and keypoint_depth == 5  # the sensor-data profile's depth, overridable
+        assert client.call(request()).success
+    finally:
+        client.node.destroy_client(getter)
+        client.close()

@@ -120,3 +120,8 @@ def test_a_burst_of_actions_ends_in_the_latest_and_counts_the_drops(client):
           f"{last['dropped_actions']} dropped for a newer one")  # fmt: skip
     assert int(last["dropped_actions"]) > 0 and int(last["bad_messages"]) == 0
     assert 1 <= len(client.rollouts) <= int(last["topic_rollouts"]) < 51
+    # Beside the counts: input rates, the clouds' age and the latency of the predictions.
+    assert int(last["keypoints_clouds"]) >= 1 and float(last["keypoints_clouds_per_s"]) >= 0
+    assert float(last["keypoints_age_s"]) >= 0
+    ran = [r for r in reports if r.get("latency_p50_ms", "none yet") != "none yet"]
+    assert ran and float(ran[-1]["latency_p95_ms"]) >= float(ran[-1]["latency_p50_ms"]) > 0

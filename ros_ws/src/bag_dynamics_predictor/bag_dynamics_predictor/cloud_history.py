@@ -33,11 +33,18 @@ class CloudHistory:
 
     def __init__(self, names: tuple[str, ...] = ("keypoints", "spheres"), depth: int = DEPTH) -> None:
         self._kept: dict[str, deque[tuple[PointCloud2, int]]] = {name: deque(maxlen=depth) for name in names}
+        self._received = dict.fromkeys(names, 0)
         self._lock = threading.Lock()
 
     def keep(self, name: str, msg: PointCloud2, arrived_ns: int) -> None:
         with self._lock:
             self._kept[name].append((msg, arrived_ns))
+            self._received[name] += 1
+
+    def received(self) -> dict[str, int]:
+        """Clouds received per topic since the start (``<name>_clouds``), for diagnostics."""
+        with self._lock:
+            return {f"{name}_clouds": n for name, n in self._received.items()}
 
     def clear(self) -> None:
         with self._lock:
@@ -55,6 +62,12 @@ class CloudHistory:
         if age > max_age:
             raise RequestError(f"the latest {name} cloud is {age:.2f} s old (max_input_age {max_age})")
         return msg
+
+    def age(self, name: str, now_ns: int) -> float | None:
+        """Seconds since the latest cloud of ``name`` arrived; None before the first."""
+        with self._lock:
+            kept = self._kept[name]
+            return None if not kept else 1e-9 * (now_ns - kept[-1][1])
 
     def previous(self, name: str, latest: PointCloud2, time_step: float) -> PointCloud2:
         """The kept cloud of ``name`` (other than the latest) stamped nearest to ``time_step`` before ``latest``."""

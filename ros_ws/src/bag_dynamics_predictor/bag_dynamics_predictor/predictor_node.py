@@ -3,25 +3,18 @@
 """
 Predicted futures of a bag and spheres under a planned action, as topics and services.
 
-``ros2 run bag_dynamics_predictor predictor_node``, or the launch file. A thin
-adapter: messages in, :class:`RolloutAdapter` (arrays, the bundle's
-predictor), messages out. For the latest ``action``, on the latest fresh
-``keypoints`` / ``spheres`` clouds (:class:`CloudHistory`), it publishes
-``rollout``, the final step on ``predicted_keypoints`` / ``predicted_spheres``
-and ``rollout_markers``; ``predict_rollout`` does the same for a request's
-clouds (or the latest received), ``predict_rollouts`` for N candidate
-actions of one scene. Up to ``workers`` requests run in parallel beside one
-topic rollout; a newer action replaces one not yet predicted (counted on
-``/diagnostics``). A managed node (``autostart`` configures and activates
-it); transitions and signals cancel predictions in flight, which answer
-before the services go. Bad input is refused with a reason, never predicted
-on, and never brings the node down.
+``ros2 run bag_dynamics_predictor predictor_node``, or the launch file. A thin adapter:
+messages in, :class:`RolloutAdapter` (arrays, the bundle's predictor), messages out: the
+latest ``action`` on the latest fresh clouds gives ``rollout``, the final step and markers;
+``predict_rollout`` / ``predict_rollouts`` (N candidates) answer requests. A managed node:
+transitions and signals cancel predictions in flight, which answer first. Bad input is
+refused with a reason and never brings it down.
 """
 
 from __future__ import annotations
 
 import sys
-import traceback
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -40,13 +33,14 @@ from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import PointCloud2
 from visualization_msgs.msg import MarkerArray
 
 from bag_dynamics_predictor.cloud_history import CloudHistory
 from bag_dynamics_predictor.concurrency import BoundedCallbackGroup, Cancellation, Counters, LatestSlot
-from bag_dynamics_predictor.diagnostics import DiagnosticsReport
+from bag_dynamics_predictor.diagnostics import DiagnosticsReport, Latencies
 from bag_dynamics_predictor.installed import installed_bundle
 from bag_dynamics_predictor.markers import edges, rollout_markers
 from bag_dynamics_predictor.parameters import AUTO, check_change, declare_parameters, limits_of
@@ -57,6 +51,7 @@ from bag_dynamics_predictor.warm_up import warm_up
 
 DRAIN_TIMEOUT = 10.0  # s a transition waits for cancelled predictions to answer (one chunk each)
 DIAGNOSTICS_PERIOD = 1.0  # s
+OVERRIDABLE = QoSOverridingOptions.with_default_policies()  # history, depth, reliability
 
 
 class PredictorNode(PredictionServices, LifecycleNode):
@@ -73,6 +68,8 @@ class PredictorNode(PredictionServices, LifecycleNode):
         self.cancellation = Cancellation()
         self.clouds = CloudHistory()
         self.latest_action: LatestSlot[Action] = LatestSlot()
+        self.latencies = Latencies()
+        self._last_report = self.get_clock().now().nanoseconds
         self.report = DiagnosticsReport(f"{self.get_fully_qualified_name()}: rollouts",
                                         self.get_parameter("device").value)  # fmt: skip
         self._busy_groups: list[BoundedCallbackGroup] = []
@@ -166,7 +163,9 @@ class PredictorNode(PredictionServices, LifecycleNode):
         def keep(name: str) -> Callable[[PointCloud2], None]:
             return lambda msg: self.clouds.keep(name, msg, self.get_clock().now().nanoseconds)
 
-        sub = self.create_subscription
+        def sub(*args: Any, **kwargs: Any) -> Any:  # queue depths and reliability from qos_overrides.* parameters
+            return self.create_subscription(*args, **kwargs, qos_overriding_options=OVERRIDABLE)
+
         self._entities = [
             (self.destroy_subscription, sub(PointCloud2, "keypoints", keep("keypoints"), qos, callback_group=intake)),
             (self.destroy_subscription, sub(PointCloud2, "spheres", keep("spheres"), qos, callback_group=intake)),
@@ -224,11 +223,6 @@ class PredictorNode(PredictionServices, LifecycleNode):
         self.final_spheres_pub.publish(PoseArray(header=rollout.header, poses=rollout.spheres[-1].poses))
         self.markers_pub.publish(rollout_markers(rollout.header, kp[0], sp[0], radii, self.pairs))
 
-    def _internal_error(self, what: str, error: Exception) -> str:
-        count = self.counters.add("internal_errors")
-        self.get_logger().error(f"internal error on {what} ({count} so far): {error!r}\n{traceback.format_exc()}")
-        return f"internal error: {error!r}"
-
     def _fresh_clouds(self, time_step: float) -> Clouds:
         """The latest clouds and, for a history bundle, those one time step before."""
         assert self.adapter is not None
@@ -250,13 +244,20 @@ class PredictorNode(PredictionServices, LifecycleNode):
         adapter = self.adapter
         if adapter is None:
             raise RequestError("the node is not configured (lifecycle): no bundle loaded")
-        return adapter.predict_actions(clouds, actions, steps, mode, frame_id=self.get_parameter("frame_id").value,
-                                       stamp_tolerance=self.get_parameter("stamp_tolerance").value, batch=batch,
-                                       check=self.cancellation.check)  # fmt: skip
+        started = time.perf_counter()
+        out = adapter.predict_actions(clouds, actions, steps, mode, frame_id=self.get_parameter("frame_id").value,
+                                      stamp_tolerance=self.get_parameter("stamp_tolerance").value, batch=batch,
+                                      check=self.cancellation.check)  # fmt: skip
+        self.latencies.add(time.perf_counter() - started)
+        return out
 
     def _publish_diagnostics(self) -> None:
-        array = self.report.array(self.counters.snapshot() | {"dropped_actions": self.latest_action.dropped})
-        array.header.stamp = self.get_clock().now().to_msg()
+        now = self.get_clock().now()
+        elapsed, self._last_report = 1e-9 * (now.nanoseconds - self._last_report), now.nanoseconds
+        ages = {f"{name}_age_s": self.clouds.age(name, now.nanoseconds) for name in ("keypoints", "spheres")}
+        counts = self.counters.snapshot() | self.clouds.received() | {"dropped_actions": self.latest_action.dropped}
+        array = self.report.array(counts, elapsed, ages | self.latencies.report())
+        array.header.stamp = now.to_msg()
         self.diagnostics_pub.publish(array)
 
 

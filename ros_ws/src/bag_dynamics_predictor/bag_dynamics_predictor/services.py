@@ -11,6 +11,7 @@ answered, ``success`` false with the reason when it is refused or fails.
 
 from __future__ import annotations
 
+import traceback
 from collections.abc import Callable
 from typing import Any
 
@@ -23,8 +24,8 @@ from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, Clouds
 
 
 class PredictionServices:
-    """The service callbacks; the node provides ``_predict``, ``_fresh_clouds``, ``_default_mode``,
-    ``_internal_error``, ``limits``, ``counters``, ``active``, ``markers_pub`` and ``pairs``."""
+    """The service callbacks (and the report of an unforeseen failure); the node provides ``_predict``,
+    ``_fresh_clouds``, ``_default_mode``, ``limits``, ``counters``, ``active``, ``markers_pub`` and ``pairs``."""
 
     # --- services --------------------------------------------------------------------------------
     def _on_request(self, request: PredictRollout.Request, response: PredictRollout.Response) -> Any:
@@ -56,6 +57,11 @@ class PredictionServices:
             )
 
         return self._answer("batch request", response, predict)
+
+    def _internal_error(self, what: str, error: Exception) -> str:
+        count = self.counters.add("internal_errors")
+        self.get_logger().error(f"internal error on {what} ({count} so far): {error!r}\n{traceback.format_exc()}")
+        return f"internal error: {error!r}"
 
     def _answer(self, what: str, response: Any, predict: Callable[[], str]) -> Any:
         """Fill ``response`` by ``predict``; a refusal or a failure is ``success`` false with the reason."""
