@@ -34,8 +34,6 @@ seed, trajectory_index (S,)              generated files only: what made each on
 
 from __future__ import annotations
 
-import os
-import uuid
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +42,7 @@ from types import TracebackType
 import h5py
 import numpy as np
 
+from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.errors import DatasetError
 from bag_dynamics_training.frames import FRAMES, REP103, UNITY, from_rep103, to_rep103
 
@@ -345,16 +344,11 @@ def write_task_file(
         data["seed"] = stack(lambda t: t.seed, np.int64)
         data["trajectory_index"] = stack(lambda t: t.index, np.int64)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with h5py.File(tmp, "w") as out:
-            if mark_frame:
-                out.attrs["frame"] = frame
-            for key, value in (attrs or {}).items():
-                out.attrs[key] = value
-            for key, value in data.items():
-                out.create_dataset(key, data=value)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with staged(path) as tmp, h5py.File(tmp, "w") as out:
+        if mark_frame:
+            out.attrs["frame"] = frame
+        for key, value in (attrs or {}).items():
+            out.attrs[key] = value
+        for key, value in data.items():
+            out.create_dataset(key, data=value)
     return path

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.errors import DatasetError, UnsafePickleError
 
 BAG_CLOTH_ID = 20
@@ -99,7 +100,6 @@ def bag_faces(path: Path | str, num_vertices: int | None = None) -> np.ndarray:
 def save_topology(path: Path | str, faces: np.ndarray) -> Path:
     """Write a topology pickle like the published ones ({20: faces}), atomically."""
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(pickle.dumps({BAG_CLOTH_ID: np.asarray(faces, dtype=np.int64)}, protocol=2))
-    tmp.replace(path)
+    with staged(path) as tmp:
+        tmp.write_bytes(pickle.dumps({BAG_CLOTH_ID: np.asarray(faces, dtype=np.int64)}, protocol=2))
     return path

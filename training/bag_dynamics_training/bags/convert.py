@@ -13,9 +13,6 @@ frame in the tree. The bag folder appears under its name only when complete.
 
 from __future__ import annotations
 
-import os
-import shutil
-import uuid
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +22,7 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from tqdm import tqdm
 
+from bag_dynamics_training.atomic import clear_stale, staged
 from bag_dynamics_training.bags import schema
 from bag_dynamics_training.clouds import PackedCloud, pack_keypoints, pack_mesh, pack_spheres
 from bag_dynamics_training.errors import DatasetError
@@ -116,18 +114,10 @@ def convert_task_file(
     out = Path(out_dir) / bag_name(h5_path)
     if out.exists():
         raise DatasetError(f"{out}: already exists; remove it to convert {h5_path.name} again")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    for stale in out.parent.glob(f".{out.name}.partial-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
-    staging.mkdir()
-    try:
-        with TaskFile(h5_path) as task_file:
-            spec = spec_for(h5_path, task_file, spec)
-            _write_bag(staging / out.name, h5_path, task_file, task, split, spec, include_mesh, progress)
-        os.replace(staging / out.name, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    clear_stale(out)
+    with staged(out, nest=True, replace=False) as bag, TaskFile(h5_path) as task_file:
+        spec = spec_for(h5_path, task_file, spec)
+        _write_bag(bag, h5_path, task_file, task, split, spec, include_mesh, progress)
     return out
 
 

@@ -21,15 +21,13 @@ topics in the recording are ignored.
 
 from __future__ import annotations
 
-import os
-import shutil
-import uuid
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from rosbags.highlevel import AnyReader
 
+from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.bags import schema
 from bag_dynamics_training.bags.convert import EpisodeFrames, EpisodeRecord, write_dataset_bag
 from bag_dynamics_training.bags.read import stamp_ns
@@ -152,14 +150,8 @@ def import_recording(
         schema.META_FRAME: f"recorded in frame {frames.pop()!r} (must be z up, metres)",
         schema.META_SOURCE_FILE: recording.name,
     }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
-    staging.mkdir()
-    try:
-        write_dataset_bag(staging / out.name, task, split, spec, custom, episodes)
-        os.replace(staging / out.name, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    with staged(out, nest=True, replace=False) as bag:
+        write_dataset_bag(bag, task, split, spec, custom, episodes)
     return out
 
 

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import uuid
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
+from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.bags.read import BagContents, EpisodeArrays, read_bag
 from bag_dynamics_training.errors import DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
@@ -84,13 +83,8 @@ def _save(path: Path, contents: BagContents) -> None:
         for name in _ARRAYS:
             arrays[f"e{i}_{name}"] = getattr(episode, name)
     arrays["header"] = np.array(json.dumps(header))
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
-        with tmp.open("wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with staged(path) as tmp, tmp.open("wb") as f:
+        np.savez(f, **arrays)
 
 
 def _load(path: Path, bag: Path) -> BagContents:

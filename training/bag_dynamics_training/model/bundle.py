@@ -21,10 +21,7 @@ import contextlib
 import hashlib
 import json
 import math
-import os
 import platform
-import shutil
-import uuid
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -34,6 +31,7 @@ from typing import Any
 import torch
 
 import bag_dynamics_training
+from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.config import TrainConfig, to_dict
@@ -123,10 +121,7 @@ def export_bundle(
     # no motion anywhere and never lets a rollout start); callers pass the previous state if any uses it.
     motion_history = any(bool(config.model.motion_history) for config in configs.values())
     thresholds = {1: 0.5, 5: 0.5, **(thresholds or {})}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
-    staging.mkdir()
-    try:
+    with staged(out, folder=True, replace=False) as staging:
         eval_modules = {key: module.eval() for key, module in modules.items()}
         predictor = Predictor(
             eval_modules[("apm", 1)], eval_modules[("ppm", 1)], eval_modules[("apm", 5)], eval_modules[("ppm", 5)],
@@ -172,9 +167,6 @@ def export_bundle(
             "files": {name: sha256(staging / name) for name in files},
         }
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
-        os.replace(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     return out
 
 
@@ -313,10 +305,7 @@ def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
         torch.from_numpy(spec.connectivity()), moving_threshold=float(thresholds.get("h1", 0.5)),
         moving_threshold_h5=float(thresholds.get("h5", 0.5)),
     ).eval()  # fmt: skip
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = out.parent / f".{out.name}.partial-{uuid.uuid4().hex[:8]}"
-    staging.mkdir()
-    try:
+    with staged(out, folder=True, replace=False) as staging:
         with _torchscript():
             torch.jit.save(script(predictor), str(staging / PREDICTOR_FILE))
         manifest["files"] = {PREDICTOR_FILE: sha256(staging / PREDICTOR_FILE)}
@@ -325,7 +314,4 @@ def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
         manifest["versions"] = {**manifest.get("versions", {}), **versions}
         manifest["rebuilt_from"] = {"sha256": read_manifest(source)["files"][PREDICTOR_FILE]}
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
-        os.replace(staging, out)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     return out

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,7 +29,7 @@ from torch import Tensor
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from bag_dynamics_training.atomic import write_json, write_text
+from bag_dynamics_training.atomic import staged, write_json, write_text
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.dataset.samples import HorizonSamples
 from bag_dynamics_training.dataset.windows import RolloutWindow, WindowSamples
@@ -254,9 +253,8 @@ def load_data(config: TrainConfig, train_bags: Sequence[Path], valid_bags: Seque
 
 
 def _atomic_save(obj: object, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    with staged(path) as tmp:
+        torch.save(obj, tmp)
 
 
 # Fields a resumed run may change: the budget and where it runs, not what it learns.
@@ -493,7 +491,7 @@ def train(
     if config.module == "apm" and (run_dir / BEST_FILE).is_file():
         model.load_state_dict(torch.load(run_dir / BEST_FILE, map_location=device, weights_only=True))
         summary["classification"] = classification_report(model, config, data.valid, moved_threshold)
-    (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=1))
+    write_json(run_dir / SUMMARY_FILE, summary)  # staged: the zoo takes a summary as "this run is done"
     return summary
 
 

@@ -16,9 +16,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import multiprocessing
-import os
 import shutil
-import uuid
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -27,6 +25,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.bags.convert import KEYPOINT_SPEC_FILE
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.hdf5_layout import TaskFile, Trajectory, write_task_file
@@ -82,10 +81,8 @@ def _run_job(job: Job, shard_dir: str) -> tuple[Job, int]:
     assert _SIMULATOR is not None
     trajectory, failures = _SIMULATOR.trajectory(task(job.task_index), job.split, job.index, job.seed)
     path = Path(shard_dir) / f"{job.index:05d}.npz"
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.tmp")
-    with tmp.open("wb") as f:
+    with staged(path) as tmp, tmp.open("wb") as f:
         np.savez(f, **{k: np.asarray(v) for k, v in dataclasses.asdict(trajectory).items()}, failures=failures)
-    os.replace(tmp, path)
     return job, failures
 
 

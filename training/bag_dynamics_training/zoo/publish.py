@@ -8,12 +8,10 @@ renamed over it, so a published folder is never half-written."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import uuid
 from pathlib import Path
 
-from bag_dynamics_training.atomic import write_text
+from bag_dynamics_training.atomic import staged, write_text
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.stages import BUDGET_FILE, REPORT_FILE, RUNS, TaskFolder
@@ -31,14 +29,8 @@ def models_dir(root: Path, index: int) -> Path:
 
 
 def _replace_dir(source: Path, target: Path) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    staging = target.parent / f".{target.name}.partial-{uuid.uuid4().hex[:8]}"
-    shutil.copytree(source, staging)
-    old = target.parent / f".{target.name}.old-{uuid.uuid4().hex[:8]}"
-    if target.exists():
-        os.replace(target, old)
-    os.replace(staging, target)
-    shutil.rmtree(old, ignore_errors=True)
+    with staged(target) as staging:
+        shutil.copytree(source, staging)
 
 
 def publish(folder: TaskFolder, root: Path) -> Path:

@@ -19,12 +19,11 @@ import contextlib
 import os
 import shutil
 import time
-import uuid
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from bag_dynamics_training.atomic import write_json
+from bag_dynamics_training.atomic import clear_stale, staged, write_json
 from bag_dynamics_training.errors import DatasetError
 from bag_dynamics_training.sim.generate import Job, Plan, assemble, prepare, simulate_job
 from bag_dynamics_training.tasks import SPLITS, task
@@ -210,12 +209,9 @@ def export_and_evaluate(config: ZooConfig, folder: TaskFolder) -> dict:
             shutil.rmtree(folder.bundle, ignore_errors=True)
             export_runs(folder.root / "runs", folder.bundle)
         if not folder.done():
-            for stale in folder.root.glob(".report.partial-*"):
-                shutil.rmtree(stale, ignore_errors=True)
-            staging = folder.root / f".report.partial-{uuid.uuid4().hex[:8]}"
+            clear_stale(folder.report)
             splits = {split: [folder.bag(split)] for split in SPLITS}
-            evaluate_bundle_on_bags(folder.bundle, splits, staging, steps=config.steps, progress=False)
-            shutil.rmtree(folder.report, ignore_errors=True)
-            os.replace(staging, folder.report)
+            with staged(folder.report, folder=True) as staging:
+                evaluate_bundle_on_bags(folder.bundle, splits, staging, steps=config.steps, progress=False)
         print((folder.report / REPORT_FILE).read_text())
     return {"seconds": time.perf_counter() - started}

@@ -149,19 +149,14 @@ def write_replay_bag(
     PoseArray and coloured markers. The MCAP file is named as rosbag2 names
     it (``<folder>_0.mcap``).
     """
-    import shutil
-    import uuid
-
     import yaml
+    from bag_dynamics_training.atomic import staged
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     from bag_dynamics_predictor.markers import rollout_markers
 
     store = schema.typestore()
-    staging = path.parent / f".{path.name}.partial-{uuid.uuid4().hex[:8]}"
-    staging.mkdir(parents=True)
-    bag = staging / path.name
-    try:
+    with staged(path, nest=True) as bag:
         with Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
             truth_kp = writer.add_connection("/truth/keypoints", schema.POINT_CLOUD, typestore=store)
             truth_sp = writer.add_connection("/truth/spheres", schema.POINT_CLOUD, typestore=store)
@@ -199,11 +194,6 @@ def write_replay_bag(
         for entry in info.get("files", []):
             entry["path"] = named.name
         meta_path.write_text(yaml.safe_dump(meta, sort_keys=False))
-        if path.exists():
-            shutil.rmtree(path)
-        bag.replace(path)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
     return path
 
 
