@@ -57,7 +57,15 @@ def export_runs(runs: Path | str, out: Path | str) -> Path:
     valid_bags = training[run_name("ppm", 1)]["bags"]["valid"]
     valid = [e for bag in valid_bags for e in _episodes(bag, spec)]
     gates = {
-        h: tune_gate(modules[("apm", h)], modules[("ppm", h)], valid, spec, h, configs[("apm", h)].moved_threshold)
+        # The APM's label threshold in metres as its run resolved it (moved_threshold_units "step": the task's scale).
+        h: tune_gate(
+            modules[("apm", h)],
+            modules[("ppm", h)],
+            valid,
+            spec,
+            h,
+            float(training[run_name("apm", h)].get("moved_threshold_m", configs[("apm", h)].moved_threshold)),
+        )
         for h in (1, 5)
     }
     train_bags = training[run_name("ppm", 1)]["bags"]["train"]
