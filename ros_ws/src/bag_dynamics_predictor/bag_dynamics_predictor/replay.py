@@ -21,6 +21,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -287,14 +288,16 @@ def _scene_tensors(episode: object, steps: int) -> tuple[Tensor, ...]:
     )  # fmt: skip
 
 
-def read_damping(bundle: Path, task_index: int) -> tuple[list[float], str] | None:
+def read_baselines(bundle: Path, task_index: int) -> tuple[tuple[list[float], str] | None, tuple[Any, str] | None]:
     """
-    Return the damped-velocity factors fitted on ``bundle``'s training data.
+    Return the damped-velocity factors and the linear baselines fitted on ``bundle``'s training data.
 
-    Refuses a bundle of another task than the replayed bag's: its factors, and
-    the model the node would be compared against, belong to another scene.
+    Either is None where the bundle predates it. Refuses a bundle of another
+    task than the replayed bag's: its baselines, and the model the node would
+    be compared against, belong to another scene.
     """
     from bag_dynamics_training.model.bundle import read_manifest
+    from bag_dynamics_training.model.linear import LinearBaselines
 
     manifest = read_manifest(bundle)
     bundle_task = manifest["task"].get("index")
@@ -304,7 +307,10 @@ def read_damping(bundle: Path, task_index: int) -> tuple[list[float], str] | Non
             f"{task_index}; give the bundle of task {task_index} (and run the node with it)"
         )
     baselines = manifest.get("baselines") or {}
-    return (baselines["damping"], f"training data of bundle {bundle.name}") if "damping" in baselines else None
+    where = f"training data of bundle {bundle.name}"
+    damping = (baselines["damping"], where) if "damping" in baselines else None
+    linear = (LinearBaselines.from_dict(baselines["linear"]), where) if "linear" in baselines else None
+    return damping, linear
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -325,8 +331,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="the node's namespace (default /bag_dynamics, the launch file's); "
                              "--ros-args -r __ns:=... overrides it")  # fmt: skip
     parser.add_argument("--bundle", type=Path,
-                        help="the node's bundle: its training data's damped-velocity factors are the baseline "
-                             "(default: fitted on the replayed bag)")  # fmt: skip
+                        help="the node's bundle: its training data's damped-velocity factors and linear baselines "
+                             "are the baselines (default: fitted on the replayed bag)")  # fmt: skip
     return run_tool(PROG, parser, argv, "bag_dynamics_replay", _replay)
 
 
@@ -335,11 +341,12 @@ def _replay(node: Node, args: argparse.Namespace) -> int:
     if args.episodes > 0:
         contents.episodes = contents.episodes[: args.episodes]
     task_index = int(contents.episodes[0].meta["task_index"])
-    damping = read_damping(args.bundle, task_index) if args.bundle else None
+    damping, linear = read_baselines(args.bundle, task_index) if args.bundle else (None, None)
     predictor = ServicePredictor(node, contents.episodes[0].controlled_object, contents.episodes[0].time_step,
                                  args.timeout, args.rate)  # fmt: skip
     results = evaluate(predictor, contents.spec, {args.split: contents.episodes}, args.out, steps=args.steps,
-                       title="replay through predictor_node", damping=damping, progress=True)  # fmt: skip
+                       title="replay through predictor_node", damping=damping, linear=linear,
+                       progress=True)  # fmt: skip
     pairs = edges(contents.spec.connectivity())
     write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded, pairs)
     results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
