@@ -42,7 +42,7 @@ class CloudHistory:
             self._received[name] += 1
 
     def received(self) -> dict[str, int]:
-        """Clouds received per topic since the start (``<name>_clouds``), for diagnostics."""
+        """Count the clouds received per topic since the start (``<name>_clouds``), for diagnostics."""
         with self._lock:
             return {f"{name}_clouds": n for name, n in self._received.items()}
 
@@ -52,7 +52,7 @@ class CloudHistory:
                 kept.clear()
 
     def latest(self, name: str, now_ns: int, max_age: float, topic: str = "") -> PointCloud2:
-        """The newest cloud of ``name``, refused when it arrived more than ``max_age`` s before ``now_ns``."""
+        """Return the newest cloud of ``name``; refuse it when it arrived over ``max_age`` s before ``now_ns``."""
         with self._lock:
             kept = list(self._kept[name])
         if not kept:
@@ -64,13 +64,13 @@ class CloudHistory:
         return msg
 
     def age(self, name: str, now_ns: int) -> float | None:
-        """Seconds since the latest cloud of ``name`` arrived; None before the first."""
+        """Return the seconds since the latest cloud of ``name`` arrived; None before the first."""
         with self._lock:
             kept = self._kept[name]
             return None if not kept else 1e-9 * (now_ns - kept[-1][1])
 
     def previous(self, name: str, latest: PointCloud2, time_step: float) -> PointCloud2:
-        """The kept cloud of ``name`` (other than the latest) stamped nearest to ``time_step`` before ``latest``."""
+        """Return the kept cloud of ``name`` (not the latest) stamped nearest to ``time_step`` before ``latest``."""
         with self._lock:
             candidates = [msg for msg, _ in list(self._kept[name])[:-1]]
         if not candidates:

@@ -32,8 +32,13 @@ class DiagnosticsReport:
     def array(
         self, counts: dict[str, int], elapsed: float, measures: dict[str, float | None] | None = None
     ) -> DiagnosticArray:
-        """The DiagnosticArray of ``counts`` (missing counters are 0), rates over the ``elapsed`` seconds
-        since the last report, and ``measures`` (None: not measured yet); the caller stamps its header."""
+        """
+        Build the DiagnosticArray of ``counts`` (missing counters are 0).
+
+        Beside them: rates over the ``elapsed`` seconds since the last
+        report, and ``measures`` (None: not measured yet). The caller stamps
+        the header.
+        """
         counts = dict.fromkeys(COUNTERS, 0) | counts
         grown = {k: counts.get(k, 0) - v for k, v in self._reported.items()}
         new = {k: grown[k] for k in TROUBLE}
@@ -62,7 +67,7 @@ class Latencies:
             self._seconds.append(seconds)
 
     def report(self) -> dict[str, float | None]:
-        """p50, p95 and the largest latency in ms since the last report (None when none ran); clears."""
+        """Return p50, p95 and the largest latency (ms) since the last report, None when none ran; clear."""
         with self._lock:
             seconds, self._seconds = self._seconds, []
         if not seconds:

@@ -18,7 +18,7 @@ OVERRIDES = {"task": int, "bundle_path": str, "use_sim_time": lambda text: text.
 
 
 def parameter_overrides(arguments: dict[str, str]) -> dict[str, object]:
-    """The node parameters to set from the launch arguments that were given (non-empty)."""
+    """Return the node parameters to set from the launch arguments that were given (non-empty)."""
     out: dict[str, object] = {}
     for name, convert in OVERRIDES.items():
         text = arguments.get(name, "")

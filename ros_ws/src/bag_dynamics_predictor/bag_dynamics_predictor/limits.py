@@ -60,8 +60,12 @@ class Limits:
                 raise BagDynamicsError(f"limit {name} must be >= 2, got {getattr(self, name)}")
 
     def action_sizes(self, sizes: list[int], what: str = "action") -> None:
-        """Refuse actions longer than max_action_positions, or more positions in all than
-        max_request_positions, before any of their positions is read."""
+        """
+        Refuse actions that are too long, or too many positions in all.
+
+        The bounds are max_action_positions and max_request_positions; the
+        sizes are checked before any position is read.
+        """
         for i, size in enumerate(sizes):
             if size > self.max_action_positions:
                 name = f"actions[{i}]" if len(sizes) > 1 or what != "action" else "action"

@@ -99,5 +99,5 @@ def check_change(parameters: list[Parameter]) -> SetParametersResult:
 
 
 def limits_of(node: Node) -> Limits:
-    """The request bounds from the node's parameters."""
+    """Read the request bounds from the node's parameters."""
     return Limits(**{name: node.get_parameter(name).value for name in LIMIT_NAMES})

@@ -224,7 +224,7 @@ class PredictorNode(PredictionServices, LifecycleNode):
         self.markers_pub.publish(rollout_markers(rollout.header, kp[0], sp[0], radii, self.pairs))
 
     def _fresh_clouds(self, time_step: float) -> Clouds:
-        """The latest clouds and, for a history bundle, those one time step before."""
+        """Pick the latest clouds and, for a history bundle, those one time step before."""
         assert self.adapter is not None
         max_age, now = self.get_parameter("max_input_age").value, self.get_clock().now().nanoseconds
         kp, sp = (self.clouds.latest(n, now, max_age, self.resolve_topic_name(n)) for n in ("keypoints", "spheres"))

@@ -76,12 +76,16 @@ class RolloutAdapter:
 
     @property
     def default_mode(self) -> int:
-        """The mode the bundle serves by default (``mode: auto``)."""
+        """Return the mode the bundle serves by default (``mode: auto``)."""
         return MODES[self.bundle.serving_mode]
 
     def check_time_step(self, time_step: float) -> None:
-        """Refuse an action whose steps are not the bundle's: the models predict
-        one step of the training data's frame period, whatever is asked."""
+        """
+        Refuse an action whose steps are not the bundle's.
+
+        The models predict one step of the training data's frame period,
+        whatever is asked.
+        """
         expected = self.bundle.time_step
         if not math.isclose(time_step, expected, rel_tol=TIME_STEP_TOLERANCE):
             raise RequestError(
@@ -128,7 +132,7 @@ class RolloutAdapter:
         return Scene(keypoints.header, *current, previous[0], previous[2])
 
     def _check_together(self, keypoints: PointCloud2, spheres: PointCloud2, which: str) -> None:
-        """A keypoint and a sphere cloud describe one instant: stamped within half a time step."""
+        """Refuse a keypoint and a sphere cloud stamped more than half a time step apart (one instant)."""
         if spheres.width * spheres.height == 0:
             return
         gap = abs(stamp_ns(spheres) - stamp_ns(keypoints)) / 1e9
@@ -142,7 +146,7 @@ class RolloutAdapter:
     def _check_one_step_before(
         self, previous_cloud: PointCloud2, current_cloud: PointCloud2, previous: tuple, current: tuple
     ) -> None:
-        """The previous state is one time step before the current one, or the current one again (at rest)."""
+        """Refuse a previous state not one time step before the current one (or the current one again, at rest)."""
         step = self.bundle.time_step
         before = (stamp_ns(current_cloud) - stamp_ns(previous_cloud)) / 1e9
         at_rest = before == 0 and all(np.array_equal(a, b) for a, b in zip(previous, current, strict=True))
@@ -286,7 +290,7 @@ class RolloutAdapter:
 
 
 def stamp_ns(msg: PointCloud2 | Header) -> int:
-    """A message's (or a header's) stamp in integer nanoseconds: exact, and no float rounding near 2^31 s."""
+    """Return a message's (or a header's) stamp in integer nanoseconds: exact, even near 2^31 s."""
     header = msg if isinstance(msg, Header) else msg.header
     return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 

@@ -24,8 +24,12 @@ from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, Clouds
 
 
 class PredictionServices:
-    """The service callbacks (and the report of an unforeseen failure); the node provides ``_predict``,
-    ``_fresh_clouds``, ``_default_mode``, ``limits``, ``counters``, ``active``, ``markers_pub`` and ``pairs``."""
+    """
+    The service callbacks, and the report of an unforeseen failure.
+
+    The node provides ``_predict``, ``_fresh_clouds``, ``_default_mode``,
+    ``limits``, ``counters``, ``active``, ``markers_pub`` and ``pairs``.
+    """
 
     # --- services --------------------------------------------------------------------------------
     def _on_request(self, request: PredictRollout.Request, response: PredictRollout.Response) -> Any:

@@ -1,8 +1,6 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
-"""
-A bundle's first predictions, before the node serves: TorchScript optimises on the second call.
-"""
+"""A bundle's first predictions, before the node serves: TorchScript optimises on the second call."""
 
 from __future__ import annotations
 
