@@ -51,3 +51,24 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     summary = (MODELS / "README.md").read_text()
     said = re.search(r"not trained with them \(yet\): tasks? ([\d, ]+)\.", summary)
     assert (sorted(int(x) for x in said.group(1).split(",")) if said else []) == sorted(stale), summary[:2000]
+
+
+def test_committed_training_bags_are_their_tasks_and_carry_the_linear_baselines_of_their_bundle():
+    """The train / valid bags kept so that a task can be retrained without simulating it again are that
+    task's, and a bundle that carries linear baselines was fitted on exactly that training split."""
+    import numpy as np
+    from bag_dynamics_training.dataset.cache import load_episodes
+    from bag_dynamics_training.model.linear import LinearBaselines
+
+    kept = sorted(MODELS.glob("task*/train_bag"))
+    assert kept, "no committed training bags"
+    for train_bag in kept:
+        index = int(train_bag.parent.name.removeprefix("task"))
+        assert (train_bag.parent / "valid_bag" / "metadata.yaml").is_file(), train_bag.parent
+        contents = load_episodes(train_bag, use_cache=False)
+        assert {int(e.meta["task_index"]) for e in contents.episodes} == {index}, train_bag
+        record = (read_manifest(BUNDLES / f"task{index}").get("baselines") or {}).get("linear")
+        if record is not None:
+            fitted = LinearBaselines.fit(contents.episodes)
+            np.testing.assert_allclose(LinearBaselines.from_dict(record).dynamics.keypoint_maps,
+                                       fitted.dynamics.keypoint_maps, rtol=1e-6, atol=1e-9)  # fmt: skip
