@@ -131,6 +131,18 @@ def _long_batch(candidates: int, steps: int):
     return batch(trajectories, steps=steps, mode=3)
 
 
+def _serving_node(processes, bundle, rclpy_context, namespace: str):
+    """A node that allows the largest calls (120 steps), a lifecycle client and a predict_rollouts client."""
+    from bag_dynamics_msgs.srv import PredictRollouts
+
+    node = start_node(processes, f"bundle_path:={bundle}", "max_steps:=120", namespace=namespace)
+    wait_for_line(node, "loaded bundle", timeout=60)
+    client = LifecycleClient(rclpy_context, namespace)
+    batch_client = client.node.create_client(PredictRollouts, f"{namespace}/predict_rollouts")
+    assert batch_client.wait_for_service(timeout_sec=30)
+    return node, client, batch_client
+
+
 def _answered(client, future, timeout: float) -> bool:
     deadline = time.monotonic() + timeout
     while not future.done() and time.monotonic() < deadline:
@@ -146,7 +158,6 @@ def test_transitions_with_calls_in_flight_answer_every_call_and_the_node_lives(
 ):
     """cleanup or shutdown while batched and single calls run: each call is answered (success or
     'cancelled: ...'), the node stays up, and after cleanup it configures and serves again."""
-    from bag_dynamics_msgs.srv import PredictRollouts
     from lifecycle_msgs.msg import Transition
 
     # Shut down from active when it comes first, from inactive after a deactivate.
@@ -154,12 +165,8 @@ def test_transitions_with_calls_in_flight_answer_every_call_and_the_node_lives(
         Transition.TRANSITION_INACTIVE_SHUTDOWN)  # fmt: skip
     ids = {"deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP,
            "shutdown": shutdown}  # fmt: skip
-    node = start_node(processes, f"bundle_path:={bundle}", "max_steps:=120", namespace="/busy")
-    wait_for_line(node, "loaded bundle", timeout=60)
-    client = LifecycleClient(rclpy_context, "/busy")
-    batch_client = client.node.create_client(PredictRollouts, "/busy/predict_rollouts")
+    node, client, batch_client = _serving_node(processes, bundle, rclpy_context, "/busy")
     try:
-        assert batch_client.wait_for_service(timeout_sec=30)
         started = time.monotonic()
         assert _answered(client, batch_client.call_async(_long_batch(256, 120)), 120)
         alone = time.monotonic() - started
@@ -195,14 +202,8 @@ def test_a_signal_during_the_largest_call_ends_the_node_with_an_answer(
 ):
     import signal
 
-    from bag_dynamics_msgs.srv import PredictRollouts
-
-    node = start_node(processes, f"bundle_path:={bundle}", "max_steps:=120", namespace="/signal")
-    wait_for_line(node, "loaded bundle", timeout=60)
-    client = LifecycleClient(rclpy_context, "/signal")
-    batch_client = client.node.create_client(PredictRollouts, "/signal/predict_rollouts")
+    node, client, batch_client = _serving_node(processes, bundle, rclpy_context, "/signal")
     try:
-        assert batch_client.wait_for_service(timeout_sec=30)
         call = batch_client.call_async(_long_batch(256, 120))  # the largest call the defaults allow
         _answered(client, call, 1.0)  # under way
         assert not call.done(), "the call ended before the signal"

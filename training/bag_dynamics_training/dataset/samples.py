@@ -42,6 +42,25 @@ class Sample:
     previous_spheres: np.ndarray  # (M, 3) at t - 1
 
 
+def sample_at(episode: EpisodeArrays, t: int, horizon: int) -> Sample:
+    """The pair (t, t + horizon) of an episode; its history is frame t - 1, or frame 0 itself for t = 0
+    (generated recordings start at rest)."""
+    before = max(t - 1, 0)
+    return Sample(
+        keypoints=episode.keypoints[t],
+        grasped=episode.grasped[t],
+        spheres=episode.spheres[t],
+        sphere_radii=episode.sphere_radii[t],
+        action_start=episode.controlled[t],
+        action_end=episode.controlled[t + horizon],
+        action_radius=episode.controlled_radius,
+        target_keypoints=episode.keypoints[t + horizon],
+        target_spheres=episode.spheres[t + horizon],
+        previous_keypoints=episode.keypoints[before],
+        previous_spheres=episode.spheres[before],
+    )
+
+
 class HorizonSamples(Dataset):
     """Every (t, t + h) pair of the given episodes, for one keypoint spec."""
 
@@ -65,20 +84,7 @@ class HorizonSamples(Dataset):
 
     def __getitem__(self, i: int) -> Sample:
         e, t = self.index[i]
-        ep, h = self.episodes[e], self.horizon
-        return Sample(
-            keypoints=ep.keypoints[t],
-            grasped=ep.grasped[t],
-            spheres=ep.spheres[t],
-            sphere_radii=ep.sphere_radii[t],
-            action_start=ep.controlled[t],
-            action_end=ep.controlled[t + h],
-            action_radius=ep.controlled_radius,
-            target_keypoints=ep.keypoints[t + h],
-            target_spheres=ep.spheres[t + h],
-            previous_keypoints=ep.keypoints[t - 1],
-            previous_spheres=ep.spheres[t - 1],
-        )
+        return sample_at(self.episodes[e], t, self.horizon)
 
     def collate(self, samples: Sequence[Sample]) -> tuple[SceneBatch, SceneTargets]:
         return collate(samples, self.connectivity)

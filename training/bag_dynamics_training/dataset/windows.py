@@ -21,7 +21,7 @@ import torch
 from torch.utils.data import Dataset
 
 from bag_dynamics_training.bags.read import EpisodeArrays
-from bag_dynamics_training.dataset.samples import Sample, collate
+from bag_dynamics_training.dataset.samples import Sample, collate, sample_at
 from bag_dynamics_training.errors import DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.scene import SceneBatch
@@ -81,20 +81,7 @@ class WindowSamples(Dataset):
         e, t = self.index[i]
         ep, h = self.episodes[e], self.horizon
         frames = [t + j * h for j in range(1, self.steps + 1)]
-        first = Sample(
-            keypoints=ep.keypoints[t],
-            grasped=ep.grasped[t],
-            spheres=ep.spheres[t],
-            sphere_radii=ep.sphere_radii[t],
-            action_start=ep.controlled[t],
-            action_end=ep.controlled[t + h],
-            action_radius=ep.controlled_radius,
-            target_keypoints=ep.keypoints[t + h],
-            target_spheres=ep.spheres[t + h],
-            previous_keypoints=ep.keypoints[max(t - 1, 0)],
-            previous_spheres=ep.spheres[max(t - 1, 0)],
-        )
-        return first, ep.controlled[[t, *frames]], ep.keypoints[frames], ep.spheres[frames]
+        return sample_at(ep, t, h), ep.controlled[[t, *frames]], ep.keypoints[frames], ep.spheres[frames]
 
     def collate(self, items: Sequence[tuple[Sample, np.ndarray, np.ndarray, np.ndarray]]) -> RolloutWindow:
         scene, _ = collate([item[0] for item in items], self.connectivity)

@@ -31,49 +31,35 @@ def rollout_candidates(
 
     With ``chunk``, the candidates are rolled out ``chunk`` at a time and ``check`` is called before
     each chunk (it raises to stop: a node leaving the active state); the outputs equal one batch's."""
-    n = trajectories.shape[0]
+    keypoints, grasped, spheres, radii, previous_keypoints, previous_spheres = scene
+    n, m = trajectories.shape[0], spheres.shape[0]
     size = n if chunk is None else max(1, int(chunk))
+
+    def repeat(array: np.ndarray, dtype: type, count: int) -> torch.Tensor:
+        array = np.asarray(array, dtype=dtype)
+        return torch.from_numpy(np.broadcast_to(array[None], (count, *array.shape)).copy()).to(device)
+
     kps, sps = [], []
     for start in range(0, n, size):
         if check is not None:
             check()
-        part = slice(start, min(start + size, n))
-        kp, sp = _rollout(predictor, connectivity, mode, steps, scene, trajectories[part], action_radii[part], device)
-        kps.append(kp)
-        sps.append(sp)
+        stop = min(start + size, n)
+        part, b = slice(start, stop), stop - start
+        with torch.inference_mode():
+            kp, sp = predictor.rollout(
+                mode,
+                steps,
+                repeat(keypoints, np.float32, b),
+                repeat(grasped, np.bool_, b),
+                connectivity.to(device),
+                repeat(spheres, np.float32, b),
+                repeat(radii, np.float32, b),
+                torch.ones(b, m, dtype=torch.bool, device=device),
+                torch.from_numpy(np.ascontiguousarray(trajectories[part], dtype=np.float32)).to(device),
+                torch.from_numpy(np.asarray(action_radii[part], dtype=np.float32)).to(device),
+                repeat(previous_keypoints, np.float32, b),
+                repeat(previous_spheres, np.float32, b),
+            )
+        kps.append(kp.cpu().numpy())
+        sps.append(sp.cpu().numpy())
     return np.concatenate(kps), np.concatenate(sps)
-
-
-def _rollout(
-    predictor: torch.jit.ScriptModule,
-    connectivity: torch.Tensor,
-    mode: int,
-    steps: int,
-    scene: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
-    trajectories: np.ndarray,
-    action_radii: np.ndarray,
-    device: str | torch.device,
-) -> tuple[np.ndarray, np.ndarray]:
-    keypoints, grasped, spheres, radii, previous_keypoints, previous_spheres = scene
-    n, m = trajectories.shape[0], spheres.shape[0]
-
-    def repeat(array: np.ndarray, dtype: type) -> torch.Tensor:
-        array = np.asarray(array, dtype=dtype)
-        return torch.from_numpy(np.broadcast_to(array[None], (n, *array.shape)).copy()).to(device)
-
-    with torch.inference_mode():
-        kp, sp = predictor.rollout(
-            mode,
-            steps,
-            repeat(keypoints, np.float32),
-            repeat(grasped, np.bool_),
-            connectivity.to(device),
-            repeat(spheres, np.float32),
-            repeat(radii, np.float32),
-            torch.ones(n, m, dtype=torch.bool, device=device),
-            torch.from_numpy(np.ascontiguousarray(trajectories, dtype=np.float32)).to(device),
-            torch.from_numpy(np.asarray(action_radii, dtype=np.float32)).to(device),
-            repeat(previous_keypoints, np.float32),
-            repeat(previous_spheres, np.float32),
-        )
-    return kp.cpu().numpy(), sp.cpu().numpy()

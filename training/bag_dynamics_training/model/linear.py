@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Self
 
 import numpy as np
 
@@ -60,18 +61,37 @@ def _check(episodes: Sequence[EpisodeArrays], what: str) -> int:
 
 
 @dataclass(frozen=True)
-class LinearDynamics:
-    """Per-keypoint linear one-step model; ``keypoint_maps`` (K, 10, 3),
-    ``sphere_map`` (10, 3)."""
+class _LinearMaps:
+    """One map per keypoint (K, F, 3) and one for every sphere (F, 3), F = ``inputs``."""
 
     keypoint_maps: np.ndarray
     sphere_map: np.ndarray
+    inputs = 0  # F, per subclass
 
     def __post_init__(self) -> None:
-        if self.keypoint_maps.ndim != 3 or self.keypoint_maps.shape[1:] != (FEATURES, 3):
-            raise DatasetError(f"keypoint_maps has shape {self.keypoint_maps.shape}, expected (K, {FEATURES}, 3)")
-        if self.sphere_map.shape != (FEATURES, 3):
-            raise DatasetError(f"sphere_map has shape {self.sphere_map.shape}, expected ({FEATURES}, 3)")
+        f = self.inputs
+        if self.keypoint_maps.ndim != 3 or self.keypoint_maps.shape[1:] != (f, 3):
+            raise DatasetError(f"keypoint_maps has shape {self.keypoint_maps.shape}, expected (K, {f}, 3)")
+        if self.sphere_map.shape != (f, 3):
+            raise DatasetError(f"sphere_map has shape {self.sphere_map.shape}, expected ({f}, 3)")
+
+    def to_dict(self) -> dict[str, list]:
+        return {"keypoint_maps": self.keypoint_maps.tolist(), "sphere_map": self.sphere_map.tolist()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> Self:
+        try:
+            return cls(np.asarray(data["keypoint_maps"], np.float64), np.asarray(data["sphere_map"], np.float64))
+        except (KeyError, TypeError, ValueError) as error:
+            raise DatasetError(f"{cls.__name__} record: {error}") from error
+
+
+@dataclass(frozen=True)
+class LinearDynamics(_LinearMaps):
+    """Per-keypoint linear one-step model; ``keypoint_maps`` (K, 10, 3),
+    ``sphere_map`` (10, 3)."""
+
+    inputs = FEATURES
 
     @classmethod
     def fit(cls, episodes: Sequence[EpisodeArrays]) -> LinearDynamics:
@@ -126,30 +146,13 @@ class LinearDynamics:
             out_s.append(sp)
         return np.stack(out_k, axis=1), np.stack(out_s, axis=1)
 
-    def to_dict(self) -> dict[str, list]:
-        return {"keypoint_maps": self.keypoint_maps.tolist(), "sphere_map": self.sphere_map.tolist()}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> LinearDynamics:
-        try:
-            return cls(np.asarray(data["keypoint_maps"], np.float64), np.asarray(data["sphere_map"], np.float64))
-        except (KeyError, TypeError, ValueError) as error:
-            raise DatasetError(f"linear dynamics record: {error}") from error
-
 
 @dataclass(frozen=True)
-class LinearFollow:
+class LinearFollow(_LinearMaps):
     """Open-loop linear follow of the controlled object: ``keypoint_maps``
     (K, 3, 3), ``sphere_map`` (3, 3)."""
 
-    keypoint_maps: np.ndarray
-    sphere_map: np.ndarray
-
-    def __post_init__(self) -> None:
-        if self.keypoint_maps.ndim != 3 or self.keypoint_maps.shape[1:] != (3, 3):
-            raise DatasetError(f"keypoint_maps has shape {self.keypoint_maps.shape}, expected (K, 3, 3)")
-        if self.sphere_map.shape != (3, 3):
-            raise DatasetError(f"sphere_map has shape {self.sphere_map.shape}, expected (3, 3)")
+    inputs = 3
 
     @classmethod
     def fit(cls, episodes: Sequence[EpisodeArrays]) -> LinearFollow:
@@ -177,16 +180,6 @@ class LinearFollow:
         kp = keypoints[:, None] + np.einsum("bti,kij->btkj", u, self.keypoint_maps)
         sp = spheres[:, None] + (u @ self.sphere_map)[:, :, None]
         return kp.astype(np.float32), sp.astype(np.float32)
-
-    def to_dict(self) -> dict[str, list]:
-        return {"keypoint_maps": self.keypoint_maps.tolist(), "sphere_map": self.sphere_map.tolist()}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> LinearFollow:
-        try:
-            return cls(np.asarray(data["keypoint_maps"], np.float64), np.asarray(data["sphere_map"], np.float64))
-        except (KeyError, TypeError, ValueError) as error:
-            raise DatasetError(f"linear follow record: {error}") from error
 
 
 @dataclass(frozen=True)

@@ -129,6 +129,12 @@ def served_mode(manifest: dict) -> str:
     return str(manifest.get("serving", {}).get("mode", "mixed-horizon"))
 
 
+def _names(paths: object) -> str:
+    """Bag folders by name (manifests record the exporting machine's paths)."""
+    items = paths if isinstance(paths, list) else [paths]
+    return ", ".join(f"`{Path(str(p)).name}`" for p in items)
+
+
 def model_inputs(manifest: dict) -> str:
     """The models' inputs in words, from their configs (one frame, motion history, mesh space, priors)."""
     parts = []
@@ -166,7 +172,11 @@ def markdown(results: dict, manifest: dict) -> str:
         "predictions fed back.",
         "",
         f"Model inputs: {model_inputs(manifest)}. Served by default (`mode: auto`): {served_mode(manifest)}"
-        + (f", chosen on {manifest['serving'].get('chosen_on', 'validation')}" if "serving" in manifest else "")
+        + (
+            f", chosen on {_names(manifest['serving'].get('chosen_on', ['validation']))}"
+            if "serving" in manifest
+            else ""
+        )
         + ".",
         "",
         "## What the numbers say",
