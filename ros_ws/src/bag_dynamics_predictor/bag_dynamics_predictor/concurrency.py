@@ -89,10 +89,6 @@ class Cancellation:
             self._reason = ""
             self._event.clear()
 
-    @property
-    def cancelled(self) -> bool:
-        return self._event.is_set()
-
     def check(self) -> None:
         """Raise :class:`CancelledError` with the reason once cancelled."""
         if self._event.is_set():

@@ -1,13 +1,13 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
-"""The node's concurrency parts on their own: bounded callback group, latest-value slot, counters."""
+"""The node's concurrency parts on their own: bounded callback group, latest-value slot, counters, cancellation."""
 
 from __future__ import annotations
 
 import threading
 
 import pytest
-from bag_dynamics_predictor.concurrency import BoundedCallbackGroup, Counters, LatestSlot
+from bag_dynamics_predictor.concurrency import BoundedCallbackGroup, Cancellation, CancelledError, Counters, LatestSlot
 
 
 def test_bounded_group_admits_up_to_its_limit():
@@ -39,3 +39,25 @@ def test_counters_from_many_threads():
     for t in threads:
         t.join()
     assert counters.snapshot() == {"x": 4000}
+
+
+def test_drain_waits_for_the_callbacks_in_flight():
+    group = BoundedCallbackGroup(2)
+    entity = object()
+    assert group.drain(0.0)  # nothing in flight
+    group.beginning_execution(entity)
+    assert group.active == 1 and not group.drain(0.05)
+    ended = threading.Timer(0.1, group.ending_execution, args=(entity,))
+    ended.start()
+    assert group.drain(5.0) and group.active == 0
+    ended.join()
+
+
+def test_cancellation_stops_checks_with_the_reason_until_reset():
+    cancellation = Cancellation()
+    cancellation.check()  # not cancelled: nothing happens
+    cancellation.cancel("the node is cleaning up (lifecycle)")
+    with pytest.raises(CancelledError, match=r"^cancelled: the node is cleaning up \(lifecycle\)$"):
+        cancellation.check()
+    cancellation.reset()
+    cancellation.check()
