@@ -53,6 +53,14 @@ class BundleError(BagDynamicsError):
     """A model bundle is missing, malformed or does not match its manifest."""
 
 
+def make_predictor(modules: dict, spec: KeypointSpec, thresholds: dict[int, float]) -> Predictor:
+    """The :class:`Predictor` (in eval mode) around the four modules, with the APM thresholds per horizon."""
+    return Predictor(
+        modules[("apm", 1)].eval(), modules[("ppm", 1)].eval(), modules[("apm", 5)].eval(), modules[("ppm", 5)].eval(),
+        torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1], moving_threshold_h5=thresholds[5],
+    ).eval()  # fmt: skip
+
+
 @contextlib.contextmanager
 def _torchscript() -> Iterator[None]:
     """torch 2.13 deprecates torch.jit (script, save, load, freeze) in favour
@@ -123,10 +131,7 @@ def export_bundle(
     thresholds = {1: 0.5, 5: 0.5, **(thresholds or {})}
     with staged(out, folder=True, replace=False) as staging:
         eval_modules = {key: module.eval() for key, module in modules.items()}
-        predictor = Predictor(
-            eval_modules[("apm", 1)], eval_modules[("ppm", 1)], eval_modules[("apm", 5)], eval_modules[("ppm", 5)],
-            torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1], moving_threshold_h5=thresholds[5],
-        ).eval()  # fmt: skip
+        predictor = make_predictor(eval_modules, spec, thresholds)
         with _torchscript():
             torch.jit.save(script(predictor), str(staging / PREDICTOR_FILE))
         files = [PREDICTOR_FILE]
@@ -300,11 +305,7 @@ def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
     modules = {key: getattr(old, attribute) for key, attribute in MODULE_ATTRIBUTES.items()}
     thresholds = manifest.get("apm_thresholds", {})
     spec = KeypointSpec.from_dict(manifest["keypoint_spec"], f"{source / MANIFEST}: keypoint_spec")
-    predictor = Predictor(
-        modules[("apm", 1)], modules[("ppm", 1)], modules[("apm", 5)], modules[("ppm", 5)],
-        torch.from_numpy(spec.connectivity()), moving_threshold=float(thresholds.get("h1", 0.5)),
-        moving_threshold_h5=float(thresholds.get("h5", 0.5)),
-    ).eval()  # fmt: skip
+    predictor = make_predictor(modules, spec, {h: float(thresholds.get(f"h{h}", 0.5)) for h in (1, 5)})
     with staged(out, folder=True, replace=False) as staging:
         with _torchscript():
             torch.jit.save(script(predictor), str(staging / PREDICTOR_FILE))

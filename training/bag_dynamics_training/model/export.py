@@ -9,11 +9,10 @@ from pathlib import Path
 
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.keypoints import KeypointSpec
-from bag_dynamics_training.model.bundle import MODULES, BundleError, export_bundle
+from bag_dynamics_training.model.bundle import MODULES, BundleError, export_bundle, make_predictor
 from bag_dynamics_training.model.evaluate import ROLLOUT_MODES, fit_damping, long_horizon
 from bag_dynamics_training.model.gating import tune_gate
 from bag_dynamics_training.model.linear import LinearBaselines
-from bag_dynamics_training.model.predictor import Predictor
 from bag_dynamics_training.model.train import SPEC_FILE, SUMMARY_FILE, load_best
 from bag_dynamics_training.tasks import TASKS, TIME_STEP
 
@@ -93,13 +92,8 @@ def choose_serving_mode(
 ) -> dict:  # fmt: skip
     """The rollout mode with the smallest mean keypoint error over steps
     1..60 from frame 0 on the validation episodes, and every mode's figure."""
-    import torch
 
-    predictor = Predictor(
-        modules[("apm", 1)].eval(), modules[("ppm", 1)].eval(), modules[("apm", 5)].eval(),
-        modules[("ppm", 5)].eval(), torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1],
-        moving_threshold_h5=thresholds[5],
-    ).eval()  # fmt: skip
+    predictor = make_predictor(modules, spec, thresholds)
     errors = long_horizon(predictor, valid, spec, SERVING_STEPS, damping, linear)  # type: ignore[arg-type]
     means = {name: float(errors[name]["keypoints"].mean()) for name in errors}
     mode = min(ROLLOUT_MODES, key=lambda name: means[name])

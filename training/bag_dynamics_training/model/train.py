@@ -111,6 +111,11 @@ def moved_threshold_metres(config: TrainConfig, samples: HorizonSamples) -> floa
     return config.moved_threshold * mean_keypoint_step(samples.episodes) * config.horizon
 
 
+def _position_loss(outputs: list[Tensor], normalized: Tensor, mask: Tensor, valid: Tensor) -> Tensor:
+    """MSE of the normalized target over valid nodes, averaged over the processing steps' outputs."""
+    return torch.stack([(((o - normalized) ** 2).sum(-1) * mask).sum() / (3 * valid) for o in outputs]).mean()
+
+
 def loss_and_metric(
     model: SceneGraphModel,
     config: TrainConfig,
@@ -137,10 +142,10 @@ def loss_and_metric(
         previous = torch.cat([inputs.previous_keypoints, inputs.previous_spheres], dim=1)
         target = torch.cat([targets.keypoints, targets.spheres], dim=1)
         normalized = model.normalized_target(target, current, previous, inputs.action_start, inputs.action_end)
-        losses = [(((output - normalized) ** 2).sum(-1) * mask).sum() / (3 * valid) for output in outputs]
         predicted = model.to_positions(outputs[-1], current, previous, inputs.action_start, inputs.action_end)
         metric = (predicted[:, :k] - target[:, :k]).norm(dim=-1).sum()
-        return torch.stack(losses).mean(), metric.detach(), torch.tensor(float(batch.batch_size * k))
+        loss = _position_loss(outputs, normalized, mask, valid)
+        return loss, metric.detach(), torch.tensor(float(batch.batch_size * k))
     threshold = config.moved_threshold if moved_threshold is None else moved_threshold
     labels = moved_labels(batch, targets, threshold)
     losses = []
@@ -179,8 +184,7 @@ def rollout_loss_and_metric(
         outputs = model.step_outputs(*scene.inputs())
         target = torch.cat([window.keypoints[:, j], window.spheres[:, j]], dim=1)
         normalized = model.normalized_target(target, current, previous, start, end)
-        losses = [(((output - normalized) ** 2).sum(-1) * mask).sum() / (3 * valid) for output in outputs]
-        step_losses.append(torch.stack(losses).mean())
+        step_losses.append(_position_loss(outputs, normalized, mask, valid))
         predicted = model.to_positions(outputs[-1], current, previous, start, end)
         # The next step's history: this step's motion (per frame, for h > 1).
         previous = predicted - (predicted - current) / h

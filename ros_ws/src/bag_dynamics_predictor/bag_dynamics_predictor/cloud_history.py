@@ -15,17 +15,16 @@ from __future__ import annotations
 import threading
 from collections import deque
 
+from bag_dynamics_training.bags.read import stamp_ns
 from sensor_msgs.msg import PointCloud2
 
-from bag_dynamics_predictor.limits import RequestError
+from bag_dynamics_predictor.limits import STEP_TOLERANCE, RequestError
 
 DEPTH = 64  # clouds kept per topic: a few seconds of a fast sensor
-# The previous state must lie within this share of a time step of where it should.
-HISTORY_TOLERANCE = 0.5
 
 
 def stamp_seconds(msg: PointCloud2) -> float:
-    return msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec
+    return stamp_ns(msg) / 1e9
 
 
 class CloudHistory:
@@ -77,7 +76,7 @@ class CloudHistory:
             raise RequestError(f"this bundle uses motion history: only one {name} cloud received yet")
         wanted = stamp_seconds(latest) - time_step
         best = min(candidates, key=lambda msg: abs(stamp_seconds(msg) - wanted))
-        if abs(stamp_seconds(best) - wanted) > HISTORY_TOLERANCE * time_step:
+        if abs(stamp_seconds(best) - wanted) > STEP_TOLERANCE * time_step:
             raise RequestError(
                 f"this bundle uses motion history: no {name} cloud stamped {time_step:.3f} s before the latest "
                 f"(the nearest is {stamp_seconds(latest) - stamp_seconds(best):.3f} s before it)"

@@ -24,6 +24,10 @@ class RequestError(BagDynamicsError, ValueError):
     """A request, cloud or action the predictor cannot take; the message says why."""
 
 
+# Two clouds of one instant, and a previous state one time step back, agree within this share of a time step.
+STEP_TOLERANCE = 0.5
+
+
 @dataclass(frozen=True)
 class Limits:
     """

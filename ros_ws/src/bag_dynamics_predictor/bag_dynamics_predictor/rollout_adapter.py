@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from bag_dynamics_msgs.msg import Action, Rollout
+from bag_dynamics_training.bags.read import stamp_ns
 from bag_dynamics_training.bags.schema import HANDLE_RADIUS
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.bundle import Bundle
@@ -27,7 +28,7 @@ from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
-from bag_dynamics_predictor.limits import Limits, RequestError
+from bag_dynamics_predictor.limits import STEP_TOLERANCE, Limits, RequestError
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres, num_points
 
 __all__ = ["Clouds", "RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
@@ -38,8 +39,6 @@ MODE_NAMES = {value: name for name, value in MODES.items()}
 CHUNK = 8
 # A scene's clouds: keypoints, spheres, and (for a history bundle) the previous keypoints and spheres.
 Clouds = tuple[PointCloud2, PointCloud2, PointCloud2 | None, PointCloud2 | None]
-# Clouds of one instant, and a previous state one step back, within this many time steps.
-SYNC_TOLERANCE = 0.5
 MAX_STAMP_SECONDS = 2**31 - 1  # builtin_interfaces/Time.sec is int32
 # Relative: a client's 0.1 may reach us as 0.1 + 1e-9 after a float32 detour, never as 0.05 or 0.2.
 TIME_STEP_TOLERANCE = 1e-3
@@ -136,11 +135,11 @@ class RolloutAdapter:
         if spheres.width * spheres.height == 0:
             return
         gap = abs(stamp_ns(spheres) - stamp_ns(keypoints)) / 1e9
-        if gap > SYNC_TOLERANCE * self.bundle.time_step:
+        if gap > STEP_TOLERANCE * self.bundle.time_step:
             raise RequestError(
                 f"{which}sphere cloud is stamped {stamp_ns(spheres) / 1e9:.3f} s, the {which}keypoint cloud "
                 f"{stamp_ns(keypoints) / 1e9:.3f} s: more than half a time step "
-                f"({SYNC_TOLERANCE * self.bundle.time_step:g} s) apart"
+                f"({STEP_TOLERANCE * self.bundle.time_step:g} s) apart"
             )
 
     def _check_one_step_before(
@@ -150,11 +149,11 @@ class RolloutAdapter:
         step = self.bundle.time_step
         before = (stamp_ns(current_cloud) - stamp_ns(previous_cloud)) / 1e9
         at_rest = before == 0 and all(np.array_equal(a, b) for a, b in zip(previous, current, strict=True))
-        if at_rest or abs(before - step) <= SYNC_TOLERANCE * step:
+        if at_rest or abs(before - step) <= STEP_TOLERANCE * step:
             return
         raise RequestError(
             f"previous keypoint cloud is stamped {before:.3f} s before the current one; it must be one time step "
-            f"({step:g} s, within {SYNC_TOLERANCE * step:g} s) before it, or the current clouds again for a "
+            f"({step:g} s, within {STEP_TOLERANCE * step:g} s) before it, or the current clouds again for a "
             "scene at rest"
         )
 
@@ -255,10 +254,10 @@ class RolloutAdapter:
         for i, action in enumerate(actions):
             try:
                 if (action.header.stamp.sec or action.header.stamp.nanosec) and abs(
-                    stamp_ns(action.header) - stamp_ns(keypoints)
+                    stamp_ns(action) - stamp_ns(keypoints)
                 ) > stamp_tolerance * 1e9:
                     raise RequestError(
-                        f"action is stamped {stamp_ns(action.header) / 1e9:.3f} s, its clouds "
+                        f"action is stamped {stamp_ns(action) / 1e9:.3f} s, its clouds "
                         f"{stamp_ns(keypoints) / 1e9:.3f} s: more than stamp_tolerance {stamp_tolerance} s apart"
                     )
                 trajectories.append(self.trajectory(action, steps, scene.header.frame_id))
@@ -275,7 +274,7 @@ class RolloutAdapter:
         self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float
     ) -> Rollout:
         rollout = Rollout(header=scene.header, mode=mode, time_step=float(time_step))
-        start = stamp_ns(scene.header)
+        start = stamp_ns(scene)
         last = start + round(keypoints.shape[0] * time_step * 1e9)
         if last // 1_000_000_000 > MAX_STAMP_SECONDS:
             raise RequestError(f"the input is stamped {start / 1e9:.3f} s: the rollout's last step would be stamped "
@@ -287,12 +286,6 @@ class RolloutAdapter:
             rollout.keypoints.append(pose_array(keypoints[k], header))
             rollout.spheres.append(pose_array(spheres[k], header))
         return rollout
-
-
-def stamp_ns(msg: PointCloud2 | Header) -> int:
-    """Return a message's (or a header's) stamp in integer nanoseconds: exact, even near 2^31 s."""
-    header = msg if isinstance(msg, Header) else msg.header
-    return header.stamp.sec * 1_000_000_000 + header.stamp.nanosec
 
 
 def pose_array(points: np.ndarray, header: Header) -> PoseArray:
