@@ -24,7 +24,7 @@ def test_graph_features_by_hand():
         previous_keypoints=torch.tensor([[[1.0, 0.0, 0.5], [0.0, 2.0, 0.0]]]),
         previous_spheres=torch.tensor([[[0.0, 0.1, 3.0], [9.0, 9.0, 9.0]]]),
     )
-    nodes, edges, globals_, mask = PositionModel(SMALL).graph(*scene.inputs())
+    nodes, edges, globals_, mask, receivers, senders = PositionModel(SMALL).graph(*scene.inputs())
     # Nodes: keypoints then spheres, positions relative to action_start; radius; flag 1 free / 0 grasped.
     expected_nodes = torch.tensor([
         [0.0, -1.0, -1.0, 1e-5, 0.0],
@@ -42,6 +42,7 @@ def test_graph_features_by_hand():
         torch.testing.assert_close(edges[0, i, i], torch.zeros(4))
     torch.testing.assert_close(globals_[0], torch.tensor([0.5, 0.0, -1.0, 0.04]))
     assert mask.tolist() == [[True, True, True, False]]
+    assert receivers.numel() == senders.numel() == 0  # the full graph needs no edge list
     # With motion history, each node also carries its displacement over the previous step.
     history_nodes, *_ = PositionModel(SMALL_HISTORY).graph(*scene.inputs())
     torch.testing.assert_close(history_nodes[0, :, :5], expected_nodes)
@@ -140,7 +141,7 @@ def test_normalization_is_fitted_from_data_and_applied_inside():
         before = model(*scene.inputs())
         model.fit_normalization([(scene.inputs(), target)])
         after = model(*scene.inputs())
-    nodes, _, _, mask = model.graph(*scene.inputs())
+    nodes, _, _, mask, _, _ = model.graph(*scene.inputs())
     valid = nodes[mask]
     torch.testing.assert_close(model.node_norm.mean, valid.mean(0), atol=1e-6, rtol=0)
     torch.testing.assert_close(model.node_norm.std[:3], valid[:, :3].std(0, unbiased=False), atol=1e-6, rtol=1e-5)
@@ -224,8 +225,8 @@ def test_mesh_space_features_by_hand():
     # Frame-0 keypoints of two episodes: their mean shape about the centroid is the template.
     model.fit_template(torch.tensor([[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], [[1.0, 1.0, 0.0], [3.0, 1.0, 0.0]]]))
     torch.testing.assert_close(model.template, torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
-    nodes, edges, _, _ = model.graph(*scene.inputs())
-    plain, plain_edges, _, _ = PositionModel(SMALL_HISTORY).graph(*scene.inputs())
+    nodes, edges, *_ = model.graph(*scene.inputs())
+    plain, plain_edges, *_ = PositionModel(SMALL_HISTORY).graph(*scene.inputs())
     torch.testing.assert_close(nodes[..., :8], plain)
     # Template position and a keypoint flag; spheres have zeros and no flag.
     torch.testing.assert_close(nodes[0, :, 8:], torch.tensor([[-1.0, 0, 0, 1], [1.0, 0, 0, 1], [0.0, 0, 0, 0]]))
@@ -314,3 +315,84 @@ def test_linear_prior_starts_from_the_linear_dynamics_baseline():
         dataclasses.replace(config, velocity_residual=True)
     with pytest.raises(ConfigError, match="linear_prior needs motion_history"):
         dataclasses.replace(SMALL, linear_prior=True)
+
+
+RADIUS = dataclasses.replace(SMALL_HISTORY, mesh_space=True, edges="radius", edge_radius=2.5)
+
+
+def test_radius_graph_edges_by_hand():
+    """Mesh edges (the connectivity) plus pairs closer than the radius, no self
+    edges, none touching padding; each edge's features are the full graph's."""
+    scene = _by_hand_scene()
+    pad = scene.replace(spheres=torch.tensor([[[0.0, 0.0, 3.0], [1.0, 0.0, 0.1]]]),
+                        sphere_radii=torch.tensor([[0.05, 0.05]]), sphere_mask=torch.tensor([[True, False]]),
+                        previous_spheres=torch.tensor([[[0.0, 0.1, 3.0], [1.0, 0.0, 0.1]]]))  # fmt: skip
+    template = torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    model = PositionModel(RADIUS)
+    full = PositionModel(dataclasses.replace(RADIUS, edges="full"))
+    model.template = full.template = template
+    nodes, edges, _, mask, receivers, senders = model.graph(*pad.inputs())
+    assert mask.tolist() == [[True, True, True, False]]
+    full_nodes, full_edges, *_ = full.graph(*pad.inputs())
+    torch.testing.assert_close(nodes, full_nodes)
+    # Keypoints 0 (1, 0, 0) and 1 (1, 2, 0): 2 m apart, and connected; sphere 2 (0, 0, 3): 3.16 m from 0,
+    # 3.74 from 1, so outside 2.5 m; slot 3 is padding, 0.1 m from keypoint 0.
+    pairs = [(int(r), int(s)) for r, s in zip(receivers.tolist(), senders.tolist(), strict=True)]
+    assert pairs == [(0, 1), (1, 0)]
+    torch.testing.assert_close(edges, full_edges[0, [0, 1], [1, 0]])
+    # Without the connection the pair is still within 2.5 m; at 1.5 m it is gone.
+    apart = pad.replace(connectivity=torch.zeros(2, 2, dtype=torch.bool))
+    assert model.graph(*apart.inputs())[4].numel() == 2
+    near = PositionModel(dataclasses.replace(RADIUS, edge_radius=1.5))
+    near.template = template
+    assert near.graph(*apart.inputs())[4].numel() == 0
+    assert near.graph(*pad.inputs())[4].numel() == 2  # mesh edges stay at any radius
+    # Batched: indices count into the flattened nodes, scene by scene.
+    two = SceneBatch(**{f.name: value if f.name == "connectivity" else torch.cat([value, value])
+                        for f, value in zip(dataclasses.fields(pad), pad.inputs(), strict=True)})  # fmt: skip
+    _, _, _, _, receivers2, senders2 = model.graph(*two.inputs())
+    assert receivers2.tolist() == [0, 1, 4, 5] and senders2.tolist() == [1, 0, 5, 4]
+
+
+@pytest.mark.parametrize("model_type", [PositionModel, ActivityModel])
+def test_radius_graph_batch_with_padding_equals_scenes_one_at_a_time(model_type):
+    torch.manual_seed(0)
+    model = model_type(dataclasses.replace(RADIUS, mesh_space=False, edge_radius=0.15)).eval()
+    batch = make_scene(3, 3, valid=[1, 3, 0], seed=4)
+    with torch.no_grad():
+        kp, sp = model(*batch.inputs())
+        assert 0 < model.graph(*batch.inputs())[4].numel() < 3 * 7 * 6  # some pairs, not all
+        for b, n in enumerate([1, 3, 0]):
+            single = SceneBatch(
+                batch.keypoints[b : b + 1], batch.grasped[b : b + 1], batch.connectivity,
+                batch.spheres[b : b + 1, :n], batch.sphere_radii[b : b + 1, :n], batch.sphere_mask[b : b + 1, :n],
+                batch.action_start[b : b + 1], batch.action_end[b : b + 1], batch.action_radius[b : b + 1],
+                batch.previous_keypoints[b : b + 1], batch.previous_spheres[b : b + 1, :n],
+            )  # fmt: skip
+            kp1, sp1 = model(*single.inputs())
+            torch.testing.assert_close(kp[b : b + 1], kp1, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(sp[b : b + 1, :n], sp1, atol=1e-5, rtol=1e-5)
+
+
+def test_radius_graph_trains_scripts_and_keeps_frame_shift_invariance():
+    torch.manual_seed(2)
+    model = PositionModel(dataclasses.replace(RADIUS, mesh_space=False, edge_radius=0.15))
+    scene = make_scene(2, 2)
+    outputs = model.step_outputs(*scene.inputs())
+    names = _backward_nodes(torch.stack(outputs).sum())
+    assert "IndexAddBackward0" in names and "CopySlices" not in names
+    model.eval()
+    scripted = torch.jit.script(model)
+    shift = torch.tensor([0.3, -0.2, 0.5])
+    moved = SceneBatch(
+        scene.keypoints + shift, scene.grasped, scene.connectivity, scene.spheres + shift, scene.sphere_radii,
+        scene.sphere_mask, scene.action_start + shift, scene.action_end + shift, scene.action_radius,
+        scene.previous_keypoints + shift, scene.previous_spheres + shift,
+    )  # fmt: skip
+    with torch.no_grad():
+        kp, sp = model(*scene.inputs())
+        kp_script, _ = scripted(*scene.inputs())
+        kp2, sp2 = scripted(*moved.inputs())
+    torch.testing.assert_close(kp_script, kp)
+    torch.testing.assert_close(kp2, kp + shift, atol=1e-5, rtol=0)
+    torch.testing.assert_close(sp2, sp + shift, atol=1e-5, rtol=0)

@@ -44,6 +44,7 @@ from bag_dynamics_training.model.linear import LINEAR_DYNAMICS, LINEAR_FOLLOW, L
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import ONE_STAGE, Predictor
 from bag_dynamics_training.model.train import load_best, train
+from bag_dynamics_training.scene import SceneBatch
 
 HALF = {"encoder_node": (32, 32), "encoder_edge": (32, 32), "encoder_global": (64,), "core_node": (64, 32),
         "core_edge": (64, 32), "core_global": (64,)}  # fmt: skip
@@ -83,6 +84,9 @@ VARIANTS.update({
     "mesh-space-linear-prior-rollout-8": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR}),
     "mesh-space-linear-prior-rollout-8-4-steps": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
                                                            "processing_steps": 4}),
+    # Issue 25: the same recipe on MeshGraphNets' mesh + world edges instead of every pair.
+    "mesh-space-linear-prior-rollout-8-radius": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR, "edges": "radius",
+                                                          "edge_radius": 0.1}),
 })  # fmt: skip
 RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "linear-prior", "rollout-8",
                    "mesh-space-linear-prior", "mesh-space-rollout-8", "linear-prior-rollout-8",
@@ -97,24 +101,40 @@ def variant_config(base: TrainConfig, name: str) -> TrainConfig:
     return from_dict(TrainConfig, {**to_dict(base), **train_changes, "module": "ppm", "horizon": 1, "model": model})
 
 
-def pass_gflop(config: ModelConfig, keypoints: int = 31, spheres: int = 5) -> float:
-    """GFLOP (matmuls) of one PPM pass over one scene of the published size."""
+def pass_gflop(config: ModelConfig, keypoints: int = 31, spheres: int = 5, scenes: SceneBatch | None = None) -> float:
+    """GFLOP (matmuls) of one PPM pass over one scene of the published size.
+    A radius graph's edges depend on where the nodes are: its figure is the
+    mean per scene over ``scenes`` (real frames), which it needs."""
     from torch.utils.flop_counter import FlopCounterMode
 
     from bag_dynamics_training.model.modules import PositionModel
 
     model = PositionModel(config).eval()
+    if scenes is not None:
+        keypoints = scenes.num_keypoints
+    elif config.edges != "full":
+        raise ValueError(f"the GFLOP of a pass over {config.edges!r} edges needs real scenes")
     # The buffers sized by the keypoint count, as training would fit them (their values cost nothing).
     model.template = torch.zeros(keypoints, 3)
     model.linear_keypoint = torch.zeros(keypoints, model.linear_sphere.shape[0], 3)
-    kp, sp = torch.zeros(1, keypoints, 3), torch.zeros(1, spheres, 3)
-    connectivity = torch.zeros(keypoints, keypoints, dtype=torch.bool)
-    inputs = (kp, torch.zeros(1, keypoints, dtype=torch.bool), connectivity, sp, torch.full((1, spheres), 0.04),
-              torch.ones(1, spheres, dtype=torch.bool), torch.zeros(1, 3), torch.zeros(1, 3), torch.full((1,), 0.03),
-              kp, sp)  # fmt: skip
+    if scenes is None:
+        kp, sp = torch.zeros(1, keypoints, 3), torch.zeros(1, spheres, 3)
+        connectivity = torch.zeros(keypoints, keypoints, dtype=torch.bool)
+        inputs = (kp, torch.zeros(1, keypoints, dtype=torch.bool), connectivity, sp, torch.full((1, spheres), 0.04),
+                  torch.ones(1, spheres, dtype=torch.bool), torch.zeros(1, 3), torch.zeros(1, 3),
+                  torch.full((1,), 0.03), kp, sp)  # fmt: skip
+    else:
+        inputs = scenes.inputs()
     with FlopCounterMode(display=False) as counter, torch.inference_mode():
         model(*inputs)
-    return counter.get_total_flops() / 1e9
+    return counter.get_total_flops() / 1e9 / inputs[0].shape[0]
+
+
+def flop_scenes(samples: HorizonSamples, count: int = 64) -> SceneBatch:
+    """Up to ``count`` test frames spread over the split, for :func:`pass_gflop`."""
+    stride = max(1, len(samples) // count)
+    scenes, _ = samples.collate([samples[i] for i in range(0, len(samples), stride)][:count])
+    return scenes
 
 
 def test_error(run: Path, samples: HorizonSamples, damping: np.ndarray, linear: LinearBaselines) -> dict[str, float]:
@@ -236,7 +256,9 @@ def score(name: str, config: TrainConfig, run: Path, samples: HorizonSamples, da
            "rollout_linear_follow_m": float(np.mean(rollouts[LINEAR_FOLLOW])),
            "rollout_episodes": rollouts,
            "rollout_beats_linear": int((ppm < np.asarray(rollouts[LINEAR_DYNAMICS])).sum()),
-           "episodes": int(ppm.size), "gflop_per_pass": pass_gflop(config.model), "epochs": summary["epochs"],
+           "episodes": int(ppm.size), "epochs": summary["epochs"],
+           "gflop_per_pass": pass_gflop(config.model, scenes=None if config.model.edges == "full" else
+                                        flop_scenes(samples)),
            "noise_std_m": summary["noise_std_m"], "config": to_dict(config)}  # fmt: skip
     write_json(path, row)
     return row

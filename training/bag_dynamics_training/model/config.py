@@ -20,6 +20,7 @@ MODULES = ("apm", "ppm")
 DEVICES = ("cpu", "cuda")
 NOISE_UNITS = ("m", "step")
 LR_SCHEDULES = ("constant", "cosine")
+EDGE_SETS = ("full", "radius")
 
 
 def _sizes(name: str, sizes: tuple[int, ...]) -> tuple[int, ...]:
@@ -63,6 +64,13 @@ class ModelConfig:
     # share one map), fitted on the training data with the normalizers: an
     # output of zero is the linear dynamics baseline.
     linear_prior: bool = False
+    # Which edges a scene's graph has. "full": every ordered pair of nodes, self
+    # edges included (the paper's). "radius": MeshGraphNets' mesh and world
+    # edges: the keypoint connectivity plus every pair of nodes closer than
+    # edge_radius metres, no self edges (on the published bag at 0.1 m about a
+    # quarter of the full graph's edges, so a pass costs about a quarter).
+    edges: str = "full"
+    edge_radius: float = 0.1
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -76,6 +84,10 @@ class ModelConfig:
             raise ConfigError("velocity_residual needs motion_history and predict_displacement")
         if self.linear_prior and not (self.motion_history and self.predict_displacement):
             raise ConfigError("linear_prior needs motion_history and predict_displacement")
+        if self.edges not in EDGE_SETS:
+            raise ConfigError(f"edges must be one of {EDGE_SETS}, got {self.edges!r}")
+        if not self.edge_radius > 0:
+            raise ConfigError(f"edge_radius must be > 0 metres, got {self.edge_radius}")
         if self.linear_prior and self.velocity_residual:
             raise ConfigError("linear_prior and velocity_residual are two priors of the same step; choose one")
 

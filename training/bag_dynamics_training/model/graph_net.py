@@ -1,13 +1,22 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
-"""Encode-process-decode graph network over a fully connected graph, dense.
+"""Encode-process-decode graph networks: over a fully connected graph (dense)
+and over a sparse edge list.
 
 Every scene of a batch is a graph of N = K + M nodes (keypoints, then sphere
-slots) with all N * N directed edges, self edges included. Tensors are dense:
-nodes (B, N, F), edges (B, N_receiver, N_sender, F), globals (B, F), and a node
-mask (B, N) marks padded sphere slots. Padded nodes and their edges are left
-out of every sum, so a scene's result does not depend on how much padding its
-batch carries.
+slots). Nodes are (B, N, F), globals (B, F), and a node mask (B, N) marks padded
+sphere slots. Padded nodes and their edges are left out of every sum, so a
+scene's result does not depend on how much padding its batch carries.
+
+* Dense (:class:`EncodeProcessDecode`): all N * N directed edges, self edges
+  included, as edges (B, N_receiver, N_sender, F).
+* Sparse (:class:`SparseEncodeProcessDecode`): E edges (E, F) of the whole
+  batch with ``receivers`` and ``senders`` (E,), indices into the flattened
+  nodes (B * N); no edge touches a padded node. Received edges are summed with
+  ``index_add``.
+
+Both take ``(nodes, edges, globals, node_mask, receivers, senders)`` (the dense
+net ignores the two indices), so a model builds either from one code path.
 
 The blocks follow graph_nets: the core is a full graph-network block (edge
 update from edge, receiver, sender and global; node update from the sum of
@@ -96,6 +105,21 @@ class EdgeMLP(nn.Module):
         return h.view(b, n, n, h.shape[-1])
 
 
+class SparseEdgeMLP(EdgeMLP):
+    """:class:`EdgeMLP` over an edge list: the per-node terms are gathered per edge."""
+
+    def forward(  # type: ignore[override]
+        self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, receivers: Tensor, senders: Tensor
+    ) -> Tensor:
+        """``nodes`` (B, N, F); ``static`` and ``edges`` (E, F); the result (E, F_out)."""
+        b, n = nodes.shape[0], nodes.shape[1]
+        flat = nodes.reshape(b * n, nodes.shape[-1])
+        per_receiver = self.receiver(flat) + self.glob(globals_).repeat_interleave(n, dim=0)
+        bias = static + per_receiver.index_select(0, receivers) + self.sender(flat).index_select(0, senders)
+        dynamic = self.edge.weight[:, self.static_edge :]
+        return self.rest(torch.addmm(bias, edges, dynamic.t()))
+
+
 class GraphNetBlock(nn.Module):
     """A full graph-network block with sum aggregation over unmasked elements.
 
@@ -103,9 +127,11 @@ class GraphNetBlock(nn.Module):
     edge tensor is made); padded elements may hold any finite value, since
     they only ever reach other padded elements and masked sums."""
 
-    def __init__(self, edge: int, node: int, glob: int, config: ModelConfig, static_edge: int) -> None:
+    def __init__(
+        self, edge: int, node: int, glob: int, config: ModelConfig, static_edge: int, edge_mlp: type = EdgeMLP
+    ) -> None:
         super().__init__()
-        self.edge_model = EdgeMLP(edge, node, glob, config.core_edge, config.layer_norm, static_edge)
+        self.edge_model = edge_mlp(edge, node, glob, config.core_edge, config.layer_norm, static_edge)
         e = self.edge_model.out_features
         self.node_model = MLP(e + node + glob, config.core_node, config.layer_norm)
         v = self.node_model.out_features
@@ -126,19 +152,54 @@ class GraphNetBlock(nn.Module):
         return nodes, edges, globals_
 
 
+class SparseGraphNetBlock(GraphNetBlock):
+    """:class:`GraphNetBlock` over an edge list (no edge touches a padded node)."""
+
+    def __init__(self, edge: int, node: int, glob: int, config: ModelConfig, static_edge: int) -> None:
+        super().__init__(edge, node, glob, config, static_edge, edge_mlp=SparseEdgeMLP)
+
+    def forward(  # type: ignore[override]
+        self,
+        static: Tensor,
+        edges: Tensor,
+        nodes: Tensor,
+        globals_: Tensor,
+        node_mask: Tensor,
+        receivers: Tensor,
+        senders: Tensor,
+    ) -> tuple[Tensor, Tensor, Tensor]:
+        edges = self.edge_model(static, edges, nodes, globals_, receivers, senders)
+        b, n = nodes.shape[0], nodes.shape[1]
+        received = torch.zeros(b * n, edges.shape[-1], dtype=edges.dtype, device=edges.device)
+        received = received.index_add(0, receivers, edges).view(b, n, edges.shape[-1])
+        nodes = self.node_model(torch.cat([received, nodes, globals_.unsqueeze(1).expand(-1, n, -1)], dim=-1))
+        edge_sum = received.sum(dim=1)  # padded nodes receive no edge
+        node_sum = torch.einsum("bnh,bn->bh", nodes, node_mask)
+        globals_ = self.global_model(torch.cat([edge_sum, node_sum, globals_], dim=-1))
+        return nodes, edges, globals_
+
+
 class EncodeProcessDecode(nn.Module):
     """Encoder (independent MLPs), ``processing_steps`` core blocks whose input
     is the encoder output concatenated with the previous core output, a
     decoder and a linear node head, applied after every step."""
 
-    def __init__(self, node_in: int, edge_in: int, global_in: int, node_out: int, config: ModelConfig) -> None:
+    def __init__(
+        self,
+        node_in: int,
+        edge_in: int,
+        global_in: int,
+        node_out: int,
+        config: ModelConfig,
+        block: type = GraphNetBlock,
+    ) -> None:
         super().__init__()
         self.steps = config.processing_steps
         self.node_encoder = MLP(node_in, config.encoder_node, config.layer_norm)
         self.edge_encoder = MLP(edge_in, config.encoder_edge, config.layer_norm)
         self.global_encoder = MLP(global_in, config.encoder_global, config.layer_norm)
         v, e, g = (m.out_features for m in (self.node_encoder, self.edge_encoder, self.global_encoder))
-        self.core = GraphNetBlock(2 * e, 2 * v, 2 * g, config, static_edge=e)
+        self.core = block(2 * e, 2 * v, 2 * g, config, static_edge=e)
         core_v = self.core.node_model.out_features
         core_e = self.core.edge_model.out_features
         core_g = self.core.global_model.out_features
@@ -150,8 +211,11 @@ class EncodeProcessDecode(nn.Module):
         self.node_decoder = MLP(core_v, config.decoder_node, config.layer_norm)
         self.head = nn.Linear(self.node_decoder.out_features, node_out)
 
-    def forward(self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor) -> list[Tensor]:
-        """Node outputs (B, N, node_out) after each processing step."""
+    def forward(
+        self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor, receivers: Tensor, senders: Tensor
+    ) -> list[Tensor]:
+        """Node outputs (B, N, node_out) after each processing step (``receivers``
+        and ``senders`` are the sparse net's; the dense graph has every edge)."""
         mask = node_mask.to(nodes.dtype)
         v0 = self.node_encoder(nodes)
         e0 = self.edge_encoder(edges)
@@ -161,5 +225,30 @@ class EncodeProcessDecode(nn.Module):
         outputs: list[Tensor] = []
         for _ in range(self.steps):
             v, e, g = self.core(static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask)
+            outputs.append(self.head(self.node_decoder(v)))
+        return outputs
+
+
+class SparseEncodeProcessDecode(EncodeProcessDecode):
+    """:class:`EncodeProcessDecode` over an edge list; the same parameters."""
+
+    def __init__(self, node_in: int, edge_in: int, global_in: int, node_out: int, config: ModelConfig) -> None:
+        super().__init__(node_in, edge_in, global_in, node_out, config, block=SparseGraphNetBlock)
+
+    def forward(
+        self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor, receivers: Tensor, senders: Tensor
+    ) -> list[Tensor]:
+        """Node outputs (B, N, node_out) after each processing step."""
+        mask = node_mask.to(nodes.dtype)
+        v0 = self.node_encoder(nodes)
+        e0 = self.edge_encoder(edges)
+        g0 = self.global_encoder(globals_)
+        static = self.core.edge_model.static(e0)
+        v, e, g = v0, e0, g0
+        outputs: list[Tensor] = []
+        for _ in range(self.steps):
+            v, e, g = self.core(
+                static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask, receivers, senders
+            )
             outputs.append(self.head(self.node_decoder(v)))
         return outputs

@@ -13,6 +13,10 @@ that order) and build the graph themselves, the way the reference did:
 * edge features (4) for every receiver r and sender s, self edges included:
   position of r minus position of s, physical-connection flag (keypoint
   connectivity; 0 for any edge touching a sphere);
+* edges: every ordered pair (``edges: full``, the paper's), or with
+  ``edges: radius`` the keypoint connectivity plus every pair closer than
+  ``edge_radius`` in world space, no self edges (MeshGraphNets' mesh and world
+  edges), as an edge list with receiver and sender indices;
 * global features (4): the controlled object's motion over the horizon
   (``action_end - action_start``) and its radius;
 * with ``mesh_space`` (MeshGraphNets' mesh space): nodes also carry their
@@ -36,7 +40,7 @@ import torch
 from torch import Tensor, nn
 
 from bag_dynamics_training.model.config import ModelConfig
-from bag_dynamics_training.model.graph_net import EncodeProcessDecode
+from bag_dynamics_training.model.graph_net import EncodeProcessDecode, SparseEncodeProcessDecode
 
 NODE_FEATURES = 5
 HISTORY_FEATURES = 3
@@ -126,6 +130,8 @@ class SceneGraphModel(nn.Module):
         self.keypoint_radius = float(config.keypoint_radius)
         self.motion_history = bool(config.motion_history)
         self.mesh_space = bool(config.mesh_space)
+        self.radius_edges = config.edges == "radius"
+        self.edge_radius = float(config.edge_radius)
         node_in = NODE_FEATURES + (HISTORY_FEATURES if self.motion_history else 0)
         node_in += MESH_NODE_FEATURES if self.mesh_space else 0
         edge_in = EDGE_FEATURES + (MESH_EDGE_FEATURES if self.mesh_space else 0)
@@ -134,7 +140,8 @@ class SceneGraphModel(nn.Module):
         self.global_norm = Normalizer(GLOBAL_FEATURES)
         # The rest template (K, 3) of mesh_space models; its K comes with the data (fit_template or a checkpoint).
         self.register_buffer("template", torch.zeros(0, 3))
-        self.net = EncodeProcessDecode(node_in, edge_in, GLOBAL_FEATURES, node_out, config)
+        net = SparseEncodeProcessDecode if self.radius_edges else EncodeProcessDecode
+        self.net = net(node_in, edge_in, GLOBAL_FEATURES, node_out, config)
 
     def _load_from_state_dict(self, state_dict: dict, prefix: str, *args: object, **kwargs: object) -> None:
         # Buffers sized by the keypoint count take the checkpoint's size.
@@ -167,9 +174,11 @@ class SceneGraphModel(nn.Module):
         action_radius: Tensor,
         previous_keypoints: Tensor,
         previous_spheres: Tensor,
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """Raw features in metres: (nodes (B, N, 5 or 8), edges (B, N, N, 4),
-        globals (B, 4), node mask (B, N))."""
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """Raw features in metres: (nodes (B, N, F_node), edges, globals (B, 4),
+        node mask (B, N), receivers, senders). Full graph: edges (B, N, N,
+        F_edge), no indices (empty). Radius graph: edges (E, F_edge) and their
+        receivers and senders (E,), indices into the flattened nodes (B * N)."""
         b, k = keypoints.shape[0], keypoints.shape[1]
         m = spheres.shape[1]
         origin = action_start.unsqueeze(1)
@@ -193,19 +202,36 @@ class SceneGraphModel(nn.Module):
 
         connected = torch.zeros(n, n, dtype=keypoints.dtype, device=keypoints.device)
         connected[:k, :k] = connectivity.to(keypoints.dtype)
-        difference = positions.unsqueeze(2) - positions.unsqueeze(1)  # [b, receiver, sender]
-        edge_parts = [difference, connected.expand(b, n, n).unsqueeze(-1)]
+        # Per pair [receiver, sender]: the connection flag and, with mesh_space, the template offset and its norm.
+        pair_parts = [connected.unsqueeze(-1)]
         if self.mesh_space:
             both = torch.zeros(n, n, 1, dtype=keypoints.dtype, device=keypoints.device)
             both[:k, :k] = 1.0
-            mesh = (template.unsqueeze(1) - template.unsqueeze(0)) * both  # [receiver, sender]
-            static = torch.cat([mesh, torch.linalg.vector_norm(mesh, dim=-1, keepdim=True)], dim=-1).expand(b, n, n, 4)
-            edge_parts += [static, torch.linalg.vector_norm(difference, dim=-1, keepdim=True)]
+            mesh = (template.unsqueeze(1) - template.unsqueeze(0)) * both
+            pair_parts += [mesh, torch.linalg.vector_norm(mesh, dim=-1, keepdim=True)]
+        pairs = torch.cat(pair_parts, dim=-1)
+        mask = torch.cat([torch.ones_like(grasped), sphere_mask], dim=1)
+        difference = positions.unsqueeze(2) - positions.unsqueeze(1)  # [b, receiver, sender]
+        receivers = torch.zeros(0, dtype=torch.long, device=keypoints.device)
+        senders = receivers
+        if self.radius_edges:
+            eye = torch.eye(n, dtype=torch.bool, device=keypoints.device)
+            near = (difference.square().sum(-1) < self.edge_radius**2) | (connected > 0)
+            near = near & ~eye & mask.unsqueeze(2) & mask.unsqueeze(1)
+            index = near.nonzero()  # (E, 3): scene, receiver, sender; row-major, so deterministic
+            receivers = index[:, 0] * n + index[:, 1]
+            senders = index[:, 0] * n + index[:, 2]
+            difference = difference.reshape(b * n * n, 3).index_select(0, receivers * n + index[:, 2])
+            pairs = pairs.reshape(n * n, -1).index_select(0, index[:, 1] * n + index[:, 2])
+        else:
+            pairs = pairs.expand(b, n, n, pairs.shape[-1])
+        edge_parts = [difference, pairs[..., :1]]
+        if self.mesh_space:
+            edge_parts += [pairs[..., 1:], torch.linalg.vector_norm(difference, dim=-1, keepdim=True)]
         edges = torch.cat(edge_parts, dim=-1)
 
         globals_ = torch.cat([action_end - action_start, action_radius.unsqueeze(-1)], dim=-1)
-        mask = torch.cat([torch.ones_like(grasped), sphere_mask], dim=1)
-        return nodes, edges, globals_, mask
+        return nodes, edges, globals_, mask, receivers, senders
 
     @torch.jit.export
     def step_outputs(
@@ -224,7 +250,7 @@ class SceneGraphModel(nn.Module):
     ) -> list[Tensor]:
         """Raw node outputs (B, N, out) after each processing step (normalized
         units: the loss is taken on them)."""
-        nodes, edges, globals_, mask = self.graph(
+        nodes, edges, globals_, mask, receivers, senders = self.graph(
             keypoints,
             grasped,
             connectivity,
@@ -238,7 +264,9 @@ class SceneGraphModel(nn.Module):
             previous_spheres,
         )
         # Padded nodes may hold anything finite; normalized they stay finite.
-        return self.net(self.node_norm(nodes), self.edge_norm(edges), self.global_norm(globals_), mask)
+        return self.net(
+            self.node_norm(nodes), self.edge_norm(edges), self.global_norm(globals_), mask, receivers, senders
+        )
 
     def fit_normalization(self, batches: Iterable[tuple[tuple[Tensor, ...], Tensor]]) -> None:
         """Fit every normalizer on (scene inputs, target positions (B, N, 3))
@@ -247,9 +275,12 @@ class SceneGraphModel(nn.Module):
         target_sums: dict[str, Tensor] = {}
         with torch.no_grad():
             for inputs, target in batches:
-                nodes, edges, globals_, mask = self.graph(*inputs)
+                nodes, edges, globals_, mask, receivers, _ = self.graph(*inputs)
                 moments["node"].add(nodes, mask)
-                moments["edge"].add(edges, mask.unsqueeze(2) & mask.unsqueeze(1))
+                # A radius graph's edges are all between valid nodes.
+                edge_mask = torch.ones_like(receivers, dtype=torch.bool) if self.radius_edges else (
+                    mask.unsqueeze(2) & mask.unsqueeze(1))  # fmt: skip
+                moments["edge"].add(edges, edge_mask)
                 moments["global"].add(globals_, torch.ones_like(globals_[:, 0], dtype=torch.bool))
                 self._add_target(target, inputs, mask, target_sums)
         moments["node"].into(self.node_norm)
