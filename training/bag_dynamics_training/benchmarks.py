@@ -80,68 +80,69 @@ def _median_ms(fn: object, repeats: int, warmup: int = 2) -> float:
 
 
 def model(args: argparse.Namespace) -> None:
-    """Model speed with 1 and 2 threads: forward of 1 and 32 scenes, a training
-    step of 32, a 60-step mixed-horizon rollout, batched planner throughput,
-    and achieved GFLOP/s against this machine's measured fp32 GEMM peak."""
+    """Model speed per thread count: forward of 1 and 32 scenes, the latency of
+    a single-scene 60-step rollout, planner throughput (candidates x 30 and 60
+    steps, one-stage and mixed-horizon), a training step, and achieved GFLOP/s
+    against this machine's measured fp32 GEMM peak; for the paper-size model
+    and the default one, in one run. The scenes are real frames (``--bag``):
+    a radius graph's edges, hence its cost, depend on where the nodes are."""
     import json
 
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
-    from bag_dynamics_training.keypoints import published_spec
+    from bag_dynamics_training.dataset.cache import load_episodes
+    from bag_dynamics_training.dataset.samples import HorizonSamples
     from bag_dynamics_training.memory import keep_freed_memory
     from bag_dynamics_training.model.bundle import export_bundle, load_bundle
     from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
     from bag_dynamics_training.model.modules import ActivityModel, PositionModel
-    from bag_dynamics_training.scene import SceneBatch
+    from bag_dynamics_training.model.train import fit_normalization
     from bag_dynamics_training.tasks import task
 
     # As training does (model/train.py): for every figure below, forward passes included.
     print(f"allocator: freed memory kept in the process (glibc mallopt): {keep_freed_memory()}")
-    spec = published_spec()
-    connectivity = torch.from_numpy(spec.connectivity())
+    contents = load_episodes(args.bag)
+    spec = contents.spec
+    samples = {h: HorizonSamples(contents.episodes, spec, h) for h in (1, 5)}
+    print(f"scenes: frames of {args.bag} ({len(contents.episodes)} episodes)")
     default_path = Path(__file__).resolve().parents[1] / "configs" / "default.json"
     default = ModelConfig()  # an installed package has no configs/ beside it: the paper's sizes
     if default_path.is_file():
         default = from_dict(ModelConfig, json.loads(default_path.read_text()).get("model", {}))
     models = {"paper-size model (reference sizes)": ModelConfig(), f"default model ({default_path.name})": default}
 
-    def scene(b: int, m: int = 5) -> SceneBatch:
-        g = torch.Generator().manual_seed(b)
-        keypoints = 0.1 * torch.randn(b, spec.num_keypoints, 3, generator=g)
-        spheres = 0.1 * torch.randn(b, m, 3, generator=g)
-        return SceneBatch(
-            keypoints=keypoints,
-            grasped=torch.zeros(b, spec.num_keypoints, dtype=torch.bool),
-            connectivity=connectivity,
-            spheres=spheres,
-            sphere_radii=torch.full((b, m), 0.04),
-            sphere_mask=torch.ones(b, m, dtype=torch.bool),
-            action_start=torch.zeros(b, 3),
-            action_end=torch.full((b, 3), 0.01),
-            action_radius=torch.full((b,), 0.03),
-            previous_keypoints=keypoints - 0.001,
-            previous_spheres=spheres,
-        )
+    def scene(b: int) -> object:
+        """``b`` frames spread over the episodes (SceneBatch)."""
+        frames = samples[1]
+        stride = max(1, len(frames) // b)
+        batch, _ = frames.collate([frames[(i * stride) % len(frames)] for i in range(b)])
+        return batch
 
     figures: dict[str, dict[tuple[int, str], float]] = {}
     for title, model_config in models.items():
         torch.manual_seed(0)
-        modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(model_config) for m in ("apm", "ppm")
-                   for h in (1, 5)}  # fmt: skip
-        configs = {key: TrainConfig(module=key[0], horizon=key[1], model=model_config) for key in modules}
+        configs = {(m, h): TrainConfig(module=m, horizon=h, model=model_config) for m in ("apm", "ppm") for h in (1, 5)}
+        modules = {}
+        for key, config in configs.items():
+            modules[key] = (ActivityModel if key[0] == "apm" else PositionModel)(model_config)
+            fit_normalization(modules[key], samples[key[1]], config)  # real statistics, random weights
         with tempfile.TemporaryDirectory() as tmp:
             bundle = load_bundle(export_bundle(Path(tmp) / "bundle", task(1), spec, modules, configs))
-        predictor = bundle.predictor
-        ppm = modules[("ppm", 1)]
+        ppm = modules[("ppm", 1)].eval()
+        flop_batch = scene(64)
         with FlopCounterMode(display=False) as counter, torch.inference_mode():
-            ppm(*scene(1).inputs())
-        pass_flops = counter.get_total_flops()
-        print(f"\n== {title}: one pass (36 nodes, 1,296 edges) {pass_flops / 1e9:.3f} GFLOP (matmuls)")
+            ppm(*flop_batch.inputs())
+        pass_flops = counter.get_total_flops() / flop_batch.batch_size
+        with torch.inference_mode():
+            edges = ppm.graph(*flop_batch.inputs())[1]
+        per_scene = edges.shape[0] / flop_batch.batch_size if ppm.radius_edges else edges.shape[1] * edges.shape[2]
+        print(f"\n== {title}: {model_config.edges} graph, {per_scene:,.0f} edges per scene on average; one pass "
+              f"{pass_flops / 1e9:.4f} GFLOP (matmuls)")  # fmt: skip
         figures[title] = {}
         for threads in args.threads:
             for name, value in _model_figures(
-                threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops, args.candidates
+                threads, args.repeats, bundle.predictor, ppm, configs[("ppm", 1)], scene, pass_flops, args.candidates
             ).items():
                 figures[title][(threads, name)] = value
     (paper, paper_figures), (default_title, default_figures) = figures.items()
@@ -150,20 +151,24 @@ def model(args: argparse.Namespace) -> None:
         print(f"  {key[0]} thread(s), {key[1]}: {paper_figures[key] / default_figures[key]:.2f}x")
 
 
+PLANNER_STEPS = (30, 60)
+
+
 def _model_figures(
     threads: int,
     repeats: int,
     predictor: object,
     ppm: object,
     config: object,
-    scene: object,
-    pass_flops: int,
+    scene: Callable[[int], object],
+    pass_flops: float,
     candidates: list[int],
 ) -> dict[str, float]:
     """Print this model's figures at ``threads``; return the times (ms) by name."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
+    from bag_dynamics_training.model.predictor import MIXED_HORIZON, MODES, ONE_STAGE
     from bag_dynamics_training.model.train import loss_and_metric
     from bag_dynamics_training.scene import SceneTargets
 
@@ -173,26 +178,33 @@ def _model_figures(
     peak = 2 * 1024**3 / (gemm_ms / 1000) / 1e9
     print(f"\n{threads} thread(s): fp32 GEMM 1024^3 {peak:.1f} GFLOP/s")
     times: dict[str, float] = {}
+    names = {value: name for name, value in MODES.items()}
+
+    def rollout(s: object, mode: int, steps: int) -> Callable[[], object]:
+        b = s.batch_size
+        g = torch.Generator().manual_seed(b)
+        paths = s.action_start.unsqueeze(1) + torch.cumsum(0.005 * torch.randn(b, steps + 1, 3, generator=g), dim=1)
+        paths[:, 0] = s.action_start
+        return lambda: predictor.rollout(mode, steps, *s.inputs()[:6], paths, s.action_radius, s.previous_keypoints,
+                                         s.previous_spheres)  # fmt: skip
+
     with torch.inference_mode():
         for b in (1, 32):
             s = scene(b)
             ms = times[f"forward of {b} scene(s)"] = _median_ms(lambda s=s: predictor.step(1, 1, *s.inputs()), repeats)
             print(f"  forward (PPM) of {b:>2} scene(s): {ms:8.2f} ms, {b * pass_flops / ms / 1e6:6.1f} GFLOP/s "
                   f"({100 * b * pass_flops / ms / 1e6 / peak:.0f}% of GEMM peak)")  # fmt: skip
-        one = scene(1)
-        trajectory = torch.cumsum(torch.full((1, 61, 3), 0.005), dim=1)
-        ms = times["60-step mixed-horizon rollout"] = _median_ms(lambda: predictor.rollout(
-            3, 60, *one.inputs()[:6], trajectory, one.action_radius, one.previous_keypoints, one.previous_spheres),
-                        max(3, repeats // 4))  # fmt: skip
+        ms = times["60-step mixed-horizon rollout"] = _median_ms(rollout(scene(1), MIXED_HORIZON, 60),
+                                                                 max(3, repeats // 4))  # fmt: skip
         print(f"  60-step mixed-horizon rollout, 1 scene (120 passes): {ms:8.1f} ms")
         for b in candidates:
             many = scene(b)
-            paths = torch.cumsum(0.01 * torch.randn(b, 61, 3, generator=torch.Generator().manual_seed(1)), dim=1)
-            ms = times[f"planner {b} x 60 steps"] = _median_ms(lambda many=many, paths=paths: predictor.rollout(
-                3, 60, *many.inputs()[:6], paths, many.action_radius, many.previous_keypoints, many.previous_spheres),
-                max(1, repeats // 8), warmup=1)  # fmt: skip
-            print(f"  planner: {b} candidate action sequences x 60 steps: {ms:8.1f} ms, "
-                  f"{b * 60 / ms * 1000:,.0f} scene-steps/s")  # fmt: skip
+            for steps in PLANNER_STEPS:
+                for mode in (ONE_STAGE, MIXED_HORIZON):
+                    name = f"planner {b} x {steps} steps, {names[mode]}"
+                    ms = times[name] = _median_ms(rollout(many, mode, steps), max(1, repeats // 8), warmup=1)
+                    print(f"  planner: {b} candidate action sequences x {steps} steps, {names[mode]}: {ms:8.1f} ms, "
+                          f"{b * steps / ms * 1000:,.0f} scene-steps/s")  # fmt: skip
     batch = scene(32)
     targets = SceneTargets(batch.keypoints + 0.001, batch.spheres)
     optimizer = torch.optim.Adam(ppm.parameters(), lr=1e-4)

@@ -365,8 +365,19 @@ def build_parser() -> argparse.ArgumentParser:
     benchmark.add_argument("--episodes", type=int, default=50, help="reader: episodes to convert and read")
     benchmark.add_argument("--repeats", type=int, default=20, help="model: timed repetitions")
     benchmark.add_argument("--threads", type=int, nargs="+", default=[1, 2], help="model: torch thread counts")
-    benchmark.add_argument("--candidates", type=int, nargs="+", default=[16, 64],
-                           help="model: candidate action sequences per planner batch (60 steps each)")  # fmt: skip
+    benchmark.add_argument(
+        "--candidates",
+        type=int,
+        nargs="+",
+        default=[64],
+        help="model: candidate action sequences per planner batch (30 and 60 steps each)",
+    )
+    benchmark.add_argument(
+        "--bag",
+        type=Path,
+        default=Path(__file__).resolve().parents[2] / "models/task1/test_bag",
+        help="model: the bag whose frames are the scenes (default: the committed task 1 test bag)",
+    )
     benchmark.add_argument("--spacing", type=float, nargs="+", default=[0.02], help="simulator: mesh resolutions")
     benchmark.add_argument("--trajectories", type=int, default=2, help="simulator: trajectories per process")
     benchmark.add_argument("--candidate", nargs="+", metavar="FIELD=VALUE",

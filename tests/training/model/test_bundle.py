@@ -1,6 +1,7 @@
 """Bundles: export, load in a fresh process with outputs equal to the eager
 model's, a committed golden output, and refusal of any mismatch."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -10,7 +11,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from bag_dynamics_training.model.bundle import MANIFEST, BundleError, export_bundle, load_bundle, read_manifest
+from bag_dynamics_training.model.bundle import (
+    FULL_GRAPH_CHUNK,
+    MANIFEST,
+    RADIUS_GRAPH_CHUNK,
+    BundleError,
+    export_bundle,
+    load_bundle,
+    make_predictor,
+    read_manifest,
+)
 from bag_dynamics_training.model.config import TrainConfig
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import MIXED_HORIZON, Predictor
@@ -20,17 +30,19 @@ from support import SMALL_SPEC
 from .conftest import SMALL, SMALL_HISTORY, make_scene
 
 GOLDEN = Path(__file__).with_name("golden") / "small_bundle_rollouts.npz"
+# make_scene's nodes are about 0.1 m apart: at 0.12 m some pairs are edges and some not.
+SMALL_RADIUS = dataclasses.replace(SMALL, edges="radius", edge_radius=0.12)
 
 
-def _modules(seed: int = 0):
+def _modules(seed: int = 0, config=SMALL):
     torch.manual_seed(seed)
-    return {(m, h): (ActivityModel if m == "apm" else PositionModel)(SMALL).eval() for m in ("apm", "ppm")
+    return {(m, h): (ActivityModel if m == "apm" else PositionModel)(config).eval() for m in ("apm", "ppm")
             for h in (1, 5)}  # fmt: skip
 
 
-def _export(path: Path, seed: int = 0) -> tuple[Path, dict]:
-    modules = _modules(seed)
-    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=SMALL) for k in modules}
+def _export(path: Path, seed: int = 0, config=SMALL) -> tuple[Path, dict]:
+    modules = _modules(seed, config)
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
     return export_bundle(path, task(3), SMALL_SPEC, modules, configs, {"note": "untrained"}), modules
 
 
@@ -73,8 +85,9 @@ np.savez(sys.argv[3], **out)
 """
 
 
-def test_exported_bundle_in_a_fresh_process_matches_the_eager_model(tmp_path):
-    bundle, modules = _export(tmp_path / "bundle")
+@pytest.mark.parametrize("config", [SMALL, SMALL_RADIUS], ids=["full-graph", "radius-graph"])
+def test_exported_bundle_in_a_fresh_process_matches_the_eager_model(tmp_path, config):
+    bundle, modules = _export(tmp_path / "bundle", config=config)
     scene_inputs, trajectory, radius, previous = _inputs()
     np.savez(tmp_path / "in.npz", **{f"in{i}": x for i, x in enumerate(scene_inputs)}, trajectory=trajectory,
              radius=radius, previous0=previous[0], previous1=previous[1])  # fmt: skip
@@ -105,6 +118,12 @@ def test_bundle_matches_the_committed_golden_outputs(tmp_path):
     # Same seed, same architecture and features -> same numbers (up to CPU kernels).
     np.testing.assert_allclose(kp.numpy(), golden["keypoints_3"], atol=1e-4)
     np.testing.assert_allclose(outputs["keypoints_1"], golden["keypoints_1"], atol=1e-4)
+
+
+def test_radius_graph_predictors_run_larger_chunks():
+    thresholds = {1: 0.5, 5: 0.5}
+    assert make_predictor(_modules(), SMALL_SPEC, thresholds).chunk == FULL_GRAPH_CHUNK
+    assert make_predictor(_modules(config=SMALL_RADIUS), SMALL_SPEC, thresholds).chunk == RADIUS_GRAPH_CHUNK
 
 
 def test_manifest_describes_the_bundle(tmp_path):

@@ -87,6 +87,8 @@ VARIANTS.update({
     # Issue 25: the same recipe on MeshGraphNets' mesh + world edges instead of every pair.
     "mesh-space-linear-prior-rollout-8-radius": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR, "edges": "radius",
                                                           "edge_radius": 0.1}),
+    "mesh-space-linear-prior-rollout-8-radius-0.15": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
+                                                               "edges": "radius", "edge_radius": 0.15}),
 })  # fmt: skip
 RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "linear-prior", "rollout-8",
                    "mesh-space-linear-prior", "mesh-space-rollout-8", "linear-prior-rollout-8",

@@ -53,11 +53,20 @@ class BundleError(BagDynamicsError):
     """A model bundle is missing, malformed or does not match its manifest."""
 
 
+# Scenes per model pass: a full graph's edge tensors stay in cache at 4 scenes (1.7x cheaper per scene than
+# 32 here); a radius graph's are a quarter as large, and its passes are cheapest per scene from about 16 up.
+FULL_GRAPH_CHUNK = 4
+RADIUS_GRAPH_CHUNK = 32
+
+
 def make_predictor(modules: dict, spec: KeypointSpec, thresholds: dict[int, float]) -> Predictor:
     """The :class:`Predictor` (in eval mode) around the four modules, with the APM thresholds per horizon."""
+    # Modules scripted by versions before radius graphs have no radius_edges: they are full graphs.
+    radius = all(bool(getattr(module, "radius_edges", False)) for module in modules.values())
     return Predictor(
         modules[("apm", 1)].eval(), modules[("ppm", 1)].eval(), modules[("apm", 5)].eval(), modules[("ppm", 5)].eval(),
         torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1], moving_threshold_h5=thresholds[5],
+        chunk=RADIUS_GRAPH_CHUNK if radius else FULL_GRAPH_CHUNK,
     ).eval()  # fmt: skip
 
 

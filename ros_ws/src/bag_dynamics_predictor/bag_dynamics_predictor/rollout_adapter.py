@@ -34,9 +34,10 @@ from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_sphe
 __all__ = ["Clouds", "RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
-# Candidates rolled out at once: a cancellation waits for at most one chunk (about 0.2 s for 8 x 60 steps
-# of the default model on one core here), and batches beyond a few dozen scenes gain nothing (predictor.chunk).
-CHUNK = 8
+# Scene-steps rolled out at once (candidates x steps): a cancellation waits for at most one chunk (about
+# 0.3 s of a radius-graph model on one core here, 0.8 s of a full graph), and a radius graph's passes gain
+# nothing from batches beyond about 16 scenes.
+CHUNK_SCENE_STEPS = 960
 # A scene's clouds: keypoints, spheres, and (for a history bundle) the previous keypoints and spheres.
 Clouds = tuple[PointCloud2, PointCloud2, PointCloud2 | None, PointCloud2 | None]
 MAX_STAMP_SECONDS = 2**31 - 1  # builtin_interfaces/Time.sec is int32
@@ -207,7 +208,7 @@ class RolloutAdapter:
         check: Callable[[], None] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
         """
-        Roll one scene out under N candidate trajectories, ``CHUNK`` at a time.
+        Roll one scene out under N candidate trajectories, a chunk at a time.
 
         ``trajectories`` float32 (N, steps + 1, 3) and ``radii`` (N,) (0: a
         handle's grasp) from :meth:`trajectory`; returns (keypoints
@@ -223,7 +224,7 @@ class RolloutAdapter:
                  scene.previous_spheres)  # fmt: skip
         action_radii = np.where(radii > 0, radii, HANDLE_RADIUS)
         return rollout_candidates(self.predictor, self.connectivity, mode, steps, state, trajectories, action_radii,
-                                  self.device, chunk=CHUNK, check=check)  # fmt: skip
+                                  self.device, chunk=max(1, CHUNK_SCENE_STEPS // steps), check=check)  # fmt: skip
 
     def predict_actions(
         self,
