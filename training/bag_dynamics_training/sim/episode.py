@@ -287,6 +287,17 @@ class Simulator:
         trajectory.name, trajectory.seed = f"{task.stem()}_plan_{start.seed:05d}", start.seed
         return trajectory
 
+    def planning_scene(self, task: Task, seed: int) -> tuple[BagWorld, float | None]:
+        """The scene at rest of ``seed``'s planning stream, any action: the world and the pushing
+        effector's radius (None for the handle actions); :meth:`pushing_start`'s scene for pushes."""
+        world, _, radius, _ = self._start(task, self._planning_rng(task, seed))
+        return world, radius
+
+    def check(self, world: BagWorld) -> None:
+        """Raise :class:`PhysicsError` when the simulation failed (bad accelerations, an explosion,
+        something through the table or out of the scene)."""
+        self._check(world)
+
     @staticmethod
     def _planning_rng(task: Task, seed: int) -> np.random.Generator:
         # Streams of their own: no planning start is a dataset trajectory.
