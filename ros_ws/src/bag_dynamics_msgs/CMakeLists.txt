@@ -14,6 +14,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Rollout.msg"
   "srv/PredictRollout.srv"
   "srv/PredictRollouts.srv"
+  "srv/ResetWorld.srv"
   DEPENDENCIES builtin_interfaces geometry_msgs sensor_msgs std_msgs
 )
 

@@ -38,6 +38,7 @@ setup(
             f"predictor_node = {PACKAGE}.predictor_node:main",
             f"replay = {PACKAGE}.replay:main",
             f"example_client = {PACKAGE}.example_client:main",
+            f"bag_world = {PACKAGE}.bag_world:main",
         ]
     },
 )
