@@ -143,7 +143,7 @@ def _plan(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     config = PlanningConfig(starts=args.starts, candidates=args.candidates, steps=args.steps, mode=args.mode,
-                            seed=args.seed)  # fmt: skip
+                            seed=args.seed, oracle=not args.no_oracle)  # fmt: skip
     Experiment(args.bundle, config, args.out).run(progress=not args.quiet)
     print((Path(args.out) / REPORT).read_text())
     return 0
@@ -357,6 +357,11 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--mode", default="mixed-horizon", help="rollout mode (default mixed-horizon)")
     plan.add_argument("--seed", type=int, default=0, help="seed of the start scenes and candidates (default 0)")
     plan.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    plan.add_argument(
+        "--no-oracle",
+        action="store_true",
+        help="simulate only the chosen and the random push, not every candidate (faster, no regret)",
+    )
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(handler=_plan)
 

@@ -12,7 +12,7 @@ from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import export_bundle
 from bag_dynamics_training.model.config import ModelConfig, TrainConfig
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
-from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig
+from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, spearman
 from bag_dynamics_training.planning.planner import PlanningError, shape_cost
 from bag_dynamics_training.sim.episode import Simulator
 from bag_dynamics_training.tasks import task
@@ -46,10 +46,20 @@ def test_plans_executes_and_reports_then_resumes(tmp_path):
     sim = row["simulated_cost_m"]
     assert sim["chosen"] == pytest.approx(float(shape_cost(data["simulated_chosen"][-1][None], data["goal"])[0]))
     assert row["chosen_beats_random"] == (sim["chosen"] < sim["random"])
+    # The oracle: every candidate simulated; the best one, the chosen one's rank, the regrets.
+    costs = np.array(row["simulated_costs_m"])
+    assert len(costs) == 3 and costs[row["chosen"]] == pytest.approx(sim["chosen"])
+    assert costs[row["random"]] == pytest.approx(sim["random"])
+    assert row["oracle_cost_m"] == costs.min() and row["oracle_index"] == int(costs.argmin())
+    assert row["chosen_rank"] == 1 + int((costs < costs[row["chosen"]]).sum())
+    assert row["regret_m"] == pytest.approx(sim["chosen"] - costs.min()) and row["regret_m"] >= 0
+    assert row["predicted_costs_m"][row["chosen"]] == pytest.approx(row["predicted_cost_chosen_m"])
+    assert -1 <= row["spearman"] <= 1
     error = np.linalg.norm(data["predicted"] - data["simulated_chosen"][1:], axis=-1).mean()
     assert row["prediction_error_m"] == pytest.approx(float(error), rel=1e-5)
     report = (out / "report.md").read_text()
     assert f"on {int(row['chosen_beats_random'])}/1 starts" in report and (out / "plans.png").stat().st_size > 10_000
+    assert "Spearman rank correlation of predicted and simulated costs" in report
     # Resumed: a finished start is read back, not planned again; other settings in the folder are refused.
     stamp = (out / "starts" / "000.json").stat().st_mtime_ns
     again = Experiment(bundle, config, out, FAST).run(progress=False)
@@ -78,3 +88,11 @@ def test_refuses_a_task_that_does_not_push_and_a_foreign_mesh(tmp_path):
 def test_config_is_checked(field, value, message):
     with pytest.raises(ConfigError, match=message):
         PlanningConfig(**{field: value})
+
+
+def test_spearman_rank_correlation():
+    assert spearman(np.array([1.0, 2, 3, 4]), np.array([10.0, 20, 30, 45])) == pytest.approx(1.0)
+    assert spearman(np.array([1.0, 2, 3, 4]), np.array([4.0, 3, 2, 1])) == pytest.approx(-1.0)
+    # scipy.stats.spearmanr's documented example (a tie in the second sample): 0.8207826816681233.
+    assert spearman(np.array([1.0, 2, 3, 4, 5]), np.array([5.0, 6, 7, 8, 7])) == pytest.approx(0.8207826816681233)
+    assert np.isnan(spearman(np.ones(3), np.array([1.0, 2, 3])))

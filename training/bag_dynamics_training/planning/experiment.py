@@ -11,12 +11,17 @@ rest as the simulator sets them up:
    rollout in one batch, and the one whose predicted final keypoints lie
    nearest the goal shape (mean distance) is chosen;
 3. the chosen push and one candidate drawn at random are executed in the
-   simulator, and their simulated final shapes scored against the goal.
+   simulator, and their simulated final shapes scored against the goal; with
+   the oracle (the default), every candidate is, so the best one is known.
 
 Reported per start and in sum: the simulated cost of the chosen and the
 random push (and of doing nothing), whether the chosen one beat the random
 one, the chosen rollout's prediction error against its simulation, and the
-planning time. Every start's result is written when it is done (temp file,
+planning time; with the oracle also the best candidate's cost, the median
+candidate's, the chosen one's rank among the candidates by simulated cost,
+the regret (chosen minus best, and random minus best), and the Spearman rank
+correlation between predicted and simulated costs, per start and over all
+candidates: the number a planner lives on. Every start's result is written when it is done (temp file,
 then rename), so a killed run resumes where it stopped; results depend only
 on the seed.
 """
@@ -53,6 +58,7 @@ class PlanningConfig:
     steps: int = FRAMES_PER_TRAJECTORY - 1
     mode: str = "mixed-horizon"
     seed: int = 0
+    oracle: bool = True  # simulate every candidate, not only the chosen and the random one
 
     def __post_init__(self) -> None:
         if self.starts < 1:
@@ -105,9 +111,9 @@ class Experiment:
             self._warm = True
         plan = self.planner.plan(state, trajectories, start.radius, c.steps, goal)
         random_index = int(rng.integers(c.candidates))
-        simulated = {}
-        for name, i in (("chosen", plan.best), ("random", random_index)):
-            simulated[name] = self._final_keypoints(self.sim.execute_push(start, pushes[i]))
+        executed = range(c.candidates) if c.oracle else sorted({plan.best, random_index})
+        runs = {i: self._final_keypoints(self.sim.execute_push(start, pushes[i])) for i in executed}
+        simulated = {"chosen": runs[plan.best], "random": runs[random_index]}
         chosen_sim = simulated["chosen"]
         cost = {name: float(shape_cost(kp[-1][None], goal)[0]) for name, kp in simulated.items()}
         cost["no push"] = float(shape_cost(frame.keypoints[0][None], goal)[0])
@@ -117,7 +123,24 @@ class Experiment:
             predicted=plan.keypoints[plan.best], simulated_chosen=chosen_sim, simulated_random=simulated["random"],
             chosen_path=trajectories[plan.best], random_path=trajectories[random_index],
         )  # fmt: skip
+        oracle: dict[str, Any] = {}
+        if c.oracle:
+            costs = np.array([float(shape_cost(runs[i][-1][None], goal)[0]) for i in range(c.candidates)])
+            best = float(costs.min())
+            oracle = {
+                "simulated_costs_m": costs.tolist(),
+                "predicted_costs_m": plan.costs.tolist(),
+                "oracle_index": int(costs.argmin()),
+                "oracle_cost_m": best,
+                "median_candidate_cost_m": float(np.median(costs)),
+                # 1: the chosen push is the best candidate in the simulator; ties take the better rank.
+                "chosen_rank": int((costs < costs[plan.best]).sum()) + 1,
+                "regret_m": cost["chosen"] - best,
+                "random_regret_m": cost["random"] - best,
+                "spearman": spearman(plan.costs, costs),
+            }
         return {
+            **oracle,
             "index": index,
             "seed": seed,
             "chosen": plan.best,
@@ -165,6 +188,30 @@ def _push_record(push: Push) -> dict[str, Any]:
     return {"origin": push.origin.tolist(), "direction": push.direction.tolist(), "speed": push.speed}
 
 
+def spearman(a: np.ndarray, b: np.ndarray) -> float:
+    """Spearman's rank correlation of two samples (ties take their mean rank); nan when either is constant."""
+
+    def ranks(x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, np.float64)
+        order = np.argsort(x, kind="stable")
+        r = np.empty(len(x))
+        r[order] = np.arange(len(x), dtype=np.float64)
+        for value in np.unique(x):  # ties: the mean of their ranks
+            tied = x == value
+            r[tied] = r[tied].mean()
+        return r
+
+    ra, rb = ranks(a), ranks(b)
+    if ra.std() == 0 or rb.std() == 0:
+        return float("nan")
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _about_median(rows: list[dict[str, Any]], key: str) -> np.ndarray:
+    """Every start's costs minus that start's median, concatenated: costs comparable across starts."""
+    return np.concatenate([np.subtract(r[key], np.median(r[key])) for r in rows])
+
+
 def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) -> dict[str, Any]:
     done = [r for r in rows if "failed" not in r]
     results: dict[str, Any] = {
@@ -184,6 +231,21 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) 
         }
         results["mean_prediction_error_m"] = float(np.mean([r["prediction_error_m"] for r in done]))
         results["median_planning_s"] = float(np.median([r["planning_s"] for r in done]))
+    judged = [r for r in done if "oracle_cost_m" in r]
+    if judged:
+        results["oracle"] = {
+            "starts": len(judged),
+            "mean_oracle_cost_m": float(np.mean([r["oracle_cost_m"] for r in judged])),
+            "mean_median_candidate_cost_m": float(np.mean([r["median_candidate_cost_m"] for r in judged])),
+            "mean_regret_m": float(np.mean([r["regret_m"] for r in judged])),
+            "mean_random_regret_m": float(np.mean([r["random_regret_m"] for r in judged])),
+            "median_chosen_rank": float(np.median([r["chosen_rank"] for r in judged])),
+            "mean_spearman_per_start": float(np.nanmean([r["spearman"] for r in judged])),
+            # Over all candidates of all starts, each start's costs taken relative to its own median.
+            "spearman_all": spearman(
+                _about_median(judged, "predicted_costs_m"), _about_median(judged, "simulated_costs_m")
+            ),
+        }
     return results
 
 
@@ -205,24 +267,43 @@ def markdown(results: dict[str, Any]) -> str:
         if done
         else "No start finished.",
         "",
-        "| start | chosen (mm) | random (mm) | no push (mm) | chosen beats random | predicted chosen (mm) "
-        "| prediction error of chosen (mm) | planning (s) |",
-        "|---|---|---|---|---|---|---|---|",
+    ]
+    oracle = results.get("oracle")
+    if oracle:
+        lines += [
+            f"With every candidate simulated ({oracle['starts']} starts): best candidate "
+            f"{oracle['mean_oracle_cost_m'] * 1000:.1f} mm, median candidate "
+            f"{oracle['mean_median_candidate_cost_m'] * 1000:.1f} mm on average; regret (simulated cost minus the "
+            f"best candidate's) of the chosen push {oracle['mean_regret_m'] * 1000:.1f} mm, of the random one "
+            f"{oracle['mean_random_regret_m'] * 1000:.1f} mm; the chosen push's median rank "
+            f"{oracle['median_chosen_rank']:.0f} of {c['candidates']}. Spearman rank correlation of predicted "
+            f"and simulated costs: {oracle['mean_spearman_per_start']:.2f} within a start (mean), "
+            f"{oracle['spearman_all']:.2f} over all candidates (each start about its median).",
+            "",
+        ]
+    lines += [
+        "| start | chosen (mm) | random (mm) | no push (mm) | best candidate (mm) | chosen's rank "
+        "| chosen beats random | predicted chosen (mm) | prediction error of chosen (mm) | Spearman | planning (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results["rows"]:
         if "failed" in r:
-            lines.append(f"| {r['index']} | failed: {r['failed']} | | | | | | |")
+            lines.append(f"| {r['index']} | failed: {r['failed']} | | | | | | | | | |")
             continue
         s = r["simulated_cost_m"]
+        best = f"{r['oracle_cost_m'] * 1000:.1f}" if "oracle_cost_m" in r else ""
+        rank = f"{r['chosen_rank']}" if "chosen_rank" in r else ""
+        rho = f"{r['spearman']:.2f}" if "spearman" in r else ""
         lines.append(f"| {r['index']} | {s['chosen'] * 1000:.1f} | {s['random'] * 1000:.1f} | "
-                     f"{s['no push'] * 1000:.1f} | {_verdict(r)} | "
-                     f"{r['predicted_cost_chosen_m'] * 1000:.1f} | {r['prediction_error_m'] * 1000:.1f} | "
+                     f"{s['no push'] * 1000:.1f} | {best} | {rank} | {_verdict(r)} | "
+                     f"{r['predicted_cost_chosen_m'] * 1000:.1f} | {r['prediction_error_m'] * 1000:.1f} | {rho} | "
                      f"{r['planning_s']:.2f} |")  # fmt: skip
     if done:
         m = results["mean_simulated_cost_m"]
+        best = f"{oracle['mean_oracle_cost_m'] * 1000:.1f}" if oracle else ""
         lines += [f"| mean | {m['chosen'] * 1000:.1f} | {m['random'] * 1000:.1f} | {m['no push'] * 1000:.1f} | "
-                  f"{results['chosen_beats_random']}/{len(done)} | | "
-                  f"{results['mean_prediction_error_m'] * 1000:.1f} | |"]  # fmt: skip
+                  f"{best} | | {results['chosen_beats_random']}/{len(done)} | | "
+                  f"{results['mean_prediction_error_m'] * 1000:.1f} | | |"]  # fmt: skip
     lines += ["", f"![plans]({FIGURE})", ""]
     return "\n".join(lines)
 
