@@ -9,6 +9,9 @@ from bag_dynamics_training.scene import SceneBatch, SceneError
 
 from .conftest import SMALL, SMALL_HISTORY, make_scene
 
+# Radius edges at 0.15 m: make_scene's nodes are about 0.1 m apart, so some pairs are edges and some not.
+SMALL_RADIUS = dataclasses.replace(SMALL_HISTORY, edges="radius", edge_radius=0.15)
+
 
 def test_graph_features_by_hand():
     scene = SceneBatch(
@@ -50,9 +53,10 @@ def test_graph_features_by_hand():
         [0.0, 0.0, -0.5], [1.0, 0.0, 0.0], [0.0, -0.1, 0.0], [0.0, 0.0, 0.0]]))  # fmt: skip
 
 
-def test_frame_shift_does_not_change_predictions():
+@pytest.mark.parametrize("config", [SMALL, SMALL_RADIUS], ids=["full-graph", "radius-graph"])
+def test_frame_shift_does_not_change_predictions(config):
     scene = make_scene(2, 2)
-    model = PositionModel(SMALL).eval()
+    model = PositionModel(config).eval()
     shift = torch.tensor([0.3, -0.2, 0.5])
     moved = SceneBatch(
         scene.keypoints + shift, scene.grasped, scene.connectivity, scene.spheres + shift, scene.sphere_radii,
@@ -66,7 +70,7 @@ def test_frame_shift_does_not_change_predictions():
     torch.testing.assert_close(sp2, sp + shift, atol=1e-5, rtol=0)
 
 
-@pytest.mark.parametrize("config", [SMALL, SMALL_HISTORY], ids=["single-frame", "history"])
+@pytest.mark.parametrize("config", [SMALL, SMALL_HISTORY, SMALL_RADIUS], ids=["single-frame", "history", "radius"])
 @pytest.mark.parametrize("model_type", [PositionModel, ActivityModel])
 def test_batch_with_padding_equals_scenes_one_at_a_time(model_type, config):
     torch.manual_seed(0)
@@ -74,6 +78,8 @@ def test_batch_with_padding_equals_scenes_one_at_a_time(model_type, config):
     batch = make_scene(3, 3, valid=[1, 3, 0], seed=4)
     with torch.no_grad():
         kp, sp = model(*batch.inputs())
+        if config.edges == "radius":
+            assert 0 < model.graph(*batch.inputs())[4].numel() < 3 * 7 * 6  # some pairs, not all
         for b, n in enumerate([1, 3, 0]):
             single = SceneBatch(
                 batch.keypoints[b : b + 1], batch.grasped[b : b + 1], batch.connectivity,
@@ -354,45 +360,13 @@ def test_radius_graph_edges_by_hand():
     assert receivers2.tolist() == [0, 1, 4, 5] and senders2.tolist() == [1, 0, 5, 4]
 
 
-@pytest.mark.parametrize("model_type", [PositionModel, ActivityModel])
-def test_radius_graph_batch_with_padding_equals_scenes_one_at_a_time(model_type):
-    torch.manual_seed(0)
-    model = model_type(dataclasses.replace(RADIUS, mesh_space=False, edge_radius=0.15)).eval()
-    batch = make_scene(3, 3, valid=[1, 3, 0], seed=4)
-    with torch.no_grad():
-        kp, sp = model(*batch.inputs())
-        assert 0 < model.graph(*batch.inputs())[4].numel() < 3 * 7 * 6  # some pairs, not all
-        for b, n in enumerate([1, 3, 0]):
-            single = SceneBatch(
-                batch.keypoints[b : b + 1], batch.grasped[b : b + 1], batch.connectivity,
-                batch.spheres[b : b + 1, :n], batch.sphere_radii[b : b + 1, :n], batch.sphere_mask[b : b + 1, :n],
-                batch.action_start[b : b + 1], batch.action_end[b : b + 1], batch.action_radius[b : b + 1],
-                batch.previous_keypoints[b : b + 1], batch.previous_spheres[b : b + 1, :n],
-            )  # fmt: skip
-            kp1, sp1 = model(*single.inputs())
-            torch.testing.assert_close(kp[b : b + 1], kp1, atol=1e-5, rtol=1e-5)
-            torch.testing.assert_close(sp[b : b + 1, :n], sp1, atol=1e-5, rtol=1e-5)
-
-
-def test_radius_graph_trains_scripts_and_keeps_frame_shift_invariance():
+def test_radius_graph_trains_and_scripts():
     torch.manual_seed(2)
-    model = PositionModel(dataclasses.replace(RADIUS, mesh_space=False, edge_radius=0.15))
+    model = PositionModel(SMALL_RADIUS)
     scene = make_scene(2, 2)
     outputs = model.step_outputs(*scene.inputs())
     names = _backward_nodes(torch.stack(outputs).sum())
     assert "IndexAddBackward0" in names and "CopySlices" not in names
     model.eval()
-    scripted = torch.jit.script(model)
-    shift = torch.tensor([0.3, -0.2, 0.5])
-    moved = SceneBatch(
-        scene.keypoints + shift, scene.grasped, scene.connectivity, scene.spheres + shift, scene.sphere_radii,
-        scene.sphere_mask, scene.action_start + shift, scene.action_end + shift, scene.action_radius,
-        scene.previous_keypoints + shift, scene.previous_spheres + shift,
-    )  # fmt: skip
     with torch.no_grad():
-        kp, sp = model(*scene.inputs())
-        kp_script, _ = scripted(*scene.inputs())
-        kp2, sp2 = scripted(*moved.inputs())
-    torch.testing.assert_close(kp_script, kp)
-    torch.testing.assert_close(kp2, kp + shift, atol=1e-5, rtol=0)
-    torch.testing.assert_close(sp2, sp + shift, atol=1e-5, rtol=0)
+        torch.testing.assert_close(torch.jit.script(model)(*scene.inputs())[0], model(*scene.inputs())[0])

@@ -138,27 +138,6 @@ class GraphNetBlock(nn.Module):
         self.global_model = MLP(e + v + glob, config.core_global, config.layer_norm)
 
     def forward(
-        self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, node_mask: Tensor
-    ) -> tuple[Tensor, Tensor, Tensor]:
-        """``edges`` is the previous step's edge latent; ``static`` the edge
-        model's precomputed encoder term; ``node_mask`` float (B, N)."""
-        edges = self.edge_model(static, edges, nodes, globals_)
-        received = torch.einsum("brsh,bs->brh", edges, node_mask)  # sum over valid senders
-        n = nodes.shape[1]
-        nodes = self.node_model(torch.cat([received, nodes, globals_.unsqueeze(1).expand(-1, n, -1)], dim=-1))
-        edge_sum = torch.einsum("brh,br->bh", received, node_mask)
-        node_sum = torch.einsum("bnh,bn->bh", nodes, node_mask)
-        globals_ = self.global_model(torch.cat([edge_sum, node_sum, globals_], dim=-1))
-        return nodes, edges, globals_
-
-
-class SparseGraphNetBlock(GraphNetBlock):
-    """:class:`GraphNetBlock` over an edge list (no edge touches a padded node)."""
-
-    def __init__(self, edge: int, node: int, glob: int, config: ModelConfig, static_edge: int) -> None:
-        super().__init__(edge, node, glob, config, static_edge, edge_mlp=SparseEdgeMLP)
-
-    def forward(  # type: ignore[override]
         self,
         static: Tensor,
         edges: Tensor,
@@ -168,15 +147,52 @@ class SparseGraphNetBlock(GraphNetBlock):
         receivers: Tensor,
         senders: Tensor,
     ) -> tuple[Tensor, Tensor, Tensor]:
-        edges = self.edge_model(static, edges, nodes, globals_, receivers, senders)
-        b, n = nodes.shape[0], nodes.shape[1]
-        received = torch.zeros(b * n, edges.shape[-1], dtype=edges.dtype, device=edges.device)
-        received = received.index_add(0, receivers, edges).view(b, n, edges.shape[-1])
+        """``edges`` is the previous step's edge latent; ``static`` the edge
+        model's precomputed encoder term; ``node_mask`` float (B, N); the
+        dense graph has every edge, so ``receivers`` and ``senders`` are unused."""
+        edges, received = self.edges_and_received(static, edges, nodes, globals_, node_mask, receivers, senders)
+        n = nodes.shape[1]
         nodes = self.node_model(torch.cat([received, nodes, globals_.unsqueeze(1).expand(-1, n, -1)], dim=-1))
-        edge_sum = received.sum(dim=1)  # padded nodes receive no edge
+        edge_sum = torch.einsum("brh,br->bh", received, node_mask)
         node_sum = torch.einsum("bnh,bn->bh", nodes, node_mask)
         globals_ = self.global_model(torch.cat([edge_sum, node_sum, globals_], dim=-1))
         return nodes, edges, globals_
+
+    def edges_and_received(
+        self,
+        static: Tensor,
+        edges: Tensor,
+        nodes: Tensor,
+        globals_: Tensor,
+        node_mask: Tensor,
+        receivers: Tensor,
+        senders: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        """The updated edges and, per node, the sum of the edges it receives (B, N, F)."""
+        edges = self.edge_model(static, edges, nodes, globals_)
+        return edges, torch.einsum("brsh,bs->brh", edges, node_mask)  # sum over valid senders
+
+
+class SparseGraphNetBlock(GraphNetBlock):
+    """:class:`GraphNetBlock` over an edge list (no edge touches a padded node)."""
+
+    def __init__(self, edge: int, node: int, glob: int, config: ModelConfig, static_edge: int) -> None:
+        super().__init__(edge, node, glob, config, static_edge, edge_mlp=SparseEdgeMLP)
+
+    def edges_and_received(
+        self,
+        static: Tensor,
+        edges: Tensor,
+        nodes: Tensor,
+        globals_: Tensor,
+        node_mask: Tensor,
+        receivers: Tensor,
+        senders: Tensor,
+    ) -> tuple[Tensor, Tensor]:
+        edges = self.edge_model(static, edges, nodes, globals_, receivers, senders)
+        b, n = nodes.shape[0], nodes.shape[1]
+        received = torch.zeros(b * n, edges.shape[-1], dtype=edges.dtype, device=edges.device)
+        return edges, received.index_add(0, receivers, edges).view(b, n, edges.shape[-1])
 
 
 class EncodeProcessDecode(nn.Module):
@@ -224,7 +240,9 @@ class EncodeProcessDecode(nn.Module):
         v, e, g = v0, e0, g0
         outputs: list[Tensor] = []
         for _ in range(self.steps):
-            v, e, g = self.core(static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask)
+            v, e, g = self.core(
+                static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask, receivers, senders
+            )
             outputs.append(self.head(self.node_decoder(v)))
         return outputs
 
@@ -234,21 +252,3 @@ class SparseEncodeProcessDecode(EncodeProcessDecode):
 
     def __init__(self, node_in: int, edge_in: int, global_in: int, node_out: int, config: ModelConfig) -> None:
         super().__init__(node_in, edge_in, global_in, node_out, config, block=SparseGraphNetBlock)
-
-    def forward(
-        self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor, receivers: Tensor, senders: Tensor
-    ) -> list[Tensor]:
-        """Node outputs (B, N, node_out) after each processing step."""
-        mask = node_mask.to(nodes.dtype)
-        v0 = self.node_encoder(nodes)
-        e0 = self.edge_encoder(edges)
-        g0 = self.global_encoder(globals_)
-        static = self.core.edge_model.static(e0)
-        v, e, g = v0, e0, g0
-        outputs: list[Tensor] = []
-        for _ in range(self.steps):
-            v, e, g = self.core(
-                static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask, receivers, senders
-            )
-            outputs.append(self.head(self.node_decoder(v)))
-        return outputs
