@@ -176,3 +176,18 @@ def synthetic_bags(folder: Path, counts: dict[str, int], frames: int, seed: int)
         write_task_file(generated / task(1).file_name(split), trajectories)
     (generated / "keypoint_spec.json").write_text(SMALL_SPEC.to_json())
     return [convert_task_file(generated / task(1).file_name(s), folder / "bags", progress=False) for s in counts]
+
+
+def mesh_bundle(path: Path, spec: object, task_index: int = 1) -> Path:
+    """A tiny untrained bundle of a simulated mesh's keypoints (``spec``), for tests that run the simulator."""
+    import torch
+    from bag_dynamics_training.model.bundle import export_bundle
+    from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+    from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+    from bag_dynamics_training.tasks import task
+
+    torch.manual_seed(0)
+    config = ModelConfig(processing_steps=1, predict_displacement=True)
+    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(config) for m in ("apm", "ppm") for h in (1, 5)}
+    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
+    return export_bundle(path, task(task_index), spec, modules, configs)

@@ -21,7 +21,7 @@ setup(
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", ["config/predictor.yaml"]),
-        (f"share/{PACKAGE}/launch", ["launch/predictor.launch.py"]),
+        (f"share/{PACKAGE}/launch", ["launch/predictor.launch.py", "launch/closed_loop.launch.py"]),
         (f"share/{PACKAGE}", ["LICENSE"]),
         (f"share/{PACKAGE}/viz", ["viz/predictor.rviz", "viz/foxglove_layout.json"]),
         *bundle_files,
@@ -39,6 +39,7 @@ setup(
             f"replay = {PACKAGE}.replay:main",
             f"example_client = {PACKAGE}.example_client:main",
             f"bag_world = {PACKAGE}.bag_world:main",
+            f"planner_node = {PACKAGE}.planner_node:main",
         ]
     },
 )

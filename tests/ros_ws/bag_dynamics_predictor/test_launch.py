@@ -90,3 +90,26 @@ def test_only_the_launch_arguments_given_override_the_params_file():
     (node,) = _calls(tree, "LifecycleNode")
     parameters = ast.unparse(_keywords(node)["parameters"])
     assert parameters.startswith("[LaunchConfiguration('params_file')") and "parameter_overrides" in parameters
+
+
+def test_closed_loop_launch_starts_the_world_the_predictor_and_the_planner_on_one_clock():
+    source = (PACKAGE / "launch" / "closed_loop.launch.py").read_text()
+    tree = ast.parse(source)
+    nodes = {ast.literal_eval(_keywords(c)["executable"]): _keywords(c) for c in _calls(tree, "Node")}
+    assert set(nodes) == {"bag_world", "predictor_node", "planner_node"}
+    for executable, kw in nodes.items():
+        assert ast.unparse(kw["namespace"]) == "namespace", executable
+        installed = ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "lib" / "bag_dynamics_predictor"
+        assert (installed / executable).is_file(), executable
+    for executable in ("predictor_node", "planner_node"):  # both on the world's /clock
+        assert "'use_sim_time': True" in ast.unparse(nodes[executable]["parameters"]), executable
+    # Every parameter the launch file sets is one its node declares.
+    sources = {name: (PACKAGE / "bag_dynamics_predictor" / f"{name}.py").read_text() for name in
+               ("bag_world", "planner_node", "parameters")}  # fmt: skip
+    for executable, file in (("bag_world", "bag_world"), ("planner_node", "planner_node"),
+                             ("predictor_node", "parameters")):  # fmt: skip
+        names = [k.value for d in nodes[executable]["parameters"].elts for k in d.keys]
+        for name in names:
+            if name != "use_sim_time":
+                assert f'"{name}"' in sources[file], f"{executable} declares no {name}"
+    assert (INSTALLED / "launch" / "closed_loop.launch.py").is_file()

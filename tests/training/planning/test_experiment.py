@@ -7,24 +7,16 @@ import json
 
 import numpy as np
 import pytest
-import torch
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.model.bundle import export_bundle
-from bag_dynamics_training.model.config import ModelConfig, TrainConfig
-from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, spearman
 from bag_dynamics_training.planning.planner import PlanningError, shape_cost
 from bag_dynamics_training.sim.episode import Simulator
-from bag_dynamics_training.tasks import task
 from support import FAST_SIM as FAST
+from support import mesh_bundle
 
 
 def tiny_bundle(path, task_index=1):
-    torch.manual_seed(0)
-    config = ModelConfig(processing_steps=1, predict_displacement=True)
-    modules = {(m, h): (ActivityModel if m == "apm" else PositionModel)(config) for m in ("apm", "ppm") for h in (1, 5)}
-    configs = {k: TrainConfig(module=k[0], horizon=k[1], model=config) for k in modules}
-    return export_bundle(path, task(task_index), Simulator(FAST).mesh.spec, modules, configs)
+    return mesh_bundle(path, Simulator(FAST).mesh.spec, task_index)
 
 
 @pytest.mark.slow

@@ -35,6 +35,7 @@ import numpy as np
 from bag_dynamics_training.errors import BagDynamicsError, ConfigError
 from bag_dynamics_training.hdf5_layout import MAX_GRASP, Trajectory
 from bag_dynamics_training.sim.bag_mesh import BagMesh, BagShape, build_bag
+from bag_dynamics_training.sim.pushes import Push, aim_push
 from bag_dynamics_training.sim.world import MATERIALS, TABLE_CLEARANCE, BagWorld, PhysicsConfig, SceneSpec, SphereSpec
 from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, SPLITS, TIME_STEP, Action, Handle, Task
 
@@ -99,25 +100,6 @@ class RestState:
     bag_qvel: np.ndarray
     sphere_qpos: np.ndarray
     sphere_qvel: np.ndarray
-
-
-@dataclass(frozen=True)
-class Push:
-    """A straight push of the effector: from ``origin`` along the unit
-    ``direction`` at ``speed`` (m/s); the flags say how it was aimed."""
-
-    origin: np.ndarray  # (3,) m
-    direction: np.ndarray  # (3,) unit, horizontal
-    speed: float
-    near_bag: bool = True
-    towards_bag: bool = True
-
-    def position(self, t: float) -> np.ndarray:
-        return self.origin + self.direction * self.speed * t
-
-    def positions(self, steps: int, time_step: float = TIME_STEP) -> np.ndarray:
-        """float32 (steps + 1, 3): now and after each step."""
-        return np.stack([self.position(k * time_step) for k in range(steps + 1)]).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -341,39 +323,9 @@ class Simulator:
     def _aim_push(
         self, rng: np.random.Generator, outside: list[SphereSpec], radius: float, duration: float
     ) -> tuple[np.ndarray, np.ndarray, float, bool, bool]:
-        """(start, unit direction, speed, near_bag, towards_bag) of a push that
-        reaches the bag: towards the bag from near it or from beside a sphere,
-        or towards a sphere from behind it, so that it drives the sphere into
-        the bag. The speed is high enough to get there within 70% of the
-        recording, since a push that ends short of the bag shows nothing."""
-        shape = self.settings.shape
-        centre = np.zeros(2)
-        spheres = [(np.array(sp.position[:2]), sp.radius) for sp in outside]
-        towards_bag = not spheres or bool(rng.integers(2))
-        near_bag = towards_bag and (not spheres or bool(rng.integers(2)))
-        if near_bag:
-            for _ in range(100):
-                angle = rng.uniform(0, 2 * math.pi)
-                start = centre + rng.uniform(0.22, 0.30) * np.array([math.cos(angle), math.sin(angle)])
-                if all(np.linalg.norm(start - p) > radius + r + 0.03 for p, r in spheres):
-                    break
-            heading = start - centre
-        else:
-            position, r = spheres[int(rng.integers(len(spheres)))]
-            outward = position / max(np.linalg.norm(position), 1e-9)
-            turn = rng.uniform(-0.3, 0.3)
-            c, s_ = math.cos(turn), math.sin(turn)
-            outward = np.array([c * outward[0] - s_ * outward[1], s_ * outward[0] + c * outward[1]])
-            start = position + outward * (r + radius + rng.uniform(0.02, 0.06))
-            heading = start - (centre if towards_bag else position)
-        angle = math.atan2(-heading[1], -heading[0]) + rng.uniform(-0.1, 0.1)
-        direction = np.array([math.cos(angle), math.sin(angle), 0.0])
-        # Distance to the bag's near wall along the push, roughly: its half-size is 0.06-0.15 m.
-        reach = max(float(np.linalg.norm(start)) - min(shape.depth, shape.width) / 2, 0.05) + 0.03
-        low = max(0.04, reach / (0.7 * duration))
-        speed = float(rng.uniform(low, max(low, 0.12)))
-        origin = np.array([start[0], start[1], radius + 0.002])
-        return origin, direction, speed, near_bag, towards_bag
+        """(start, unit direction, speed, near_bag, towards_bag) of a push that reaches the bag (sim/pushes.py)."""
+        push = aim_push(rng, [(sp.position[:2], sp.radius) for sp in outside], radius, duration, self.settings.shape)
+        return push.origin, push.direction, push.speed, push.near_bag, push.towards_bag
 
     def _plan(
         self,

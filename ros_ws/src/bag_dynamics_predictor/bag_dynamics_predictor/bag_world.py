@@ -45,7 +45,9 @@ from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cl
 
 CONTROLLED = {Controlled.SPHERE_EFFECTOR: Action.CONTROLLED_SPHERE_EFFECTOR,
               Controlled.LEFT_HANDLE: Action.CONTROLLED_LEFT_HANDLE}  # fmt: skip
-PLACE_DISTANCE = 0.005  # m: an action starting further from the effector places it there first
+# m: an action starting further from the effector places it there first; a replan that continues the push
+# starts within a step or so of where the effector is.
+PLACE_DISTANCE = 0.02
 
 
 def stamp(ticks: int) -> Time:
@@ -119,8 +121,9 @@ class BagWorldNode(Node):
         ):
             self.world.place(positions[0])
         self.targets = list(positions[1:])
-        self.get_logger().debug(f"action accepted: {len(self.targets)} steps from {positions[0].tolist()} to "
-                                f"{positions[-1].tolist()}")
+        self.get_logger().debug(
+            f"action accepted: {len(self.targets)} steps from {positions[0].tolist()} to {positions[-1].tolist()}"
+        )
 
     def check(self, action: Action) -> str:
         """Say what is wrong with an action for this world ('' when nothing is)."""

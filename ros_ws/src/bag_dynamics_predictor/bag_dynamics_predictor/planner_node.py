@@ -1,0 +1,169 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""
+A receding-horizon push planner over ROS 2: the predictor node's ``predict_rollouts`` in a loop.
+
+It watches the keypoint and sphere clouds (``bag_world``'s, or a robot's
+perception), and every ``replan_every`` frames asks the predictor node for
+``candidates`` rollouts of ``horizon`` steps, chooses the candidate whose
+predicted final keypoints lie nearest the goal shape (mean distance, the
+planning example's cost) and publishes it as the ``action`` the world or the
+robot executes. The first decision samples pushes aimed as the dataset's are
+from the spheres it sees; later ones continue the chosen push from where it
+has brought the effector, the push itself among them, so a replan never
+predicts worse than going on. Each decision is logged with its predicted cost.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import rclpy
+from bag_dynamics_msgs.msg import Action
+from bag_dynamics_msgs.srv import PredictRollouts
+from bag_dynamics_training.sim.pushes import Push, aim_push, continue_push
+from bag_dynamics_training.tasks import TIME_STEP
+from geometry_msgs.msg import Point
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.task import Future
+from sensor_msgs.msg import PointCloud2
+
+from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
+from bag_dynamics_predictor.rollout_adapter import pose_array_points
+
+
+class PlannerNode(Node):
+    """Choose and publish pushes towards a goal shape, replanning from what it sees."""
+
+    def __init__(self) -> None:
+        super().__init__("push_planner")
+        goal_path = self.declare_parameter("goal_path", "").value  # .npy (K, 3): the goal keypoint shape
+        self.candidates = self.declare_parameter("candidates", 16).value
+        self.horizon = self.declare_parameter("horizon", 30).value  # steps of 0.1 s each candidate is predicted
+        self.replan_every = self.declare_parameter("replan_every", 10).value  # frames between decisions
+        self.radius = self.declare_parameter("effector_radius", 0.03).value
+        self.rng = np.random.default_rng(self.declare_parameter("seed", 0).value)
+        if self.candidates < 1 or self.horizon < 1 or self.replan_every < 1 or not self.radius > 0:
+            raise ParameterException("candidates, horizon, replan_every and effector_radius must be > 0",
+                                     ["candidates", "horizon", "replan_every", "effector_radius"])  # fmt: skip
+        try:
+            self.goal = np.load(goal_path).astype(np.float32)
+        except (OSError, ValueError) as error:
+            raise ParameterException(f"goal_path {goal_path!r} is not a readable .npy file ({error})",
+                                     ["goal_path"]) from error  # fmt: skip
+        if self.goal.ndim != 2 or self.goal.shape[1] != 3:
+            raise ParameterException(f"goal_path {goal_path!r} holds shape {self.goal.shape}, expected (K, 3)",
+                                     ["goal_path"])  # fmt: skip
+        self.keypoints: list[PointCloud2] = []  # the last two, for the motion history
+        self.spheres: list[PointCloud2] = []
+        self.push: Push | None = None  # the push being executed
+        self.since = 0  # frames since it started
+        self.pending: Future | None = None
+        self.decisions = 0
+        self.create_subscription(PointCloud2, "keypoints", self.on_keypoints, 10)
+        self.create_subscription(PointCloud2, "spheres", self.on_spheres, 10)
+        self.actions = self.create_publisher(Action, "action", 10)
+        self.client = self.create_client(PredictRollouts, "predict_rollouts")
+        self.get_logger().info(f"planning {self.candidates} pushes x {self.horizon} steps every "
+                               f"{self.replan_every} frames towards {goal_path}")  # fmt: skip
+
+    @staticmethod
+    def _keep(history: list[PointCloud2], cloud: PointCloud2) -> None:
+        history.append(cloud)
+        del history[:-2]
+
+    def on_keypoints(self, cloud: PointCloud2) -> None:
+        """Count the frame; plan if its spheres are in (:meth:`maybe_plan`)."""
+        self._keep(self.keypoints, cloud)
+        self.since += 1
+        self.maybe_plan()
+
+    def on_spheres(self, cloud: PointCloud2) -> None:
+        self._keep(self.spheres, cloud)
+        self.maybe_plan()
+
+    def maybe_plan(self) -> None:
+        """Plan when a frame's two clouds are in, none is pending and the push is due for a replan."""
+        if not (self.keypoints and self.spheres) or self.keypoints[-1].header.stamp != self.spheres[-1].header.stamp:
+            return
+        due = self.push is None or self.since >= self.replan_every
+        if due and self.pending is None and self.client.service_is_ready():
+            self.plan()
+
+    def plan(self) -> None:
+        """Ask the predictor for every candidate's rollout; :meth:`on_rollouts` chooses."""
+        keypoints, spheres = self.keypoints[-1], self.spheres[-1]
+        if self.push is None:
+            outside = self.outside_spheres(keypoints, spheres)
+            duration = self.horizon * TIME_STEP
+            pushes = [aim_push(self.rng, outside, self.radius, duration) for _ in range(self.candidates)]
+        else:
+            pushes = continue_push(self.rng, self.push, self.since * TIME_STEP, self.candidates)
+        request = PredictRollouts.Request(steps=self.horizon, mode=PredictRollouts.Request.MODE_NODE_DEFAULT)
+        request.keypoints, request.spheres = keypoints, spheres
+        # The previous frame, or this one again for a scene at rest.
+        request.previous_keypoints = self.keypoints[-2] if len(self.keypoints) > 1 else keypoints
+        request.previous_spheres = self.spheres[-2] if len(self.spheres) > 1 else spheres
+        request.actions = [self.action(p, keypoints) for p in pushes]
+        self.pending = self.client.call_async(request)
+        self.pending.add_done_callback(lambda future: self.on_rollouts(future, pushes, request.actions))
+
+    def action(self, push: Push, cloud: PointCloud2) -> Action:
+        action = Action(controlled_object=Action.CONTROLLED_SPHERE_EFFECTOR, radius=float(self.radius),
+                        time_step=TIME_STEP)  # fmt: skip
+        action.header = cloud.header
+        action.positions = [Point(x=x, y=y, z=z) for x, y, z in push.positions(self.horizon).tolist()]
+        return action
+
+    def outside_spheres(self, keypoints: PointCloud2, spheres: PointCloud2) -> list[tuple[np.ndarray, float]]:
+        """Return the spheres outside the bag's footprint (the one inside it cannot be pushed at)."""
+        bag = cloud_to_keypoints(keypoints).positions[:, :2]
+        centre = bag.mean(axis=0)
+        reach = float(np.linalg.norm(bag - centre, axis=1).max())
+        seen = cloud_to_spheres(spheres)
+        return [(p[:2], float(r)) for p, r in zip(seen.positions, seen.radii, strict=True)
+                if np.linalg.norm(p[:2] - centre) > reach]  # fmt: skip
+
+    def on_rollouts(self, future: Future, pushes: list[Push], actions: list[Action]) -> None:
+        """Choose the candidate nearest the goal and publish it."""
+        self.pending = None
+        response = future.result()
+        if response is None or not response.success:
+            self.get_logger().warning(f"no plan: {getattr(response, 'message', 'no answer')}")
+            return
+        finals = [pose_array_points(rollout.keypoints[-1]) for rollout in response.rollouts]
+        if any(final.shape != self.goal.shape for final in finals):
+            self.get_logger().error(f"the goal has {len(self.goal)} keypoints, the predictions {len(finals[0])}")
+            return
+        costs = [float(np.linalg.norm(final - self.goal, axis=1).mean()) for final in finals]
+        best = int(np.argmin(costs))
+        self.push, self.since = pushes[best], 0
+        self.actions.publish(actions[best])
+        self.decisions += 1
+        self.get_logger().info(f"decision {self.decisions}: candidate {best} of {len(costs)}, predicted cost "
+                               f"{costs[best] * 1000:.1f} mm (median {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the planner until SIGINT or shutdown."""
+    rclpy.init(args=args)
+    try:
+        node = PlannerNode()
+    except ParameterException as error:
+        rclpy.logging.get_logger("push_planner").fatal(f"cannot start: {error}")
+        rclpy.try_shutdown()
+        sys.exit(1)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

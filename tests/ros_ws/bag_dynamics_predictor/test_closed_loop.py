@@ -1,0 +1,85 @@
+"""A closed loop over real DDS: bag_world (real MuJoCo, coarse mesh), the
+predictor node (a small untrained bundle of that mesh) and the push planner,
+all on the world's simulated clock; the planner decides, the world executes,
+the planner replans from what the world shows."""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+import pytest
+from bag_dynamics_training.sim.bag_mesh import BagShape
+from bag_dynamics_training.sim.episode import SimSettings
+from bag_dynamics_training.sim.live import LiveWorld
+from bag_dynamics_training.sim.pushes import aim_push
+from bag_dynamics_training.tasks import task
+from support import ROOT, mesh_bundle, wait_for_line
+
+BIN = ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "lib" / "bag_dynamics_predictor"
+NAMESPACE = "/closed_loop_test"
+SPACING, SEED, HORIZON, REPLAN = 0.03, 3, 10, 5
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    """The world's start scene, a goal shape (where an aimed push takes the bag) and a bundle of its mesh."""
+    folder = tmp_path_factory.mktemp("closed_loop")
+    world = LiveWorld(task(1), SimSettings(shape=BagShape(spacing=SPACING)), SEED)
+    outside = [(p[:2], float(r)) for p, r in zip(world.frame.spheres, world.frame.sphere_radii, strict=True)]
+    push = aim_push(np.random.default_rng(1), outside, world.effector_radius, 2.0)
+    path = push.positions(20)
+    world.place(path[0])
+    for target in path[1:]:
+        world.step(target)
+    np.save(folder / "goal.npy", world.frame.keypoints)
+    return {"goal": folder / "goal.npy", "bundle": mesh_bundle(folder / "bundle", world.spec),
+            "radius": world.effector_radius}  # fmt: skip
+
+
+def _start(processes, executable: str, *params: str):
+    args = [str(BIN / executable), "--ros-args", "-r", f"__ns:={NAMESPACE}"]
+    for p in params:
+        args += ["-p", p]
+    return processes.start(args)
+
+
+def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, processes, ros_domain, rclpy_context):
+    import rclpy
+    from bag_dynamics_msgs.msg import Action
+    from rclpy.executors import SingleThreadedExecutor
+
+    world = _start(processes, "bag_world", "task:=1", f"spacing:={SPACING}", f"seed:={SEED}")
+    wait_for_line(world, "publishing", timeout=90)
+    predictor = _start(processes, "predictor_node", f"bundle_path:={scene['bundle']}", "use_sim_time:=true",
+                       "max_steps:=20", "max_input_age:=5.0")  # fmt: skip
+    wait_for_line(predictor, "loaded bundle", timeout=90)
+    node = rclpy.create_node("closed_loop_observer", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    actions: list = []
+    node.create_subscription(Action, f"{NAMESPACE}/action", actions.append, 10)
+    planner = _start(processes, "planner_node", f"goal_path:={scene['goal']}", "candidates:=4",
+                     f"horizon:={HORIZON}", f"replan_every:={REPLAN}", f"effector_radius:={scene['radius']}",
+                     "use_sim_time:=true")  # fmt: skip
+    try:
+        decisions = wait_for_line(planner, "decision 3:", timeout=120)
+        deadline = time.monotonic() + 10
+        while len(actions) < 3 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    assert any("decision 1: candidate" in line and "predicted cost" in line for line in decisions)
+    assert len(actions) >= 3, f"the planner published {len(actions)} actions"
+    first, second = actions[0], actions[1]
+    assert len(first.positions) == HORIZON + 1 and first.controlled_object == Action.CONTROLLED_SPHERE_EFFECTOR
+    # A replan continues from where the chosen push has brought the effector: about REPLAN steps along it.
+    start = np.array([[p.x, p.y, p.z] for p in second.positions[:1]])[0]
+    along = np.array([[p.x, p.y, p.z] for p in first.positions])
+    step = np.linalg.norm(along[1] - along[0])
+    assert np.linalg.norm(start - along[REPLAN]) <= 2 * step + 1e-6
+    # The predictions came from the clouds the world published: stamped on its clock, 0.1 s apart or more.
+    stamps = [a.header.stamp.sec + a.header.stamp.nanosec * 1e-9 for a in actions[:3]]
+    assert stamps[0] > 0 and all(b - a >= REPLAN * 0.1 - 1e-6 for a, b in itertools.pairwise(stamps))
