@@ -83,3 +83,14 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
     # The predictions came from the clouds the world published: stamped on its clock, 0.1 s apart or more.
     stamps = [a.header.stamp.sec + a.header.stamp.nanosec * 1e-9 for a in actions[:3]]
     assert stamps[0] > 0 and all(b - a >= REPLAN * 0.1 - 1e-6 for a, b in itertools.pairwise(stamps))
+
+
+@pytest.mark.parametrize(("goal", "message"), [
+    ("missing.npy", "is not a readable .npy file"),
+    ("flat.npy", "holds shape (4,), expected (K, 3)"),
+])  # fmt: skip
+def test_the_planner_refuses_a_goal_it_cannot_use(goal, message, tmp_path, processes, ros_domain):
+    np.save(tmp_path / "flat.npy", np.zeros(4, np.float32))
+    planner = _start(processes, "planner_node", f"goal_path:={tmp_path / goal}")
+    lines = wait_for_line(planner, "cannot start", timeout=60)
+    assert message in lines[-1] and planner.wait(timeout=30) == 1
