@@ -22,10 +22,7 @@ so simulated time runs at about a third of real time.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
-import rclpy
 from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import ResetWorld
 from bag_dynamics_training.errors import BagDynamicsError
@@ -35,12 +32,12 @@ from bag_dynamics_training.sim.live import LiveWorld
 from bag_dynamics_training.tasks import TASKS, TIME_STEP, Controlled
 from builtin_interfaces.msg import Time
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
 
+from bag_dynamics_predictor.node_main import run
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
 
 CONTROLLED = {Controlled.SPHERE_EFFECTOR: Action.CONTROLLED_SPHERE_EFFECTOR,
@@ -160,20 +157,7 @@ class BagWorldNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the bag world until SIGINT or shutdown."""
-    rclpy.init(args=args)
-    try:
-        node = BagWorldNode()
-    except (BagDynamicsError, ParameterException) as error:
-        rclpy.logging.get_logger("bag_world").fatal(f"cannot start: {error}")
-        rclpy.try_shutdown()
-        sys.exit(1)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run(BagWorldNode, "bag_world", args)
 
 
 if __name__ == "__main__":

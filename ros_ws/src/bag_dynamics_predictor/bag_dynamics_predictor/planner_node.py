@@ -16,21 +16,18 @@ predicts worse than going on. Each decision is logged with its predicted cost.
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
-import rclpy
 from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollouts
 from bag_dynamics_training.sim.pushes import Push, aim_push, continue_push
 from bag_dynamics_training.tasks import TIME_STEP
 from geometry_msgs.msg import Point
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import PointCloud2
 
+from bag_dynamics_predictor.node_main import run
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
 from bag_dynamics_predictor.rollout_adapter import pose_array_points
 
@@ -149,20 +146,7 @@ class PlannerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the planner until SIGINT or shutdown."""
-    rclpy.init(args=args)
-    try:
-        node = PlannerNode()
-    except ParameterException as error:
-        rclpy.logging.get_logger("push_planner").fatal(f"cannot start: {error}")
-        rclpy.try_shutdown()
-        sys.exit(1)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    run(PlannerNode, "push_planner", args)
 
 
 if __name__ == "__main__":
