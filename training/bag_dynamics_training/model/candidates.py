@@ -6,6 +6,7 @@ service and :mod:`bag_dynamics_training.planning` both call this)."""
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -24,13 +25,17 @@ def rollout_candidates(
     *,
     chunk: int | None = None,
     check: Callable[[], None] | None = None,
+    chunk_seconds: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``scene`` is (keypoints (K, 3), grasped (K,), spheres (M, 3), sphere radii (M,), previous
     keypoints (K, 3), previous spheres (M, 3)); ``trajectories`` (N, steps + 1, 3) and ``action_radii``
     (N,). Returns (keypoints (N, T, K, 3), spheres (N, T, M, 3)) as float32 arrays.
 
     With ``chunk``, the candidates are rolled out ``chunk`` at a time and ``check`` is called before
-    each chunk (it raises to stop: a node leaving the active state); the outputs equal one batch's."""
+    each chunk (it raises to stop: a node leaving the active state); the outputs equal one batch's.
+    With ``chunk_seconds`` too, ``chunk`` is the largest chunk: the first is one candidate, and each next
+    one as many as the last one's pace fits in ``chunk_seconds``, so that a stop waits about that long
+    however loaded the machine is."""
     keypoints, grasped, spheres, radii, previous_keypoints, previous_spheres = scene
     n, m = trajectories.shape[0], spheres.shape[0]
     size = n if chunk is None else max(1, int(chunk))
@@ -40,11 +45,16 @@ def rollout_candidates(
         return torch.from_numpy(np.broadcast_to(array[None], (count, *array.shape)).copy()).to(device)
 
     kps, sps = [], []
-    for start in range(0, n, size):
+    start = 0
+    adaptive = chunk_seconds is not None and chunk is not None
+    if adaptive:
+        size = 1
+    while start < n:
         if check is not None:
             check()
         stop = min(start + size, n)
         part, b = slice(start, stop), stop - start
+        began = time.perf_counter()
         with torch.inference_mode():
             kp, sp = predictor.rollout(
                 mode,
@@ -62,4 +72,8 @@ def rollout_candidates(
             )
         kps.append(kp.cpu().numpy())
         sps.append(sp.cpu().numpy())
+        start = stop
+        if adaptive:
+            per_candidate = max(time.perf_counter() - began, 1e-9) / b
+            size = int(min(max(1, chunk_seconds // per_candidate), max(1, int(chunk))))
     return np.concatenate(kps), np.concatenate(sps)

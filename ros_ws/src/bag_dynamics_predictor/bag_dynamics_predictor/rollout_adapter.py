@@ -34,9 +34,10 @@ from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_sphe
 __all__ = ["Clouds", "RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
-# Scene-steps rolled out at once (candidates x steps): a cancellation waits for at most one chunk (about
-# 0.3 s of a radius-graph model on one core here, 0.8 s of a full graph), and a radius graph's passes gain
-# nothing from batches beyond about 16 scenes.
+# Candidates are rolled out a chunk at a time, sized by the last chunk's pace to take about CHUNK_SECONDS,
+# so a cancellation waits about that long however loaded the machine is; at most CHUNK_SCENE_STEPS
+# scene-steps (candidates x steps): a radius graph's passes gain nothing from batches beyond about 16 scenes.
+CHUNK_SECONDS = 0.25
 CHUNK_SCENE_STEPS = 960
 # A scene's clouds: keypoints, spheres, and (for a history bundle) the previous keypoints and spheres.
 Clouds = tuple[PointCloud2, PointCloud2, PointCloud2 | None, PointCloud2 | None]
@@ -224,7 +225,8 @@ class RolloutAdapter:
                  scene.previous_spheres)  # fmt: skip
         action_radii = np.where(radii > 0, radii, HANDLE_RADIUS)
         return rollout_candidates(self.predictor, self.connectivity, mode, steps, state, trajectories, action_radii,
-                                  self.device, chunk=max(1, CHUNK_SCENE_STEPS // steps), check=check)  # fmt: skip
+                                  self.device, chunk=max(1, CHUNK_SCENE_STEPS // steps), check=check,
+                                  chunk_seconds=CHUNK_SECONDS)  # fmt: skip
 
     def predict_actions(
         self,
