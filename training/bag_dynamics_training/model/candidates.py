@@ -38,7 +38,9 @@ def rollout_candidates(
     however loaded the machine is."""
     keypoints, grasped, spheres, radii, previous_keypoints, previous_spheres = scene
     n, m = trajectories.shape[0], spheres.shape[0]
-    size = n if chunk is None else max(1, int(chunk))
+    largest = n if chunk is None else max(1, int(chunk))
+    adaptive = chunk_seconds is not None and chunk is not None
+    size = 1 if adaptive else largest
 
     def repeat(array: np.ndarray, dtype: type, count: int) -> torch.Tensor:
         array = np.asarray(array, dtype=dtype)
@@ -46,9 +48,6 @@ def rollout_candidates(
 
     kps, sps = [], []
     start = 0
-    adaptive = chunk_seconds is not None and chunk is not None
-    if adaptive:
-        size = 1
     while start < n:
         if check is not None:
             check()
@@ -75,5 +74,5 @@ def rollout_candidates(
         start = stop
         if adaptive:
             per_candidate = max(time.perf_counter() - began, 1e-9) / b
-            size = int(min(max(1, chunk_seconds // per_candidate), max(1, int(chunk))))
+            size = int(min(max(1, chunk_seconds // per_candidate), largest))
     return np.concatenate(kps), np.concatenate(sps)

@@ -108,11 +108,12 @@ class BagWorldNode(Node):
 
     def on_action(self, action: Action) -> None:
         """Check an action against the task and the time step; queue its positions after the first."""
-        problem = self.check(action)
+        positions = np.array([[p.x, p.y, p.z] for p in action.positions], np.float64).reshape(-1, 3)
+        problem = self.check(action, positions)
         if problem:
             self.get_logger().warning(f"action refused: {problem}")
             return
-        positions = np.array([[p.x, p.y, p.z] for p in action.positions], np.float32)
+        positions = positions.astype(np.float32)
         if self.world.pushing and (
             not self.world.placed or np.linalg.norm(positions[0] - self.world.frame.controlled) > PLACE_DISTANCE
         ):
@@ -122,8 +123,8 @@ class BagWorldNode(Node):
             f"action accepted: {len(self.targets)} steps from {positions[0].tolist()} to {positions[-1].tolist()}"
         )
 
-    def check(self, action: Action) -> str:
-        """Say what is wrong with an action for this world ('' when nothing is)."""
+    def check(self, action: Action, positions: np.ndarray) -> str:
+        """Say what is wrong with an action, its positions parsed (N, 3), for this world ('' when nothing is)."""
         expected = CONTROLLED[self.task.controlled]
         if action.controlled_object != expected:
             return f"controlled_object is {action.controlled_object}, task {self.task.index} moves {expected}"
@@ -131,10 +132,9 @@ class BagWorldNode(Node):
             return f"time_step is {action.time_step} s, the world steps {TIME_STEP} s"
         if action.header.frame_id not in ("", self.frame_id):
             return f"header.frame_id is {action.header.frame_id!r}, the world's is {self.frame_id!r}"
-        if len(action.positions) < 2:
-            return f"positions has {len(action.positions)} point(s): an action needs where it is and a next one"
-        values = np.array([[p.x, p.y, p.z] for p in action.positions])
-        if not np.isfinite(values).all() or np.abs(values).max() > 3.0:
+        if len(positions) < 2:
+            return f"positions has {len(positions)} point(s): an action needs where it is and a next one"
+        if not np.isfinite(positions).all() or np.abs(positions).max() > 3.0:
             return "positions must be finite and within 3 m of the world's origin"
         return ""
 
