@@ -49,6 +49,7 @@ def make_bundle(path: Path, history: bool = False, serving_mode: str | None = No
     from bag_dynamics_training.model.bundle import export_bundle
     from bag_dynamics_training.model.config import ModelConfig, TrainConfig
     from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+    from bag_dynamics_training.scene import SceneBatch
     from bag_dynamics_training.tasks import task
 
     torch.manual_seed(0)
@@ -61,13 +62,14 @@ def make_bundle(path: Path, history: bool = False, serving_mode: str | None = No
     g = torch.Generator().manual_seed(5)
     b, k, m = 16, SMALL_SPEC.num_keypoints, 2
     kp, sp = 0.1 * torch.randn(b, k, 3, generator=g), 0.2 * torch.randn(b, m, 3, generator=g)
-    scene = (kp, torch.zeros(b, k, dtype=torch.bool), torch.from_numpy(SMALL_SPEC.connectivity()), sp,
-             torch.full((b, m), 0.03), torch.ones(b, m, dtype=torch.bool), 0.1 * torch.randn(b, 3, generator=g),
-             0.1 * torch.randn(b, 3, generator=g), torch.full((b,), 0.03), kp, sp)  # fmt: skip
+    scene = SceneBatch(kp, torch.zeros(b, k, dtype=torch.bool), torch.from_numpy(SMALL_SPEC.connectivity()), sp,
+                       torch.full((b, m), 0.03), torch.ones(b, m, dtype=torch.bool),
+                       0.1 * torch.randn(b, 3, generator=g), 0.1 * torch.randn(b, 3, generator=g),
+                       torch.full((b,), 0.03), kp, sp).tensors()  # fmt: skip
     thresholds = {}
     with torch.no_grad():
         for h in (1, 5):
-            p_kp, p_sp = modules[("apm", h)].eval()(*scene)
+            p_kp, p_sp = modules[("apm", h)].eval()(scene)
             thresholds[h] = float(torch.cat([p_kp, p_sp], dim=1).median())
     serving = {"mode": serving_mode, "chosen_on": "the test"} if serving_mode else None
     return export_bundle(path, task(1), SMALL_SPEC, modules, configs, thresholds=thresholds, serving=serving)

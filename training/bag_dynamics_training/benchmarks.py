@@ -132,10 +132,10 @@ def model(args: argparse.Namespace) -> None:
         ppm = modules[("ppm", 1)].eval()
         flop_batch = scene(64)
         with FlopCounterMode(display=False) as counter, torch.inference_mode():
-            ppm(*flop_batch.inputs())
+            ppm(flop_batch.tensors())
         pass_flops = counter.get_total_flops() / flop_batch.batch_size
         with torch.inference_mode():
-            edges = ppm.graph(*flop_batch.inputs())[1]
+            edges = ppm.graph(flop_batch.tensors())[1]
         per_scene = edges.shape[0] / flop_batch.batch_size if ppm.radius_edges else edges.shape[1] * edges.shape[2]
         print(f"\n== {title}: {model_config.edges} graph, {per_scene:,.0f} edges per scene on average; one pass "
               f"{pass_flops / 1e9:.4f} GFLOP (matmuls)")  # fmt: skip
@@ -185,13 +185,13 @@ def _model_figures(
         g = torch.Generator().manual_seed(b)
         paths = s.action_start.unsqueeze(1) + torch.cumsum(0.005 * torch.randn(b, steps + 1, 3, generator=g), dim=1)
         paths[:, 0] = s.action_start
-        return lambda: predictor.rollout(mode, steps, *s.inputs()[:6], paths, s.action_radius, s.previous_keypoints,
+        return lambda: predictor.rollout(mode, steps, *s.tensors()[:6], paths, s.action_radius, s.previous_keypoints,
                                          s.previous_spheres)  # fmt: skip
 
     with torch.inference_mode():
         for b in (1, 32):
             s = scene(b)
-            ms = times[f"forward of {b} scene(s)"] = _median_ms(lambda s=s: predictor.step(1, 1, *s.inputs()), repeats)
+            ms = times[f"forward of {b} scene(s)"] = _median_ms(lambda s=s: predictor.step(1, 1, *s.tensors()), repeats)
             print(f"  forward (PPM) of {b:>2} scene(s): {ms:8.2f} ms, {b * pass_flops / ms / 1e6:6.1f} GFLOP/s "
                   f"({100 * b * pass_flops / ms / 1e6 / peak:.0f}% of GEMM peak)")  # fmt: skip
         ms = times["60-step mixed-horizon rollout"] = _median_ms(rollout(scene(1), MIXED_HORIZON, 60),

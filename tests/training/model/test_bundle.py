@@ -48,10 +48,10 @@ def _export(path: Path, seed: int = 0, config=SMALL) -> tuple[Path, dict]:
 
 def _inputs():
     scene = make_scene(2, 2, keypoints=SMALL_SPEC.num_keypoints, seed=3, valid=[2, 1])
-    scene_inputs = [t.numpy() for t in scene.inputs()[:6]]
+    scene_inputs = [t.numpy() for t in scene.tensors()[:6]]
     scene_inputs[2] = SMALL_SPEC.connectivity()
     trajectory = np.cumsum(np.full((2, 13, 3), 0.004, np.float32), axis=1)
-    previous = [t.numpy() for t in scene.inputs()[9:]]
+    previous = [t.numpy() for t in scene.tensors()[9:]]
     return scene_inputs, trajectory, scene.action_radius.numpy(), previous
 
 
@@ -212,7 +212,7 @@ def test_single_frame_apm_beside_history_ppms_makes_a_history_bundle(tmp_path):
     still = scene.replace(previous_keypoints=scene.keypoints, previous_spheres=scene.spheres)
     with torch.no_grad():
         one_stage = [bundle.predictor.rollout(1, 3, *args, *p)[0] for p in (prev, at_rest)]
-        apm = [modules[("apm", 1)](*s.inputs())[0] for s in (scene, still)]
+        apm = [modules[("apm", 1)](s.tensors())[0] for s in (scene, still)]
     # The PPMs read the previous state, the APM does not.
     assert not torch.allclose(one_stage[0], one_stage[1])
     assert torch.equal(apm[0], apm[1])
@@ -224,8 +224,8 @@ def test_a_module_of_the_bundle_equals_the_exported_one(tmp_path):
     scene = make_scene(3, 2)
     with torch.no_grad():
         for key in (("apm", 5), ("ppm", 1)):
-            loaded = bundle.module(*key)(*scene.inputs())
-            eager = modules[key](*scene.inputs())
+            loaded = bundle.module(*key)(scene.tensors())
+            eager = modules[key](scene.tensors())
             for a, b in zip(loaded, eager, strict=True):
                 torch.testing.assert_close(a, b)
 

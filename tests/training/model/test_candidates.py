@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.model.candidates import rollout_candidates
+from bag_dynamics_training.scene import SceneState
 from support import make_bundle
 
 N, STEPS = 9, 6
@@ -18,7 +19,7 @@ def problem(tmp_path_factory):
     rng = np.random.default_rng(0)
     keypoints = (0.1 * rng.standard_normal((k, 3))).astype(np.float32)
     spheres = (0.1 * rng.standard_normal((2, 3))).astype(np.float32)
-    scene = (keypoints, np.zeros(k, bool), spheres, np.full(2, 0.04, np.float32), keypoints, spheres)
+    scene = SceneState.at_rest(keypoints, np.zeros(k, bool), spheres, np.full(2, 0.04, np.float32))
     paths = np.cumsum(0.01 * rng.standard_normal((N, STEPS + 1, 3)), axis=1).astype(np.float32)
     return bundle, scene, paths, np.full(N, 0.03, np.float32)
 
@@ -40,7 +41,7 @@ def _run(problem, **kwargs):
 def test_chunks_give_the_batch_outputs_and_a_check_before_each(problem, kwargs, chunks):
     (kp, sp), calls = _run(problem, **kwargs)
     (whole_kp, whole_sp), _ = _run(problem)
-    assert kp.shape == (N, STEPS, problem[1][0].shape[0], 3)
+    assert kp.shape == (N, STEPS, problem[1].num_keypoints, 3)
     np.testing.assert_allclose(kp, whole_kp, atol=1e-5)
     np.testing.assert_allclose(sp, whole_sp, atol=1e-5)
     assert calls == chunks

@@ -32,7 +32,7 @@ def _two_stage_error(apm, ppm, episodes, horizon: int, threshold: float) -> floa
     samples = HorizonSamples(episodes, SMALL_SPEC, horizon)
     batch, targets = samples.collate([samples[i] for i in range(len(samples))])
     with torch.no_grad():
-        kp, _ = predictor.step(TWO_STAGE, horizon, *batch.inputs())
+        kp, _ = predictor.step(TWO_STAGE, horizon, *batch.tensors())
     return float((kp - targets.keypoints).norm(dim=-1).mean())
 
 
@@ -52,7 +52,7 @@ def test_the_gate_is_the_grid_point_with_the_smallest_two_stage_error(episodes, 
 def test_ties_go_to_the_threshold_that_trusts_the_apm_more(episodes, monkeypatch):
     apm, ppm = _models(0)
     # An APM that is sure everything moves: every threshold gates the same, so the highest is kept.
-    monkeypatch.setattr(apm, "forward", lambda *inputs: (torch.ones(inputs[0].shape[:2]), None))
+    monkeypatch.setattr(apm, "forward", lambda scene: (torch.ones(scene.keypoints.shape[:2]), None))
     gate = tune_gate(apm, ppm, episodes, SMALL_SPEC, 1, moved_threshold=0.001)
     assert gate.threshold == max(GRID) and len(set(gate.errors_m.values())) == 1
     assert gate.keypoint_error_m == pytest.approx(gate.one_stage_error_m)

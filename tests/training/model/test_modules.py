@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 import torch
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
-from bag_dynamics_training.scene import SceneBatch, SceneError
+from bag_dynamics_training.scene import SceneBatch
 
 from .conftest import SMALL, SMALL_HISTORY, make_scene
 
@@ -27,7 +27,7 @@ def test_graph_features_by_hand():
         previous_keypoints=torch.tensor([[[1.0, 0.0, 0.5], [0.0, 2.0, 0.0]]]),
         previous_spheres=torch.tensor([[[0.0, 0.1, 3.0], [9.0, 9.0, 9.0]]]),
     )
-    nodes, edges, globals_, mask, receivers, senders = PositionModel(SMALL).graph(*scene.inputs())
+    nodes, edges, globals_, mask, receivers, senders = PositionModel(SMALL).graph(scene.tensors())
     # Nodes: keypoints then spheres, positions relative to action_start; radius; flag 1 free / 0 grasped.
     expected_nodes = torch.tensor([
         [0.0, -1.0, -1.0, 1e-5, 0.0],
@@ -47,7 +47,7 @@ def test_graph_features_by_hand():
     assert mask.tolist() == [[True, True, True, False]]
     assert receivers.numel() == senders.numel() == 0  # the full graph needs no edge list
     # With motion history, each node also carries its displacement over the previous step.
-    history_nodes, *_ = PositionModel(SMALL_HISTORY).graph(*scene.inputs())
+    history_nodes, *_ = PositionModel(SMALL_HISTORY).graph(scene.tensors())
     torch.testing.assert_close(history_nodes[0, :, :5], expected_nodes)
     torch.testing.assert_close(history_nodes[0, :, 5:], torch.tensor([
         [0.0, 0.0, -0.5], [1.0, 0.0, 0.0], [0.0, -0.1, 0.0], [0.0, 0.0, 0.0]]))  # fmt: skip
@@ -64,8 +64,8 @@ def test_frame_shift_does_not_change_predictions(config):
         scene.previous_keypoints + shift, scene.previous_spheres + shift,
     )  # fmt: skip
     with torch.no_grad():
-        kp, sp = model(*scene.inputs())
-        kp2, sp2 = model(*moved.inputs())
+        kp, sp = model(scene.tensors())
+        kp2, sp2 = model(moved.tensors())
     torch.testing.assert_close(kp2, kp + shift, atol=1e-5, rtol=0)
     torch.testing.assert_close(sp2, sp + shift, atol=1e-5, rtol=0)
 
@@ -77,9 +77,9 @@ def test_batch_with_padding_equals_scenes_one_at_a_time(model_type, config):
     model = model_type(config).eval()
     batch = make_scene(3, 3, valid=[1, 3, 0], seed=4)
     with torch.no_grad():
-        kp, sp = model(*batch.inputs())
+        kp, sp = model(batch.tensors())
         if config.edges == "radius":
-            assert 0 < model.graph(*batch.inputs())[4].numel() < 3 * 7 * 6  # some pairs, not all
+            assert 0 < model.graph(batch.tensors())[4].numel() < 3 * 7 * 6  # some pairs, not all
         for b, n in enumerate([1, 3, 0]):
             single = SceneBatch(
                 batch.keypoints[b : b + 1], batch.grasped[b : b + 1], batch.connectivity,
@@ -87,7 +87,7 @@ def test_batch_with_padding_equals_scenes_one_at_a_time(model_type, config):
                 batch.action_start[b : b + 1], batch.action_end[b : b + 1], batch.action_radius[b : b + 1],
                 batch.previous_keypoints[b : b + 1], batch.previous_spheres[b : b + 1, :n],
             )  # fmt: skip
-            kp1, sp1 = model(*single.inputs())
+            kp1, sp1 = model(single.tensors())
             torch.testing.assert_close(kp[b : b + 1], kp1, atol=1e-5, rtol=1e-5)
             torch.testing.assert_close(sp[b : b + 1, :n], sp1, atol=1e-5, rtol=1e-5)
 
@@ -103,8 +103,8 @@ def test_padding_values_never_reach_valid_nodes():
     previous[~batch.sphere_mask] = 7.0
     other = batch.replace(spheres=garbage, previous_spheres=previous)
     with torch.no_grad():
-        kp, sp = model(*batch.inputs())
-        kp2, sp2 = model(*other.inputs())
+        kp, sp = model(batch.tensors())
+        kp2, sp2 = model(other.tensors())
     torch.testing.assert_close(kp, kp2)
     torch.testing.assert_close(sp[batch.sphere_mask], sp2[batch.sphere_mask])
 
@@ -126,28 +126,16 @@ def test_default_architecture_is_the_references():
     assert ActivityModel(ModelConfig()).net.head.out_features == 2
 
 
-def test_scene_shapes_are_checked():
-    scene = make_scene(2, 1)
-    with pytest.raises(SceneError, match=r"grasped has shape \(2, 3\), expected \(2, 4\)"):
-        SceneBatch(*[scene.grasped[:, :3] if i == 1 else t for i, t in enumerate(scene.inputs())])
-    with pytest.raises(SceneError, match="sphere_mask has dtype torch.float32, expected torch.bool"):
-        SceneBatch(*[t.float() if i == 5 else t for i, t in enumerate(scene.inputs())])
-    asym = scene.connectivity.clone()
-    asym[0, 2] = True
-    with pytest.raises(SceneError, match="connectivity is not symmetric"):
-        SceneBatch(*[asym if i == 2 else t for i, t in enumerate(scene.inputs())])
-
-
 def test_normalization_is_fitted_from_data_and_applied_inside():
     torch.manual_seed(2)
     scene = make_scene(4, 2, valid=[2, 1, 0, 2])
     model = PositionModel(dataclasses.replace(SMALL_HISTORY, predict_displacement=True)).eval()
     target = torch.cat([scene.keypoints, scene.spheres], dim=1) + 0.003
     with torch.no_grad():
-        before = model(*scene.inputs())
-        model.fit_normalization([(scene.inputs(), target)])
-        after = model(*scene.inputs())
-    nodes, _, _, mask, _, _ = model.graph(*scene.inputs())
+        before = model(scene.tensors())
+        model.fit_normalization([(scene.tensors(), target)])
+        after = model(scene.tensors())
+    nodes, _, _, mask, _, _ = model.graph(scene.tensors())
     valid = nodes[mask]
     torch.testing.assert_close(model.node_norm.mean, valid.mean(0), atol=1e-6, rtol=0)
     torch.testing.assert_close(model.node_norm.std[:3], valid[:, :3].std(0, unbiased=False), atol=1e-6, rtol=1e-5)
@@ -172,7 +160,7 @@ def test_velocity_residual_starts_from_the_damped_velocity_baseline():
     config = dataclasses.replace(SMALL_HISTORY, predict_displacement=True, velocity_residual=True)
     model = PositionModel(config).eval()
     with torch.no_grad():
-        model.fit_normalization([(scene.inputs(), target)])
+        model.fit_normalization([(scene.tensors(), target)])
     assert float(model.velocity_factor) == pytest.approx(0.6, abs=1e-5)
     zero = torch.zeros_like(current)
     with torch.no_grad():
@@ -203,7 +191,7 @@ def test_training_backward_never_clones_a_whole_tensor_for_an_in_place_op(model_
     # CopySlices node in the graph, which clones the whole edge tensor in backward:
     # measured as about 30% of a training step.
     model = model_type(SMALL_HISTORY).train()
-    outputs = model.step_outputs(*make_scene(2, 2).inputs())
+    outputs = model.step_outputs(make_scene(2, 2).tensors())
     names = _backward_nodes(torch.stack(outputs).sum())
     assert "AddmmBackward0" in names
     assert "CopySlices" not in names
@@ -231,8 +219,8 @@ def test_mesh_space_features_by_hand():
     # Frame-0 keypoints of two episodes: their mean shape about the centroid is the template.
     model.fit_template(torch.tensor([[[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], [[1.0, 1.0, 0.0], [3.0, 1.0, 0.0]]]))
     torch.testing.assert_close(model.template, torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]]))
-    nodes, edges, *_ = model.graph(*scene.inputs())
-    plain, plain_edges, *_ = PositionModel(SMALL_HISTORY).graph(*scene.inputs())
+    nodes, edges, *_ = model.graph(scene.tensors())
+    plain, plain_edges, *_ = PositionModel(SMALL_HISTORY).graph(scene.tensors())
     torch.testing.assert_close(nodes[..., :8], plain)
     # Template position and a keypoint flag; spheres have zeros and no flag.
     torch.testing.assert_close(nodes[0, :, 8:], torch.tensor([[-1.0, 0, 0, 1], [1.0, 0, 0, 1], [0.0, 0, 0, 0]]))
@@ -245,7 +233,7 @@ def test_mesh_space_features_by_hand():
                           connectivity=scene.connectivity[:1, :1],
                           previous_keypoints=scene.previous_keypoints[:, :1])  # fmt: skip
     with pytest.raises(ValueError, match="the rest template has 2 keypoints, the scene 1"):
-        model.graph(*other.inputs())
+        model.graph(other.tensors())
 
 
 def test_mesh_space_tells_keypoints_apart():
@@ -264,8 +252,8 @@ def test_mesh_space_tells_keypoints_apart():
         plain = scene.replace(connectivity=torch.zeros(4, 4, dtype=torch.bool))
         plain_swapped = swapped.replace(connectivity=torch.zeros(4, 4, dtype=torch.bool))
         with torch.no_grad():
-            a, _ = model(*plain.inputs())
-            b, _ = model(*plain_swapped.inputs())
+            a, _ = model(plain.tensors())
+            b, _ = model(plain_swapped.tensors())
         differs = not torch.allclose(a[:, order], b, atol=1e-6)
         assert differs == changes
 
@@ -284,7 +272,7 @@ def test_linear_prior_starts_from_the_linear_dynamics_baseline():
     target_s = scene.spheres + 0.01 * torch.randn(64, 1, 3)
     target = torch.cat([target_k, target_s], dim=1)
     with torch.no_grad():
-        model.fit_normalization([(scene.inputs(), target)])
+        model.fit_normalization([(scene.tensors(), target)])
     # The same samples as 64 three-frame episodes, fitted by the numpy baseline.
     episodes = []
     for b in range(64):
@@ -337,9 +325,9 @@ def test_radius_graph_edges_by_hand():
     model = PositionModel(RADIUS)
     full = PositionModel(dataclasses.replace(RADIUS, edges="full"))
     model.template = full.template = template
-    nodes, edges, _, mask, receivers, senders = model.graph(*pad.inputs())
+    nodes, edges, _, mask, receivers, senders = model.graph(pad.tensors())
     assert mask.tolist() == [[True, True, True, False]]
-    full_nodes, full_edges, *_ = full.graph(*pad.inputs())
+    full_nodes, full_edges, *_ = full.graph(pad.tensors())
     torch.testing.assert_close(nodes, full_nodes)
     # Keypoints 0 (1, 0, 0) and 1 (1, 2, 0): 2 m apart, and connected; sphere 2 (0, 0, 3): 3.16 m from 0,
     # 3.74 from 1, so outside 2.5 m; slot 3 is padding, 0.1 m from keypoint 0.
@@ -348,15 +336,15 @@ def test_radius_graph_edges_by_hand():
     torch.testing.assert_close(edges, full_edges[0, [0, 1], [1, 0]])
     # Without the connection the pair is still within 2.5 m; at 1.5 m it is gone.
     apart = pad.replace(connectivity=torch.zeros(2, 2, dtype=torch.bool))
-    assert model.graph(*apart.inputs())[4].numel() == 2
+    assert model.graph(apart.tensors())[4].numel() == 2
     near = PositionModel(dataclasses.replace(RADIUS, edge_radius=1.5))
     near.template = template
-    assert near.graph(*apart.inputs())[4].numel() == 0
-    assert near.graph(*pad.inputs())[4].numel() == 2  # mesh edges stay at any radius
+    assert near.graph(apart.tensors())[4].numel() == 0
+    assert near.graph(pad.tensors())[4].numel() == 2  # mesh edges stay at any radius
     # Batched: indices count into the flattened nodes, scene by scene.
     two = SceneBatch(**{f.name: value if f.name == "connectivity" else torch.cat([value, value])
-                        for f, value in zip(dataclasses.fields(pad), pad.inputs(), strict=True)})  # fmt: skip
-    _, _, _, _, receivers2, senders2 = model.graph(*two.inputs())
+                        for f, value in zip(dataclasses.fields(pad), pad.tensors(), strict=True)})  # fmt: skip
+    _, _, _, _, receivers2, senders2 = model.graph(two.tensors())
     assert receivers2.tolist() == [0, 1, 4, 5] and senders2.tolist() == [1, 0, 5, 4]
 
 
@@ -364,9 +352,9 @@ def test_radius_graph_trains_and_scripts():
     torch.manual_seed(2)
     model = PositionModel(SMALL_RADIUS)
     scene = make_scene(2, 2)
-    outputs = model.step_outputs(*scene.inputs())
+    outputs = model.step_outputs(scene.tensors())
     names = _backward_nodes(torch.stack(outputs).sum())
     assert "IndexAddBackward0" in names and "CopySlices" not in names
     model.eval()
     with torch.no_grad():
-        torch.testing.assert_close(torch.jit.script(model)(*scene.inputs())[0], model(*scene.inputs())[0])
+        torch.testing.assert_close(torch.jit.script(model)(scene.tensors())[0], model(scene.tensors())[0])

@@ -8,6 +8,7 @@ import torch
 from bag_dynamics_training.model.config import ModelConfig
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import MIXED_HORIZON, ONE_STAGE, TWO_STAGE, Predictor
+from bag_dynamics_training.scene import SceneTensors
 
 from .conftest import SMALL, SMALL_HISTORY, make_scene
 
@@ -38,7 +39,7 @@ def test_rollout_chains_the_right_models(mode, steps, expected):
     scene = make_scene(1, 2)
     trajectory = torch.cumsum(torch.full((1, steps + 1, 3), 0.01), dim=1)
     with torch.no_grad():
-        kp, sp = predictor(*scene.inputs()[:6], trajectory, scene.action_radius, *scene.inputs()[9:], steps, mode)
+        kp, sp = predictor(*scene.tensors()[:6], trajectory, scene.action_radius, *scene.tensors()[9:], steps, mode)
     assert dict(calls) == expected
     assert kp.shape == (1, steps, 4, 3) and sp.shape == (1, steps, 2, 3)
 
@@ -47,8 +48,8 @@ def test_rollout_chains_the_right_models(mode, steps, expected):
 def test_mixed_horizon_frames_come_from_anchors_with_their_history(config):
     predictor, _ = _predictor(config=config)
     scene = make_scene(1, 1)
-    inputs = scene.inputs()[:6]
-    previous = scene.inputs()[9:]
+    inputs = scene.tensors()[:6]
+    previous = scene.tensors()[9:]
     trajectory = torch.cumsum(torch.full((1, 11, 3), 0.01), dim=1)
     r = scene.action_radius
     _, g, c, _, sr, sm = inputs
@@ -76,8 +77,8 @@ def test_history_changes_predictions_only_for_history_models():
         torch.manual_seed(0)
         model = PositionModel(config).eval()
         with torch.no_grad():
-            moving_kp, _ = model(*scene.inputs())
-            still_kp, _ = model(*still.inputs())
+            moving_kp, _ = model(scene.tensors())
+            still_kp, _ = model(still.tensors())
         assert (not torch.allclose(moving_kp, still_kp)) == changes
 
 
@@ -88,8 +89,8 @@ class FixedActivity(torch.nn.Module):
         super().__init__()
         self.keypoints, self.spheres = keypoints, spheres
 
-    def forward(self, *inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b = inputs[0].shape[0]
+    def forward(self, scene: SceneTensors) -> tuple[torch.Tensor, torch.Tensor]:
+        b = scene.keypoints.shape[0]
         return self.keypoints.expand(b, -1), self.spheres.expand(b, -1)
 
 
@@ -106,8 +107,8 @@ def test_two_stage_applies_ppm_per_node_where_apm_says_moving(horizon):
     predictor.moving_threshold = predictor.moving_threshold_h5 = 0.5
     scene = make_scene(2, 2)
     with torch.no_grad():
-        two = predictor.step(TWO_STAGE, horizon, *scene.inputs())
-        one = predictor.step(ONE_STAGE, horizon, *scene.inputs())
+        two = predictor.step(TWO_STAGE, horizon, *scene.tensors())
+        one = predictor.step(ONE_STAGE, horizon, *scene.tensors())
     for got, ppm, current, moving in ((two[0], one[0], scene.keypoints, kp_moving), (two[1], one[1], scene.spheres,
                                                                                      sp_moving)):  # fmt: skip
         chosen = (moving > 0.5)[0]
@@ -122,9 +123,9 @@ def test_two_stage_thresholds_are_per_horizon():
     predictor.moving_threshold, predictor.moving_threshold_h5 = 0.5, 0.7
     scene = make_scene(1, 2)
     with torch.no_grad():
-        h1 = predictor.step(TWO_STAGE, 1, *scene.inputs())
-        h5 = predictor.step(TWO_STAGE, 5, *scene.inputs())
-        one1 = predictor.step(ONE_STAGE, 1, *scene.inputs())
+        h1 = predictor.step(TWO_STAGE, 1, *scene.tensors())
+        h5 = predictor.step(TWO_STAGE, 5, *scene.tensors())
+        one1 = predictor.step(ONE_STAGE, 1, *scene.tensors())
     torch.testing.assert_close(h1[0], one1[0])  # 0.6 > 0.5: every node moves at h=1
     torch.testing.assert_close(h5[0], scene.keypoints)  # 0.6 < 0.7: none at h=5
 
@@ -135,8 +136,9 @@ def test_chunked_batches_equal_whole_batches():
     scene = make_scene(5, 3, valid=[3, 1, 2, 0, 3])
     trajectory = torch.cumsum(torch.full((5, 8, 3), 0.01), dim=1)
     with torch.no_grad():
-        a = whole.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius, *scene.inputs()[9:])
-        b = chunked.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius, *scene.inputs()[9:])
+        t = scene.tensors()
+        a = whole.rollout(MIXED_HORIZON, 7, *t[:6], trajectory, t.action_radius, *t[9:])
+        b = chunked.rollout(MIXED_HORIZON, 7, *t[:6], trajectory, t.action_radius, *t[9:])
     torch.testing.assert_close(a[0], b[0], atol=1e-5, rtol=1e-5)
     valid = scene.sphere_mask[:, None, :].expand(-1, 7, -1)
     torch.testing.assert_close(a[1][valid], b[1][valid], atol=1e-5, rtol=1e-5)
@@ -157,7 +159,7 @@ def test_bad_rollout_requests(mode, steps, points, message):
     scene = make_scene(1, 1)
     with pytest.raises(torch.jit.Error, match=message):
         predictor.rollout(
-            mode, steps, *scene.inputs()[:6], torch.zeros(1, points, 3), scene.action_radius, *scene.inputs()[9:]
+            mode, steps, *scene.tensors()[:6], torch.zeros(1, points, 3), scene.action_radius, *scene.tensors()[9:]
         )
 
 
@@ -168,8 +170,9 @@ class DampedPosition(torch.nn.Module):
         super().__init__()
         self.factor = factor
 
-    def forward(self, kp, grasped, connectivity, sp, radii, mask, start, end, radius, prev_kp, prev_sp):
-        return kp + self.factor * (kp - prev_kp), sp + self.factor * (sp - prev_sp)
+    def forward(self, scene: SceneTensors) -> tuple[torch.Tensor, torch.Tensor]:
+        kp, sp = scene.keypoints, scene.spheres
+        return kp + self.factor * (kp - scene.previous_keypoints), sp + self.factor * (sp - scene.previous_spheres)
 
 
 def test_rollouts_carry_their_own_history_forward():
@@ -181,10 +184,10 @@ def test_rollouts_carry_their_own_history_forward():
     v0 = x0 - p0
     trajectory = torch.cumsum(torch.full((1, 8, 3), 0.01), dim=1)
     with torch.no_grad():
-        one, _ = predictor.rollout(ONE_STAGE, 7, *scene.inputs()[:6], trajectory, scene.action_radius,
-                                   *scene.inputs()[9:])  # fmt: skip
-        mixed, _ = predictor.rollout(MIXED_HORIZON, 7, *scene.inputs()[:6], trajectory, scene.action_radius,
-                                     *scene.inputs()[9:])  # fmt: skip
+        one, _ = predictor.rollout(ONE_STAGE, 7, *scene.tensors()[:6], trajectory, scene.action_radius,
+                                   *scene.tensors()[9:])  # fmt: skip
+        mixed, _ = predictor.rollout(MIXED_HORIZON, 7, *scene.tensors()[:6], trajectory, scene.action_radius,
+                                     *scene.tensors()[9:])  # fmt: skip
     chain = [x0 + v0 * sum(0.5**k for k in range(1, t + 1)) for t in range(1, 8)]  # x1 .. x7, one-stage
     for t in range(7):
         torch.testing.assert_close(one[:, t], chain[t])

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 from bag_dynamics_training.model.bundle import load_bundle
-from bag_dynamics_training.planning.planner import Planner, PlanningError, State, shape_cost
+from bag_dynamics_training.planning.planner import Planner, PlanningError, shape_cost
+from bag_dynamics_training.scene import SceneState
 from support import SMALL_SPEC, make_bundle
 
 K = SMALL_SPEC.num_keypoints
@@ -22,7 +23,7 @@ def state(seed=0):
     rng = np.random.default_rng(seed)
     kp = rng.uniform(-0.1, 0.1, (K, 3)).astype(np.float32)
     spheres = np.array([[0.2, 0.0, 0.03], [0.0, 0.25, 0.03]], np.float32)
-    return State(kp, np.zeros(K, bool), spheres, np.full(2, 0.03, np.float32), kp - 0.001, spheres)
+    return SceneState(kp, np.zeros(K, bool), spheres, np.full(2, 0.03, np.float32), kp - 0.001, spheres)
 
 
 def paths(n=5, steps=6):
@@ -48,7 +49,7 @@ def test_the_state_and_the_previous_state_reach_the_predictor(bundle):
     """A history bundle reads the previous state: a moving scene's rollout differs from one at rest."""
     planner = Planner(bundle, "one-stage")
     s = state()
-    rest = State.at_rest(s.keypoints, s.grasped, s.spheres, s.sphere_radii)
+    rest = SceneState.at_rest(s.keypoints, s.grasped, s.spheres, s.sphere_radii)
     moving, _ = planner.rollouts(s, paths(1), 0.03, 3)
     still, _ = planner.rollouts(rest, paths(1), 0.03, 3)
     assert not np.allclose(moving, still)
@@ -85,10 +86,8 @@ def test_bad_requests_are_refused(bundle):
         Planner(bundle, "fast")
     planner = Planner(bundle)
     s = state()
-    with pytest.raises(PlanningError, match=r"State.grasped has shape \(5,\), expected \(6,\)"):
-        State(s.keypoints, s.grasped[:5], s.spheres, s.sphere_radii, s.previous_keypoints, s.previous_spheres)
     wrong = np.zeros((7, 3), np.float32)
     with pytest.raises(PlanningError, match="the state has 7 keypoints, the bundle's task 6"):
-        planner.rollouts(State.at_rest(wrong, np.zeros(7, bool), s.spheres, s.sphere_radii), paths(2), 0.03, 6)
+        planner.rollouts(SceneState.at_rest(wrong, np.zeros(7, bool), s.spheres, s.sphere_radii), paths(2), 0.03, 6)
     with pytest.raises(PlanningError, match=r"trajectories must be \(N, >= 7, 3\), got \(2, 4, 3\)"):
         planner.rollouts(s, paths(2, steps=3), 0.03, 6)

@@ -122,14 +122,12 @@ def pass_gflop(config: ModelConfig, keypoints: int = 31, spheres: int = 5, scene
     if scenes is None:
         kp, sp = torch.zeros(1, keypoints, 3), torch.zeros(1, spheres, 3)
         connectivity = torch.zeros(keypoints, keypoints, dtype=torch.bool)
-        inputs = (kp, torch.zeros(1, keypoints, dtype=torch.bool), connectivity, sp, torch.full((1, spheres), 0.04),
-                  torch.ones(1, spheres, dtype=torch.bool), torch.zeros(1, 3), torch.zeros(1, 3),
-                  torch.full((1,), 0.03), kp, sp)  # fmt: skip
-    else:
-        inputs = scenes.inputs()
+        scenes = SceneBatch(kp, torch.zeros(1, keypoints, dtype=torch.bool), connectivity, sp,
+                            torch.full((1, spheres), 0.04), torch.ones(1, spheres, dtype=torch.bool),
+                            torch.zeros(1, 3), torch.zeros(1, 3), torch.full((1,), 0.03), kp, sp)  # fmt: skip
     with FlopCounterMode(display=False) as counter, torch.inference_mode():
-        model(*inputs)
-    return counter.get_total_flops() / 1e9 / inputs[0].shape[0]
+        model(scenes.tensors())
+    return counter.get_total_flops() / 1e9 / scenes.batch_size
 
 
 def flop_scenes(samples: HorizonSamples, count: int = 64) -> SceneBatch:
@@ -146,7 +144,7 @@ def test_error(run: Path, samples: HorizonSamples, damping: np.ndarray, linear: 
     with torch.inference_mode():
         for start in range(0, len(samples), 256):
             batch, targets = samples.collate([samples[i] for i in range(start, min(start + 256, len(samples)))])
-            kp, _ = model(*batch.inputs())
+            kp, _ = model(batch.tensors())
             truth = targets.keypoints.numpy()
             errors["ppm"].append(frame_errors(kp.numpy(), truth))
             base = _baselines(batch.keypoints.numpy(), batch.previous_keypoints.numpy(), 1, damping)

@@ -236,7 +236,10 @@ class Bundle:
         return torch.from_numpy(self.spec.connectivity())
 
     def module(self, module: str, horizon: int, device: str = "cpu") -> torch.jit.ScriptModule:
-        """One of the predictor's four modules, as scripted (not frozen)."""
+        """One of the predictor's four modules, as scripted (not frozen). Its
+        ``forward`` takes one :class:`~bag_dynamics_training.scene.SceneTensors`
+        (bundles exported before the scene contract took the 11 tensors
+        positionally; the predictor's own methods take them so in both)."""
         with _torchscript():
             predictor = torch.jit.load(str(self.path / PREDICTOR_FILE), map_location=device)
         return getattr(predictor, MODULE_ATTRIBUTES[(module, horizon)])

@@ -12,13 +12,15 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
+from bag_dynamics_training.scene import SceneState
+
 
 def rollout_candidates(
     predictor: torch.jit.ScriptModule,
     connectivity: torch.Tensor,
     mode: int,
     steps: int,
-    scene: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    state: SceneState,
     trajectories: np.ndarray,
     action_radii: np.ndarray,
     device: str | torch.device = "cpu",
@@ -27,24 +29,18 @@ def rollout_candidates(
     check: Callable[[], None] | None = None,
     chunk_seconds: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``scene`` is (keypoints (K, 3), grasped (K,), spheres (M, 3), sphere radii (M,), previous
-    keypoints (K, 3), previous spheres (M, 3)); ``trajectories`` (N, steps + 1, 3) and ``action_radii``
-    (N,). Returns (keypoints (N, T, K, 3), spheres (N, T, M, 3)) as float32 arrays.
+    """``state``: the scene's K keypoints and M spheres; ``trajectories`` (N, steps + 1, 3) and
+    ``action_radii`` (N,). Returns (keypoints (N, T, K, 3), spheres (N, T, M, 3)) as float32 arrays.
 
     With ``chunk``, the candidates are rolled out ``chunk`` at a time and ``check`` is called before
     each chunk (it raises to stop: a node leaving the active state); the outputs equal one batch's.
     With ``chunk_seconds`` too, ``chunk`` is the largest chunk: the first is one candidate, and each next
     one as many as the last one's pace fits in ``chunk_seconds``, so that a stop waits about that long
     however loaded the machine is."""
-    keypoints, grasped, spheres, radii, previous_keypoints, previous_spheres = scene
-    n, m = trajectories.shape[0], spheres.shape[0]
+    n = trajectories.shape[0]
     largest = n if chunk is None else max(1, int(chunk))
     adaptive = chunk_seconds is not None and chunk is not None
     size = 1 if adaptive else largest
-
-    def repeat(array: np.ndarray, dtype: type, count: int) -> torch.Tensor:
-        array = np.asarray(array, dtype=dtype)
-        return torch.from_numpy(np.broadcast_to(array[None], (count, *array.shape)).copy()).to(device)
 
     kps, sps = [], []
     start = 0
@@ -54,20 +50,21 @@ def rollout_candidates(
         stop = min(start + size, n)
         part, b = slice(start, stop), stop - start
         began = time.perf_counter()
+        s = state.repeated(b, device)
         with torch.inference_mode():
             kp, sp = predictor.rollout(
                 mode,
                 steps,
-                repeat(keypoints, np.float32, b),
-                repeat(grasped, np.bool_, b),
+                s["keypoints"],
+                s["grasped"],
                 connectivity.to(device),
-                repeat(spheres, np.float32, b),
-                repeat(radii, np.float32, b),
-                torch.ones(b, m, dtype=torch.bool, device=device),
+                s["spheres"],
+                s["sphere_radii"],
+                s["sphere_mask"],
                 torch.from_numpy(np.ascontiguousarray(trajectories[part], dtype=np.float32)).to(device),
                 torch.from_numpy(np.asarray(action_radii[part], dtype=np.float32)).to(device),
-                repeat(previous_keypoints, np.float32, b),
-                repeat(previous_spheres, np.float32, b),
+                s["previous_keypoints"],
+                s["previous_spheres"],
             )
         kps.append(kp.cpu().numpy())
         sps.append(sp.cpu().numpy())

@@ -127,7 +127,7 @@ def single_step(
                 batch.previous_spheres.numpy(), batch.action_start.numpy(), batch.action_end.numpy(),
             )  # fmt: skip
             for name, mode in SINGLE_STEP_MODES.items():
-                kp, sp = predictor.step(mode, 1, *batch.inputs())
+                kp, sp = predictor.step(mode, 1, *batch.tensors())
                 predictions[name] = (kp.numpy(), sp.numpy())
             for name, (kp, sp) in predictions.items():
                 errors[name]["keypoints"].append(frame_errors(kp, truth_k))

@@ -74,9 +74,9 @@ def tune_gate(
     ppm.eval()
     probabilities, moved_error, still_error, labels = [], [], [], []
     for batch, targets in DataLoader(samples, batch_size=256, shuffle=False, collate_fn=samples.collate):
-        inputs = batch.inputs()
-        p, _ = apm(*inputs)
-        predicted, _ = ppm(*inputs)
+        inputs = batch.tensors()
+        p, _ = apm(inputs)
+        predicted, _ = ppm(inputs)
         probabilities.append(p.flatten())
         moved_error.append((predicted - targets.keypoints).norm(dim=-1).flatten())
         still_error.append((batch.keypoints - targets.keypoints).norm(dim=-1).flatten())

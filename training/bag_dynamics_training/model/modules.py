@@ -2,8 +2,8 @@
 # SPDX-License-Identifier: Apache-2.0
 """APM and PPM: the scene -> graph step and the two graph-network modules.
 
-Both take the :class:`~bag_dynamics_training.scene.SceneBatch` tensors (in
-that order) and build the graph themselves, the way the reference did:
+Both take a :class:`~bag_dynamics_training.scene.SceneTensors` and build the
+graph themselves, the way the reference did:
 
 * positions are moved into the action-local frame, whose origin is the
   controlled object's current position ``action_start``;
@@ -41,6 +41,7 @@ from torch import Tensor, nn
 
 from bag_dynamics_training.model.config import ModelConfig
 from bag_dynamics_training.model.graph_net import EncodeProcessDecode, SparseEncodeProcessDecode
+from bag_dynamics_training.scene import SceneTensors
 
 NODE_FEATURES = 5
 HISTORY_FEATURES = 3
@@ -161,24 +162,13 @@ class SceneGraphModel(nn.Module):
         self.template = centred.mean(dim=0).to(self.template.dtype)
 
     @torch.jit.export
-    def graph(
-        self,
-        keypoints: Tensor,
-        grasped: Tensor,
-        connectivity: Tensor,
-        spheres: Tensor,
-        sphere_radii: Tensor,
-        sphere_mask: Tensor,
-        action_start: Tensor,
-        action_end: Tensor,
-        action_radius: Tensor,
-        previous_keypoints: Tensor,
-        previous_spheres: Tensor,
-    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+    def graph(self, scene: SceneTensors) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
         """Raw features in metres: (nodes (B, N, F_node), edges, globals (B, 4),
         node mask (B, N), receivers, senders). Full graph: edges (B, N, N,
         F_edge), no indices (empty). Radius graph: edges (E, F_edge) and their
         receivers and senders (E,), indices into the flattened nodes (B * N)."""
+        keypoints, grasped, spheres, sphere_radii = scene.keypoints, scene.grasped, scene.spheres, scene.sphere_radii
+        action_start, action_end = scene.action_start, scene.action_end
         b, k = keypoints.shape[0], keypoints.shape[1]
         m = spheres.shape[1]
         origin = action_start.unsqueeze(1)
@@ -188,7 +178,7 @@ class SceneGraphModel(nn.Module):
         flag = torch.cat([1.0 - grasped.to(keypoints.dtype), torch.ones_like(sphere_radii)], dim=1)
         parts = [positions, radius.unsqueeze(-1), flag.unsqueeze(-1)]
         if self.motion_history:
-            parts.append(current - torch.cat([previous_keypoints, previous_spheres], dim=1))
+            parts.append(current - torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1))
         n = k + m
         template = torch.zeros(n, 3, dtype=keypoints.dtype, device=keypoints.device)
         if self.mesh_space:
@@ -201,7 +191,7 @@ class SceneGraphModel(nn.Module):
         nodes = torch.cat(parts, dim=-1)
 
         connected = torch.zeros(n, n, dtype=keypoints.dtype, device=keypoints.device)
-        connected[:k, :k] = connectivity.to(keypoints.dtype)
+        connected[:k, :k] = scene.connectivity.to(keypoints.dtype)
         # Per pair [receiver, sender]: the connection flag and, with mesh_space, the template offset and its norm.
         pair_parts = [connected.unsqueeze(-1)]
         if self.mesh_space:
@@ -210,7 +200,7 @@ class SceneGraphModel(nn.Module):
             mesh = (template.unsqueeze(1) - template.unsqueeze(0)) * both
             pair_parts += [mesh, torch.linalg.vector_norm(mesh, dim=-1, keepdim=True)]
         pairs = torch.cat(pair_parts, dim=-1)
-        mask = torch.cat([torch.ones_like(grasped), sphere_mask], dim=1)
+        mask = torch.cat([torch.ones_like(grasped), scene.sphere_mask], dim=1)
         difference = positions.unsqueeze(2) - positions.unsqueeze(1)  # [b, receiver, sender]
         receivers = torch.zeros(0, dtype=torch.long, device=keypoints.device)
         senders = receivers
@@ -230,65 +220,40 @@ class SceneGraphModel(nn.Module):
             edge_parts += [pairs[..., 1:], torch.linalg.vector_norm(difference, dim=-1, keepdim=True)]
         edges = torch.cat(edge_parts, dim=-1)
 
-        globals_ = torch.cat([action_end - action_start, action_radius.unsqueeze(-1)], dim=-1)
+        globals_ = torch.cat([action_end - action_start, scene.action_radius.unsqueeze(-1)], dim=-1)
         return nodes, edges, globals_, mask, receivers, senders
 
     @torch.jit.export
-    def step_outputs(
-        self,
-        keypoints: Tensor,
-        grasped: Tensor,
-        connectivity: Tensor,
-        spheres: Tensor,
-        sphere_radii: Tensor,
-        sphere_mask: Tensor,
-        action_start: Tensor,
-        action_end: Tensor,
-        action_radius: Tensor,
-        previous_keypoints: Tensor,
-        previous_spheres: Tensor,
-    ) -> list[Tensor]:
+    def step_outputs(self, scene: SceneTensors) -> list[Tensor]:
         """Raw node outputs (B, N, out) after each processing step (normalized
         units: the loss is taken on them)."""
-        nodes, edges, globals_, mask, receivers, senders = self.graph(
-            keypoints,
-            grasped,
-            connectivity,
-            spheres,
-            sphere_radii,
-            sphere_mask,
-            action_start,
-            action_end,
-            action_radius,
-            previous_keypoints,
-            previous_spheres,
-        )
+        nodes, edges, globals_, mask, receivers, senders = self.graph(scene)
         # Padded nodes may hold anything finite; normalized they stay finite.
         return self.net(
             self.node_norm(nodes), self.edge_norm(edges), self.global_norm(globals_), mask, receivers, senders
         )
 
-    def fit_normalization(self, batches: Iterable[tuple[tuple[Tensor, ...], Tensor]]) -> None:
-        """Fit every normalizer on (scene inputs, target positions (B, N, 3))
-        batches of the training data, clean (without noise)."""
+    def fit_normalization(self, batches: Iterable[tuple[SceneTensors, Tensor]]) -> None:
+        """Fit every normalizer on (scene, target positions (B, N, 3)) batches
+        of the training data, clean (without noise)."""
         moments = {"node": _Moments(), "edge": _Moments(), "global": _Moments()}
         target_sums: dict[str, Tensor] = {}
         with torch.no_grad():
-            for inputs, target in batches:
-                nodes, edges, globals_, mask, receivers, _ = self.graph(*inputs)
+            for scene, target in batches:
+                nodes, edges, globals_, mask, receivers, _ = self.graph(scene)
                 moments["node"].add(nodes, mask)
                 # A radius graph's edges are all between valid nodes.
                 edge_mask = torch.ones_like(receivers, dtype=torch.bool) if self.radius_edges else (
                     mask.unsqueeze(2) & mask.unsqueeze(1))  # fmt: skip
                 moments["edge"].add(edges, edge_mask)
                 moments["global"].add(globals_, torch.ones_like(globals_[:, 0], dtype=torch.bool))
-                self._add_target(target, inputs, mask, target_sums)
+                self._add_target(target, scene, mask, target_sums)
         moments["node"].into(self.node_norm)
         moments["edge"].into(self.edge_norm)
         moments["global"].into(self.global_norm)
         self._fit_target(target_sums)
 
-    def _add_target(self, target: Tensor, inputs: tuple[Tensor, ...], mask: Tensor, sums: dict[str, Tensor]) -> None:
+    def _add_target(self, target: Tensor, scene: SceneTensors, mask: Tensor, sums: dict[str, Tensor]) -> None:
         pass
 
     def _fit_target(self, sums: dict[str, Tensor]) -> None:
@@ -358,17 +323,18 @@ class PositionModel(SceneGraphModel):
             return self.target_norm(target - current - self.prior_step(current, previous, action_start, action_end))
         return self.target_norm(target - action_start.unsqueeze(1))
 
-    def _add_target(self, target: Tensor, inputs: tuple[Tensor, ...], mask: Tensor, sums: dict[str, Tensor]) -> None:
-        current = torch.cat([inputs[0], inputs[3]], dim=1)
-        previous = torch.cat([inputs[9], inputs[10]], dim=1)
-        change = target - current if self.predict_displacement else target - inputs[6].unsqueeze(1)
+    def _add_target(self, target: Tensor, scene: SceneTensors, mask: Tensor, sums: dict[str, Tensor]) -> None:
+        current = torch.cat([scene.keypoints, scene.spheres], dim=1)
+        previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
+        change = target - current if self.predict_displacement else target - scene.action_start.unsqueeze(1)
         w = mask.double().unsqueeze(-1)
         d, v = change.double() * w, (current - previous).double() * w
         batch = {"n": w.sum(), "d": d.sum((0, 1)), "dd": (d * d).sum((0, 1)), "v": v.sum((0, 1)),
                  "vv": (v * v).sum((0, 1)), "dv": (d * v).sum((0, 1))}  # fmt: skip
         if self.linear_prior:
-            k = inputs[0].shape[1]
-            f = linear_features(current.double(), previous.double(), inputs[6].double(), inputs[7].double()) * w
+            k = scene.keypoints.shape[1]
+            f = linear_features(current.double(), previous.double(), scene.action_start.double(),
+                                scene.action_end.double()) * w  # fmt: skip
             fk, dk, fs, ds = f[:, :k], d[:, :k], f[:, k:], d[:, k:]
             batch.update(
                 kgram=torch.einsum("bki,bkj->kij", fk, fk), kcross=torch.einsum("bki,bkj->kij", fk, dk),
@@ -404,38 +370,13 @@ class PositionModel(SceneGraphModel):
         stats["target"]["velocity_factor"] = [float(self.velocity_factor)]
         return stats
 
-    def forward(
-        self,
-        keypoints: Tensor,
-        grasped: Tensor,
-        connectivity: Tensor,
-        spheres: Tensor,
-        sphere_radii: Tensor,
-        sphere_mask: Tensor,
-        action_start: Tensor,
-        action_end: Tensor,
-        action_radius: Tensor,
-        previous_keypoints: Tensor,
-        previous_spheres: Tensor,
-    ) -> tuple[Tensor, Tensor]:
+    def forward(self, scene: SceneTensors) -> tuple[Tensor, Tensor]:
         """(keypoints (B, K, 3), spheres (B, M, 3)) ``horizon`` steps later."""
-        outputs = self.step_outputs(
-            keypoints,
-            grasped,
-            connectivity,
-            spheres,
-            sphere_radii,
-            sphere_mask,
-            action_start,
-            action_end,
-            action_radius,
-            previous_keypoints,
-            previous_spheres,
-        )
-        current = torch.cat([keypoints, spheres], dim=1)
-        previous = torch.cat([previous_keypoints, previous_spheres], dim=1)
-        positions = self.to_positions(outputs[-1], current, previous, action_start, action_end)
-        k = keypoints.shape[1]
+        outputs = self.step_outputs(scene)
+        current = torch.cat([scene.keypoints, scene.spheres], dim=1)
+        previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
+        positions = self.to_positions(outputs[-1], current, previous, scene.action_start, scene.action_end)
+        k = scene.keypoints.shape[1]
         return positions[:, :k], positions[:, k:]
 
 
@@ -445,34 +386,8 @@ class ActivityModel(SceneGraphModel):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config, node_out=2)
 
-    def forward(
-        self,
-        keypoints: Tensor,
-        grasped: Tensor,
-        connectivity: Tensor,
-        spheres: Tensor,
-        sphere_radii: Tensor,
-        sphere_mask: Tensor,
-        action_start: Tensor,
-        action_end: Tensor,
-        action_radius: Tensor,
-        previous_keypoints: Tensor,
-        previous_spheres: Tensor,
-    ) -> tuple[Tensor, Tensor]:
+    def forward(self, scene: SceneTensors) -> tuple[Tensor, Tensor]:
         """(keypoints (B, K), spheres (B, M)): P(moved) per node."""
-        outputs = self.step_outputs(
-            keypoints,
-            grasped,
-            connectivity,
-            spheres,
-            sphere_radii,
-            sphere_mask,
-            action_start,
-            action_end,
-            action_radius,
-            previous_keypoints,
-            previous_spheres,
-        )
-        moving = torch.softmax(outputs[-1], dim=-1)[..., 1]
-        k = keypoints.shape[1]
+        moving = torch.softmax(self.step_outputs(scene)[-1], dim=-1)[..., 1]
+        k = scene.keypoints.shape[1]
         return moving[:, :k], moving[:, k:]

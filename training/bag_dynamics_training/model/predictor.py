@@ -21,6 +21,11 @@ the mixed-horizon rollout takes its history from the h=1 chain's last step
 (the anchor minus that step's displacement).
 Models without motion history ignore it. Grasped flags stay as given
 (handles keep their state within a task).
+
+The public methods take the scene's tensors positionally, in
+:class:`~bag_dynamics_training.scene.SceneTensors` order (with ``trajectory``
+for the action in rollouts): that is the calling convention every bundle
+keeps. Inside, one :class:`SceneTensors` is passed.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import torch
 from torch import Tensor, nn
 
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.scene import SceneTensors
 
 ONE_STAGE = 1
 TWO_STAGE = 2
@@ -84,8 +90,12 @@ class Predictor(nn.Module):
         previous_spheres: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """One prediction ``horizon`` (1 or 5) steps ahead, one- or two-stage."""
-        scene = (keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end,
-                 action_radius, previous_keypoints, previous_spheres)  # fmt: skip
+        return self._step(mode, horizon, SceneTensors(
+            keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end,
+            action_radius, previous_keypoints, previous_spheres,
+        ))  # fmt: skip
+
+    def _step(self, mode: int, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor]:
         kp, sp = self._run(False, horizon, scene)
         if mode == self.one_stage:
             return kp, sp
@@ -93,16 +103,11 @@ class Predictor(nn.Module):
             raise ValueError(f"a step is one-stage (1) or two-stage (2), got mode {mode}")
         kp_moving, sp_moving = self._run(True, horizon, scene)
         threshold = self.moving_threshold if horizon == 1 else self.moving_threshold_h5
-        kp = torch.where((kp_moving > threshold).unsqueeze(-1), kp, keypoints)
-        sp = torch.where((sp_moving > threshold).unsqueeze(-1), sp, spheres)
+        kp = torch.where((kp_moving > threshold).unsqueeze(-1), kp, scene.keypoints)
+        sp = torch.where((sp_moving > threshold).unsqueeze(-1), sp, scene.spheres)
         return kp, sp
 
-    def _run(
-        self,
-        apm: bool,
-        horizon: int,
-        scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor],
-    ) -> tuple[Tensor, Tensor]:
+    def _run(self, apm: bool, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor]:
         """APM (``apm``) or PPM at ``horizon`` over the scene, chunk by chunk."""
         if horizon != 1 and horizon != self.long_horizon:
             raise ValueError(f"horizon must be 1 or 5, got {horizon}")
@@ -111,29 +116,26 @@ class Predictor(nn.Module):
         for part in self._chunks(scene):
             # TorchScript calls submodules by attribute only, hence one branch per module.
             if apm and horizon == 1:
-                kp, sp = self.apm1(*part)
+                kp, sp = self.apm1(part)
             elif apm:
-                kp, sp = self.apm5(*part)
+                kp, sp = self.apm5(part)
             elif horizon == 1:
-                kp, sp = self.ppm1(*part)
+                kp, sp = self.ppm1(part)
             else:
-                kp, sp = self.ppm5(*part)
+                kp, sp = self.ppm5(part)
             kps.append(kp)
             sps.append(sp)
         return torch.cat(kps), torch.cat(sps)
 
-    def _chunks(
-        self, scene: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]
-    ) -> list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]]:
-        keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, start, end, radius, prev_kp, prev_sp = (
-            scene
-        )
-        b = keypoints.shape[0]
-        parts: list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]] = []
-        for i in range(0, b, self.chunk):
-            j = min(i + self.chunk, b)
-            parts.append((keypoints[i:j], grasped[i:j], connectivity, spheres[i:j], sphere_radii[i:j],
-                          sphere_mask[i:j], start[i:j], end[i:j], radius[i:j], prev_kp[i:j], prev_sp[i:j]))  # fmt: skip
+    def _chunks(self, s: SceneTensors) -> list[SceneTensors]:
+        parts: list[SceneTensors] = []
+        for i in range(0, s.keypoints.shape[0], self.chunk):
+            j = min(i + self.chunk, s.keypoints.shape[0])
+            parts.append(SceneTensors(
+                s.keypoints[i:j], s.grasped[i:j], s.connectivity, s.spheres[i:j], s.sphere_radii[i:j],
+                s.sphere_mask[i:j], s.action_start[i:j], s.action_end[i:j], s.action_radius[i:j],
+                s.previous_keypoints[i:j], s.previous_spheres[i:j],
+            ))  # fmt: skip
         return parts
 
     @torch.jit.export

@@ -133,7 +133,7 @@ def loss_and_metric(
     APM: cross entropy over valid nodes, averaged over steps; the metric is
     the number of correctly classified valid nodes at the last step.
     """
-    outputs = model.step_outputs(*inputs.inputs())
+    outputs = model.step_outputs(inputs.tensors())
     mask = node_mask(batch).float()
     valid = mask.sum()
     k = batch.num_keypoints
@@ -181,7 +181,7 @@ def rollout_loss_and_metric(
         if j > 0:
             scene = scene.replace(keypoints=current[:, :k], spheres=current[:, k:], previous_keypoints=previous[:, :k],
                                   previous_spheres=previous[:, k:], action_start=start, action_end=end)  # fmt: skip
-        outputs = model.step_outputs(*scene.inputs())
+        outputs = model.step_outputs(scene.tensors())
         target = torch.cat([window.keypoints[:, j], window.spheres[:, j]], dim=1)
         normalized = model.normalized_target(target, current, previous, start, end)
         step_losses.append(_position_loss(outputs, normalized, mask, valid))
@@ -291,7 +291,7 @@ def fit_normalization(model: SceneGraphModel, samples: HorizonSamples, config: T
     loader = DataLoader(samples, batch_size=256, shuffle=False, collate_fn=samples.collate)
     device = next(model.parameters()).device
     batches = (
-        (batch.to(device).inputs(), torch.cat([targets.keypoints, targets.spheres], dim=1).to(device))
+        (batch.to(device).tensors(), torch.cat([targets.keypoints, targets.spheres], dim=1).to(device))
         for batch, targets in loader
     )
     model.fit_normalization(batches)
@@ -324,7 +324,7 @@ def classification_report(
     with torch.no_grad():
         for batch, targets in loader:
             batch, targets = batch.to(device), targets.to(device)
-            kp, sp = model(*batch.inputs())
+            kp, sp = model(batch.tensors())
             mask = node_mask(batch)
             probabilities.append(torch.cat([kp, sp], dim=1)[mask].cpu())
             threshold = config.moved_threshold if moved_threshold is None else moved_threshold

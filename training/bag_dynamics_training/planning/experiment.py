@@ -42,7 +42,8 @@ from bag_dynamics_training.bags.convert import episode_frames
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.model.predictor import MODES
-from bag_dynamics_training.planning.planner import Planner, PlanningError, State, shape_cost
+from bag_dynamics_training.planning.planner import Planner, PlanningError, shape_cost
+from bag_dynamics_training.scene import SceneState
 from bag_dynamics_training.sim.episode import PhysicsError, Push, PushingStart, SimSettings, Simulator
 from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, TASKS, Action
 
@@ -104,7 +105,7 @@ class Experiment:
         goal_push = self.sim.sample_pushes(start, rng, 1)[0]
         goal = self._final_keypoints(self.sim.execute_push(start, goal_push))[-1]
         pushes = self.sim.sample_pushes(start, rng, c.candidates)
-        state = State.at_rest(frame.keypoints[0], frame.grasped[0], frame.spheres[0], frame.sphere_radii[0])
+        state = SceneState.at_rest(frame.keypoints[0], frame.grasped[0], frame.spheres[0], frame.sphere_radii[0])
         trajectories = np.stack([p.positions(c.steps) for p in pushes])
         if not self._warm:
             self.planner.warm_up(state, trajectories, start.radius)

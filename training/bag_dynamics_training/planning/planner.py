@@ -19,36 +19,11 @@ from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.bundle import Bundle
 from bag_dynamics_training.model.candidates import rollout_candidates
 from bag_dynamics_training.model.predictor import MODES
+from bag_dynamics_training.scene import SceneState
 
 
 class PlanningError(BagDynamicsError):
     """A planning request does not fit the bundle (shapes, counts, mode)."""
-
-
-@dataclass(frozen=True)
-class State:
-    """One scene at rest or in motion: K keypoints and M spheres, metres (REP 103)."""
-
-    keypoints: np.ndarray  # float32 (K, 3)
-    grasped: np.ndarray  # bool (K,)
-    spheres: np.ndarray  # float32 (M, 3)
-    sphere_radii: np.ndarray  # float32 (M,)
-    previous_keypoints: np.ndarray  # float32 (K, 3): one time step earlier (the same at rest)
-    previous_spheres: np.ndarray  # float32 (M, 3)
-
-    def __post_init__(self) -> None:
-        k, m = self.keypoints.shape[0], self.spheres.shape[0]
-        shapes = {"keypoints": (self.keypoints, (k, 3)), "grasped": (self.grasped, (k,)),
-                  "spheres": (self.spheres, (m, 3)), "sphere_radii": (self.sphere_radii, (m,)),
-                  "previous_keypoints": (self.previous_keypoints, (k, 3)),
-                  "previous_spheres": (self.previous_spheres, (m, 3))}  # fmt: skip
-        for name, (array, shape) in shapes.items():
-            if array.shape != shape:
-                raise PlanningError(f"State.{name} has shape {array.shape}, expected {shape}")
-
-    @classmethod
-    def at_rest(cls, keypoints: np.ndarray, grasped: np.ndarray, spheres: np.ndarray, radii: np.ndarray) -> State:
-        return cls(keypoints, grasped, spheres, radii, keypoints, spheres)
 
 
 @dataclass(frozen=True)
@@ -76,7 +51,7 @@ class Planner:
         self.connectivity = bundle.connectivity
 
     def rollouts(
-        self, state: State, trajectories: np.ndarray, radius: float, steps: int
+        self, state: SceneState, trajectories: np.ndarray, radius: float, steps: int
     ) -> tuple[np.ndarray, np.ndarray]:
         """(keypoints (N, T, K, 3), spheres (N, T, M, 3)) under N trajectories (N, >= T + 1, 3)."""
         k = self.bundle.spec.num_keypoints
@@ -84,13 +59,11 @@ class Planner:
             raise PlanningError(f"the state has {state.keypoints.shape[0]} keypoints, the bundle's task {k}")
         if trajectories.ndim != 3 or trajectories.shape[2] != 3 or trajectories.shape[1] < steps + 1:
             raise PlanningError(f"trajectories must be (N, >= {steps + 1}, 3), got {trajectories.shape}")
-        scene = (state.keypoints, state.grasped, state.spheres, state.sphere_radii, state.previous_keypoints,
-                 state.previous_spheres)  # fmt: skip
         radii = np.full(trajectories.shape[0], float(radius), np.float32)
-        return rollout_candidates(self.bundle.predictor, self.connectivity, self.mode, steps, scene,
+        return rollout_candidates(self.bundle.predictor, self.connectivity, self.mode, steps, state,
                                   trajectories[:, : steps + 1], radii)  # fmt: skip
 
-    def warm_up(self, state: State, trajectories: np.ndarray, radius: float) -> None:
+    def warm_up(self, state: SceneState, trajectories: np.ndarray, radius: float) -> None:
         """Two short rollouts of the batch's shapes: TorchScript's profiling
         executor optimises a graph on its second call with given shapes, and
         a planning time should not include that."""
@@ -98,7 +71,7 @@ class Planner:
         for _ in range(2):
             self.rollouts(state, trajectories, radius, steps)
 
-    def plan(self, state: State, trajectories: np.ndarray, radius: float, steps: int, goal: np.ndarray) -> Plan:
+    def plan(self, state: SceneState, trajectories: np.ndarray, radius: float, steps: int, goal: np.ndarray) -> Plan:
         """Roll every candidate out and score its final keypoints against the goal shape (K, 3)."""
         start = time.perf_counter()
         kp, sp = self.rollouts(state, trajectories, radius, steps)

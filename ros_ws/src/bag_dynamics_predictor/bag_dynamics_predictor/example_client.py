@@ -20,16 +20,15 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollout
 from bag_dynamics_training.bags import schema
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.errors import BagDynamicsError
-from geometry_msgs.msg import Point
+from bag_dynamics_training.scene import SceneState
 from rclpy.node import Node
 from std_msgs.msg import Header
 
-from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
+from bag_dynamics_predictor.requests import rollout_request
 from bag_dynamics_predictor.rollout_adapter import pose_array_points
 from bag_dynamics_predictor.tool import run_tool
 
@@ -37,17 +36,11 @@ PROG = "example_client"
 
 
 def build_request(episode: object, steps: int) -> PredictRollout.Request:
-    """Frame 0 of ``episode`` and its planned trajectory as a service request."""
-    header = Header(frame_id=schema.DATA_FRAME)
-    request = PredictRollout.Request(steps=steps, mode=PredictRollout.Request.MODE_NODE_DEFAULT)
-    request.keypoints = keypoints_to_cloud(episode.keypoints[0], episode.grasped[0], header)
-    request.spheres = spheres_to_cloud(episode.spheres[0], episode.sphere_radii[0], header)
-    # At rest: the state one step earlier is the current one.
-    request.previous_keypoints, request.previous_spheres = request.keypoints, request.spheres
-    request.action = Action(header=header, controlled_object=int(episode.controlled_object),
-                            radius=float(episode.controlled_radius), time_step=episode.time_step)  # fmt: skip
-    request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in episode.controlled[: steps + 1].tolist()]
-    return request
+    """Frame 0 of ``episode`` (at rest: its own previous state) and its planned trajectory as a request."""
+    state = SceneState.at_rest(episode.keypoints[0], episode.grasped[0], episode.spheres[0], episode.sphere_radii[0])
+    return rollout_request(state, episode.controlled, controlled_object=int(episode.controlled_object),
+                           radius=float(episode.controlled_radius), time_step=episode.time_step,
+                           header=Header(frame_id=schema.DATA_FRAME), steps=steps)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:

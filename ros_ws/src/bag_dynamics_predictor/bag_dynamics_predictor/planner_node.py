@@ -21,7 +21,6 @@ from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollouts
 from bag_dynamics_training.sim.pushes import Push, aim_push, continue_push
 from bag_dynamics_training.tasks import TIME_STEP
-from geometry_msgs.msg import Point
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.task import Future
@@ -29,6 +28,7 @@ from sensor_msgs.msg import PointCloud2
 
 from bag_dynamics_predictor.node_main import run
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
+from bag_dynamics_predictor.requests import action_message
 from bag_dynamics_predictor.rollout_adapter import pose_array_points
 
 
@@ -109,11 +109,8 @@ class PlannerNode(Node):
         self.pending.add_done_callback(lambda future: self.on_rollouts(future, pushes, request.actions))
 
     def action(self, push: Push, cloud: PointCloud2) -> Action:
-        action = Action(controlled_object=Action.CONTROLLED_SPHERE_EFFECTOR, radius=float(self.radius),
-                        time_step=TIME_STEP)  # fmt: skip
-        action.header = cloud.header
-        action.positions = [Point(x=x, y=y, z=z) for x, y, z in push.positions(self.horizon).tolist()]
-        return action
+        return action_message(push.positions(self.horizon), Action.CONTROLLED_SPHERE_EFFECTOR, self.radius, TIME_STEP,
+                              cloud.header)  # fmt: skip
 
     def outside_spheres(self, keypoints: PointCloud2, spheres: PointCloud2) -> list[tuple[np.ndarray, float]]:
         """Return the spheres outside the bag's footprint (the one inside it cannot be pushed at)."""

@@ -33,7 +33,7 @@ from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.evaluate import evaluate
 from bag_dynamics_training.model.report import markdown
-from geometry_msgs.msg import Point
+from bag_dynamics_training.scene import SceneState
 from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from std_msgs.msg import Header
@@ -41,6 +41,7 @@ from torch import Tensor
 
 from bag_dynamics_predictor.markers import edges
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
+from bag_dynamics_predictor.requests import action_message, rollout_request
 from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points
 from bag_dynamics_predictor.tool import run_tool
 
@@ -95,20 +96,12 @@ class ServicePredictor:
         out_sp = np.repeat(spheres.numpy()[:, None], steps, axis=1)  # padding slots stay as given
         for i in range(b):
             valid = sphere_mask[i].numpy()
-            # The previous state one time step before the current one (the node checks it), or the
-            # current one again, same stamp, for a scene at rest.
-            at_rest = torch.equal(previous_keypoints[i], keypoints[i]) and torch.equal(previous_spheres[i], spheres[i])
-            header, before = self._headers(0 if at_rest else self.time_step)
-            request = PredictRollout.Request(steps=steps, mode=mode)
-            request.keypoints = keypoints_to_cloud(keypoints[i].numpy(), grasped[i].numpy(), header)
-            request.spheres = spheres_to_cloud(spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], header)
-            request.previous_keypoints = keypoints_to_cloud(previous_keypoints[i].numpy(), grasped[i].numpy(), before)
-            request.previous_spheres = spheres_to_cloud(
-                previous_spheres[i].numpy()[valid], sphere_radii[i].numpy()[valid], before
-            )
-            request.action = Action(header=header, controlled_object=self.controlled,
-                                    radius=float(action_radius[i]), time_step=self.time_step)  # fmt: skip
-            request.action.positions = [Point(x=x, y=y, z=z) for x, y, z in trajectory[i, : steps + 1].tolist()]
+            state = SceneState(keypoints[i].numpy(), grasped[i].numpy(), spheres[i].numpy()[valid],
+                               sphere_radii[i].numpy()[valid], previous_keypoints[i].numpy(),
+                               previous_spheres[i].numpy()[valid])  # fmt: skip
+            request = rollout_request(state, trajectory[i].numpy(), controlled_object=self.controlled,
+                                      radius=float(action_radius[i]), time_step=self.time_step,
+                                      header=self._header(), steps=steps, mode=mode)  # fmt: skip
             response = self._call(request)
             out_kp[i] = [pose_array_points(a) for a in response.rollout.keypoints]
             if valid.any():
@@ -117,12 +110,11 @@ class ServicePredictor:
                 self.recorded.append((out_kp[i], out_sp[i][:, valid]))
         return torch.from_numpy(out_kp), torch.from_numpy(out_sp)
 
-    def _headers(self, gap: float) -> tuple[Header, Header]:
-        """Headers of the current clouds (stamped at 1 s) and of the previous ones ``gap`` seconds earlier."""
-        now, before = Header(frame_id=schema.DATA_FRAME), Header(frame_id=schema.DATA_FRAME)
-        now.stamp.sec = 1
-        before.stamp.sec, before.stamp.nanosec = divmod(1_000_000_000 - round(gap * 1e9), 1_000_000_000)
-        return now, before
+    def _header(self) -> Header:
+        """The current clouds' header: stamped at 1 s, so the previous state's stamp stays positive."""
+        header = Header(frame_id=schema.DATA_FRAME)
+        header.stamp.sec = 1
+        return header
 
     def _call(self, request: PredictRollout.Request) -> PredictRollout.Response:
         start = time.perf_counter()
@@ -223,9 +215,8 @@ def topic_latency(node: Node, episode: object, repeats: int = 20) -> dict[str, f
     arrived: list[float] = []
     rollouts = node.create_subscription(Rollout, "rollout", lambda _: arrived.append(time.perf_counter()), 10)
     steps = min(60, episode.num_frames - 1)
-    action = Action(controlled_object=int(episode.controlled_object), radius=float(episode.controlled_radius),
-                    time_step=episode.time_step)  # fmt: skip
-    action.positions = [Point(x=x, y=y, z=z) for x, y, z in episode.controlled[: steps + 1].tolist()]
+    action = action_message(episode.controlled[: steps + 1], episode.controlled_object, episode.controlled_radius,
+                            episode.time_step)  # fmt: skip
     sent_clouds = itertools.count()
 
     def next_clouds() -> Header:

@@ -24,6 +24,7 @@ from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.bundle import Bundle
 from bag_dynamics_training.model.candidates import rollout_candidates
 from bag_dynamics_training.model.predictor import MODES
+from bag_dynamics_training.scene import SceneState
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import Header
@@ -50,15 +51,10 @@ CONTROLLED = {"sphere_effector": Action.CONTROLLED_SPHERE_EFFECTOR, "left_handle
 
 @dataclass(frozen=True)
 class Scene:
-    """One input state, checked: K keypoints and M spheres in ``header.frame_id``."""
+    """One input state, checked against the bundle, in ``header.frame_id`` at ``header.stamp``."""
 
     header: Header
-    keypoints: np.ndarray  # float32 (K, 3)
-    grasped: np.ndarray  # bool (K,)
-    spheres: np.ndarray  # float32 (M, 3)
-    radii: np.ndarray  # float32 (M,)
-    previous_keypoints: np.ndarray  # float32 (K, 3): one time step earlier
-    previous_spheres: np.ndarray  # float32 (M, 3)
+    state: SceneState
 
 
 class RolloutAdapter:
@@ -110,7 +106,7 @@ class RolloutAdapter:
         current = self._state(keypoints, spheres, "")
         self._check_together(keypoints, spheres, "")
         if not self.needs_history:
-            return Scene(keypoints.header, *current, current[0], current[2])
+            return Scene(keypoints.header, SceneState.at_rest(*current))
         if previous_keypoints is None or previous_keypoints.width * previous_keypoints.height == 0:
             raise RequestError(
                 "this bundle uses motion history: it needs the previous keypoint and sphere clouds "
@@ -130,7 +126,7 @@ class RolloutAdapter:
         if not np.array_equal(previous[3], current[3]):
             raise RequestError("previous sphere cloud's radii differ from the current one's: not the same spheres")
         self._check_one_step_before(previous_keypoints, keypoints, previous, current)
-        return Scene(keypoints.header, *current, previous[0], previous[2])
+        return Scene(keypoints.header, SceneState(*current, previous[0], previous[2]))
 
     def _check_together(self, keypoints: PointCloud2, spheres: PointCloud2, which: str) -> None:
         """Refuse a keypoint and a sphere cloud stamped more than half a time step apart (one instant)."""
@@ -221,11 +217,9 @@ class RolloutAdapter:
         if trajectories.ndim != 3 or trajectories.shape[1:] != (steps + 1, 3) or radii.shape != trajectories.shape[:1]:
             raise RequestError(f"trajectories must be (N, {steps + 1}, 3) with N radii, "
                                f"got {trajectories.shape} and {radii.shape}")  # fmt: skip
-        state = (scene.keypoints, scene.grasped, scene.spheres, scene.radii, scene.previous_keypoints,
-                 scene.previous_spheres)  # fmt: skip
         action_radii = np.where(radii > 0, radii, HANDLE_RADIUS)
-        return rollout_candidates(self.predictor, self.connectivity, mode, steps, state, trajectories, action_radii,
-                                  self.device, chunk=max(1, CHUNK_SCENE_STEPS // steps), check=check,
+        return rollout_candidates(self.predictor, self.connectivity, mode, steps, scene.state, trajectories,
+                                  action_radii, self.device, chunk=max(1, CHUNK_SCENE_STEPS // steps), check=check,
                                   chunk_seconds=CHUNK_SECONDS)  # fmt: skip
 
     def predict_actions(
@@ -271,7 +265,7 @@ class RolloutAdapter:
         radii = np.array([a.radius for a in actions], dtype=np.float32)
         kp, sp = self.predict(scene, np.stack(trajectories), radii, steps, mode, check=check)
         rollouts = [self.rollout_message(scene, kp[i], sp[i], mode, a.time_step) for i, a in enumerate(actions)]
-        return rollouts, kp, sp, scene.radii
+        return rollouts, kp, sp, scene.state.sphere_radii
 
     def rollout_message(
         self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float
