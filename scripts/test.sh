@@ -9,4 +9,10 @@ source "$ROOT/scripts/env.sh"
 cd "$ROOT"
 # One torch thread per test process and child (tests/conftest.py says why).
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
-exec python -m pytest "$@"
+# One pytest worker per core (TEST_WORKERS=0: none); tests that start busy processes of their own
+# run one at a time on one worker (the "serial" group, tests/conftest.py).
+workers="${TEST_WORKERS:-$(nproc)}"
+if [[ $workers == 0 ]]; then
+  exec python -m pytest "$@"
+fi
+exec python -m pytest -n "$workers" --dist loadgroup "$@"

@@ -13,6 +13,10 @@ from support import ProcessPool
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
+# Fixtures of tests that start busy processes of their own (nodes, a Ray cluster, the main job).
+PROCESS_FIXTURES = {"ros_domain", "processes", "module_processes"}
+
+
 def pytest_configure(config: pytest.Config) -> None:
     import torch
 
@@ -25,6 +29,16 @@ def pytest_configure(config: pytest.Config) -> None:
             "(or `source scripts/env.sh` first)",
             returncode=2,
         )
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist (scripts/test.sh runs one worker per core) the tests that start busy
+    processes run one at a time, on one worker, while the other worker takes the rest: two of
+    them at once would put four busy processes on two cores and stretch every stop and answer
+    they wait for."""
+    for item in items:
+        if item.get_closest_marker("serial") or PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.xdist_group("serial"))
 
 
 @pytest.fixture(scope="session")

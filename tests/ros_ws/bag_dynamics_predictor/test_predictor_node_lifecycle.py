@@ -167,12 +167,10 @@ def test_transitions_with_calls_in_flight_answer_every_call_and_the_node_lives(
            "shutdown": shutdown}  # fmt: skip
     node, client, batch_client = _serving_node(processes, bundle, rclpy_context, "/busy")
     try:
-        started = time.monotonic()
-        assert _answered(client, batch_client.call_async(_long_batch(256, 120)), 120)
-        alone = time.monotonic() - started
-        assert alone > 1.0, f"the long call took {alone:.2f} s: too short to be in flight"
+        # The largest call takes tens of seconds here: one still unanswered after a second is in flight.
         calls = [batch_client.call_async(_long_batch(256, 120)), client.predict.call_async(request(steps=10))]
-        time.sleep(0.3 * alone)  # the long one in flight
+        _answered(client, calls[0], 1.0)
+        assert not calls[0].done(), "the long call ended before the transitions"
         for name in transitions:
             assert client.transition(ids[name]), name
         for call in calls:

@@ -128,6 +128,7 @@ def _assert_same_task(a: TaskFolder, b: TaskFolder) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.serial
 @pytest.mark.timeout(1200)
 def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_straight_one(tmp_path):
     tiny = tmp_path / "tiny.json"
