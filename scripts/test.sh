@@ -11,7 +11,8 @@ cd "$ROOT"
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 # One pytest worker per core (TEST_WORKERS=0: none); tests that start busy processes of their own
 # run one at a time on one worker (the "serial" group, tests/conftest.py).
-workers="${TEST_WORKERS:-$(nproc)}"
+# (Not nproc: it answers OMP_NUM_THREADS, just set to 1.)
+workers="${TEST_WORKERS:-$(python -c 'import os; print(len(os.sched_getaffinity(0)))')}"
 if [[ $workers == 0 ]]; then
   exec python -m pytest "$@"
 fi

@@ -24,6 +24,7 @@ import sys
 from pathlib import Path
 
 from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.model.config import CONFIG_DIR
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -98,7 +99,7 @@ def _train(args: argparse.Namespace) -> int:
 def _config_from(path: Path | None, args: argparse.Namespace, names: tuple[str, ...]) -> object:
     import dataclasses
 
-    from bag_dynamics_training.zoo.config import load_train_config
+    from bag_dynamics_training.model.config import load_train_config
 
     overrides = {name: getattr(args, name) for name in names if getattr(args, name) is not None}
     return dataclasses.replace(load_train_config(path), **overrides)
@@ -150,9 +151,10 @@ def _plan(args: argparse.Namespace) -> int:
 
 
 def _zoo(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.model.config import load_train_config
     from bag_dynamics_training.sim.bag_mesh import BagShape
     from bag_dynamics_training.sim.episode import SimSettings
-    from bag_dynamics_training.zoo.config import ZooConfig, load_train_config, parse_tasks
+    from bag_dynamics_training.zoo.config import ZooConfig, parse_tasks
     from bag_dynamics_training.zoo.engine import Zoo, ZooInterruptedError
 
     config = ZooConfig(counts=tuple(args.counts), seed=args.seed, ppm=load_train_config(args.ppm_config),
@@ -202,9 +204,6 @@ def _benchmark(args: argparse.Namespace) -> int:
 
     benchmarks.run(args.what, args)
     return 0
-
-
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 
 def schema_topics() -> tuple[str, str, str]:

@@ -23,9 +23,10 @@ import torch
 from bag_dynamics_training.bags.read import read_bag
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import load_bundle
-from bag_dynamics_training.zoo.config import ZooConfig, load_train_config, parse_tasks
+from bag_dynamics_training.model.config import BUNDLE_MODULES, load_train_config
+from bag_dynamics_training.zoo.config import ZooConfig, parse_tasks
 from bag_dynamics_training.zoo.publish import README_MARK, bundle_dir, models_dir, publish
-from bag_dynamics_training.zoo.stages import RUNS, TaskFolder
+from bag_dynamics_training.zoo.stages import TaskFolder
 from support import FAST_SIM, ROOT
 
 TASKS = (1, 7)
@@ -54,7 +55,8 @@ import signal, sys
 signal.signal(signal.SIGINT, signal.default_int_handler)
 sys.path.insert(0, {tests!r})
 from pathlib import Path
-from bag_dynamics_training.zoo.config import ZooConfig, load_train_config
+from bag_dynamics_training.model.config import load_train_config
+from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.engine import Zoo
 from support import FAST_SIM
 tiny = load_train_config(Path({tiny!r}))
@@ -116,7 +118,7 @@ def _assert_same_task(a: TaskFolder, b: TaskFolder) -> None:
         for x, y in zip(ea, eb, strict=True):
             np.testing.assert_array_equal(x.keypoints, y.keypoints)
             np.testing.assert_array_equal(x.spheres, y.spheres)
-    for module, horizon in RUNS:
+    for module, horizon in BUNDLE_MODULES:
         wa = torch.load(a.run(module, horizon) / "best.pt", weights_only=True)
         wb = torch.load(b.run(module, horizon) / "best.pt", weights_only=True)
         assert wa.keys() == wb.keys()
@@ -165,7 +167,7 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
         a, b = TaskFolder.of(straight, index), TaskFolder.of(resumed, index)
         _assert_same_task(a, b)
         budget = json.loads((b.root / "budget.json").read_text())
-        assert budget["trajectories"] == COUNTS and budget["epochs"] == {f"{m}_h{h}": 2 for m, h in RUNS}
+        assert budget["trajectories"] == COUNTS and budget["epochs"] == {f"{m}_h{h}": 2 for m, h in BUNDLE_MODULES}
         assert budget["seconds"]["simulate"] > 0 and budget["core_seconds"] > 0 and "cpu_seconds" not in budget
         assert "evaluate finished" in (b.root / "zoo.log").read_text()
         # Published: the bundle where the node installs bundles from, the report and test bag under models/.
@@ -277,7 +279,7 @@ def test_a_zoo_recorded_before_a_training_field_existed_resumes_but_not_with_ano
 def test_a_run_record_matches_the_zoo_run_it_was_made_as_and_nothing_else():
     config = ZooConfig(sim=FAST_SIM, steps=5)
     record = json.loads(json.dumps(config.record()["runs"]))
-    assert all(config.trains_run_as(m, h, record[f"{m}_h{h}"]) for m, h in RUNS)
+    assert all(config.trains_run_as(m, h, record[f"{m}_h{h}"]) for m, h in BUNDLE_MODULES)
     assert not config.trains_run_as("ppm", 5, record["ppm_h1"])  # another horizon
     older = dict(record["apm_h1"])
     del older["final_lr_factor"], older["lr_schedule"]  # written before they existed: their defaults

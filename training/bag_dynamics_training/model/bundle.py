@@ -34,7 +34,7 @@ import bag_dynamics_training
 from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.keypoints import KeypointSpec
-from bag_dynamics_training.model.config import TrainConfig, to_dict
+from bag_dynamics_training.model.config import BUNDLE_MODULES, TrainConfig, to_dict
 from bag_dynamics_training.model.linear import LinearBaselines
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import Predictor
@@ -42,7 +42,6 @@ from bag_dynamics_training.tasks import TIME_STEP, Task
 
 BUNDLE_FORMAT = 3  # 2: previous state inputs, normalization, APM thresholds; 3: one file, no module copies
 MANIFEST = "manifest.json"
-MODULES = (("apm", 1), ("ppm", 1), ("apm", 5), ("ppm", 5))
 # The predictor's attribute holding each module (scripted submodules stay reachable after loading).
 MODULE_ATTRIBUTES = {("apm", 1): "apm1", ("ppm", 1): "ppm1", ("apm", 5): "apm5", ("ppm", 5): "ppm5"}
 PREDICTOR_FILE = "predictor.pt"
@@ -127,7 +126,7 @@ def export_bundle(
     default and how it was chosen, ``time_step`` the seconds one model step
     spans (the training data's frame period; all recorded in the manifest)."""
     out = Path(out)
-    missing = sorted(set(MODULES) - set(modules))
+    missing = sorted(set(BUNDLE_MODULES) - set(modules))
     if missing:
         raise BundleError(f"{out}: modules {missing} are missing; a bundle needs APM and PPM at h=1 and h=5")
     if out.exists():
@@ -169,7 +168,7 @@ def export_bundle(
                     "horizon": h,
                     "config": to_dict(configs[(m, h)]),
                 }
-                for m, h in MODULES
+                for m, h in BUNDLE_MODULES
             },
             "predictor": {"file": PREDICTOR_FILE, "methods": ["forward", *PREDICTOR_METHODS]},
             "training": training or {},

@@ -9,14 +9,20 @@ shared/reference/original-dataset.md)."""
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, TypeVar
 
 from bag_dynamics_training.errors import ConfigError
 
 T = TypeVar("T")
 
-MODULES = ("apm", "ppm")
+MODULE_KINDS = ("apm", "ppm")
+# The four modules a bundle holds, (kind, horizon): what the zoo trains per task.
+BUNDLE_MODULES = (("apm", 1), ("ppm", 1), ("apm", 5), ("ppm", 5))
+# The committed training configurations (training/configs): the zoo's and `bagdyn train`'s defaults.
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
 DEVICES = ("cpu", "cuda")
 NOISE_UNITS = ("m", "step")
 LR_SCHEDULES = ("constant", "cosine")
@@ -133,8 +139,8 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
-        if self.module not in MODULES:
-            raise ConfigError(f"module must be one of {MODULES}, got {self.module!r}")
+        if self.module not in MODULE_KINDS:
+            raise ConfigError(f"module must be one of {MODULE_KINDS}, got {self.module!r}")
         if self.noise_units not in NOISE_UNITS:
             raise ConfigError(f"noise_units must be one of {NOISE_UNITS}, got {self.noise_units!r}")
         if self.lr_schedule not in LR_SCHEDULES:
@@ -185,3 +191,14 @@ def from_dict(cls: type[T], data: dict[str, Any]) -> T:
         return cls(**values)
     except TypeError as error:
         raise ConfigError(f"bad {cls.__name__}: {error}") from error
+
+
+def load_train_config(path: Path | None) -> TrainConfig:
+    """A TrainConfig from a JSON file of its fields ('model': ModelConfig fields); None or empty: the defaults."""
+    text = path.read_text() if path else ""
+    try:
+        fields = json.loads(text) if text.strip() else {}
+    except json.JSONDecodeError as error:
+        raise ConfigError(f"{path}: not readable JSON ({error})") from error
+    model = from_dict(ModelConfig, fields.pop("model", {}))
+    return from_dict(TrainConfig, {**fields, "model": model})

@@ -46,11 +46,10 @@ from bag_dynamics_training.dataset.samples import HorizonSamples
 from bag_dynamics_training.errors import DatasetError
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.linear import LINEAR_DYNAMICS, LINEAR_FOLLOW, LinearBaselines
-from bag_dynamics_training.model.predictor import MIXED_HORIZON, ONE_STAGE, TWO_STAGE
+from bag_dynamics_training.model.predictor import MODES, ONE_STAGE, TWO_STAGE
 from bag_dynamics_training.tasks import Action
 
 SINGLE_STEP_MODES = {"one-stage": ONE_STAGE, "two-stage": TWO_STAGE}
-ROLLOUT_MODES = {"one-stage": ONE_STAGE, "two-stage": TWO_STAGE, "mixed-horizon": MIXED_HORIZON}
 BASELINE = "zero-motion"
 CONSTANT_VELOCITY = "constant-velocity"
 DAMPED_VELOCITY = "damped-velocity"
@@ -143,7 +142,7 @@ def long_horizon(
 ) -> dict[str, dict[str, np.ndarray]]:  # fmt: skip
     """Per-episode, per-step errors {mode or baseline: {"keypoints": (E, T), "spheres": (E, T)}}
     (``modes``: the predictor's rollout modes to run, default all three)."""
-    modes = ROLLOUT_MODES if modes is None else modes
+    modes = MODES if modes is None else modes
     steps = min(steps, min(e.num_frames for e in episodes) - 1)
     connectivity = torch.from_numpy(spec.connectivity())
     out: dict[str, dict[str, list[np.ndarray]]] = defaultdict(lambda: defaultdict(list))
@@ -295,7 +294,7 @@ def evaluate(
                 for name, parts in errors.items()
             }
             paired = {mode: {base: _wins(means[mode], means[base]) for base in ROLLOUT_BASELINES}
-                      for mode in ROLLOUT_MODES}  # fmt: skip
+                      for mode in MODES}  # fmt: skip
             paired["mixed-horizon"]["two-stage"] = _wins(means["mixed-horizon"], means["two-stage"])
             paired["two-stage"]["one-stage"] = _wins(means["two-stage"], means["one-stage"])
             results["long_horizon_paired"][action] = paired
@@ -396,7 +395,7 @@ def _plot(out_dir: Path, results: dict, per_action: dict[str, dict[str, np.ndarr
         lh = results["long_horizon"][action]
         last = len(lh[BASELINE]["keypoints_mean"])
         _episode_bars(plt, {n: lh[n]["episode_means"] for n in lh},
-                      [BASELINE, DAMPED_VELOCITY, LINEAR_DYNAMICS, LINEAR_FOLLOW, *ROLLOUT_MODES],
+                      [BASELINE, DAMPED_VELOCITY, LINEAR_DYNAMICS, LINEAR_FOLLOW, *MODES],
                       out_dir / f"long_horizon_episodes_{action}.png",
                       f"{prefix}mean error over steps 1-{last} per episode, {action}")  # fmt: skip
 

@@ -9,10 +9,12 @@ from pathlib import Path
 
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.keypoints import KeypointSpec
-from bag_dynamics_training.model.bundle import MODULES, BundleError, export_bundle, make_predictor
-from bag_dynamics_training.model.evaluate import ROLLOUT_MODES, fit_damping, long_horizon
+from bag_dynamics_training.model.bundle import BundleError, export_bundle, make_predictor
+from bag_dynamics_training.model.config import BUNDLE_MODULES
+from bag_dynamics_training.model.evaluate import fit_damping, long_horizon
 from bag_dynamics_training.model.gating import tune_gate
 from bag_dynamics_training.model.linear import LinearBaselines
+from bag_dynamics_training.model.predictor import MODES
 from bag_dynamics_training.model.train import SPEC_FILE, SUMMARY_FILE, load_best
 from bag_dynamics_training.tasks import TASKS, TIME_STEP
 
@@ -30,7 +32,7 @@ def export_runs(runs: Path | str, out: Path | str) -> Path:
     modules, configs, training = {}, {}, {}
     specs: dict[Path, KeypointSpec] = {}
     tasks = set()
-    for module, horizon in MODULES:
+    for module, horizon in BUNDLE_MODULES:
         run = runs / run_name(module, horizon)
         modules[(module, horizon)], configs[(module, horizon)] = load_best(run)
         summary_path = run / SUMMARY_FILE
@@ -96,7 +98,7 @@ def choose_serving_mode(
     predictor = make_predictor(modules, spec, thresholds)
     errors = long_horizon(predictor, valid, spec, SERVING_STEPS, damping, linear)  # type: ignore[arg-type]
     means = {name: float(errors[name]["keypoints"].mean()) for name in errors}
-    mode = min(ROLLOUT_MODES, key=lambda name: means[name])
+    mode = min(MODES, key=lambda name: means[name])
     return {"mode": mode, "steps": SERVING_STEPS, "validation_mean_error_m": means}
 
 

@@ -15,24 +15,12 @@ from typing import Any
 
 from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict, to_dict
+from bag_dynamics_training.model.config import CONFIG_DIR, TrainConfig, from_dict, load_train_config, to_dict
 from bag_dynamics_training.sim.episode import SimSettings
 from bag_dynamics_training.sim.generate import settings_record
 from bag_dynamics_training.tasks import SPLITS, TASKS
 
 CONFIG_FILE = "zoo.json"
-CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-
-
-def load_train_config(path: Path | None) -> TrainConfig:
-    """A TrainConfig from a JSON file of its fields ('model': ModelConfig fields); None or empty: the defaults."""
-    text = path.read_text() if path else ""
-    try:
-        fields = json.loads(text) if text.strip() else {}
-    except json.JSONDecodeError as error:
-        raise ConfigError(f"{path}: not readable JSON ({error})") from error
-    model = from_dict(ModelConfig, fields.pop("model", {}))
-    return from_dict(TrainConfig, {**fields, "model": model})
 
 
 def normalized_run(record: dict[str, Any]) -> dict[str, Any]:
@@ -53,8 +41,8 @@ class ZooConfig:
 
     counts: tuple[int, int, int] = (64, 8, 16)  # trajectories per split: train, valid, test
     seed: int = 0
-    ppm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIGS / "default.json"))
-    apm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIGS / "apm.json"))
+    ppm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIG_DIR / "default.json"))
+    apm: TrainConfig = field(default_factory=lambda: load_train_config(CONFIG_DIR / "apm.json"))
     ppm_epochs: int = 24
     apm_epochs: int = 5
     batches: int = 60  # per epoch; 0: all

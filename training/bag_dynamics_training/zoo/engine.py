@@ -31,11 +31,12 @@ from tqdm import tqdm
 
 from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.model.config import BUNDLE_MODULES
 from bag_dynamics_training.model.train import SUMMARY_FILE
 from bag_dynamics_training.zoo import stages
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.publish import BUDGET_FILE, publish, published_with
-from bag_dynamics_training.zoo.stages import RUNS, TaskFolder
+from bag_dynamics_training.zoo.stages import TaskFolder
 
 RETRIES = 3  # a stage whose worker died is run again this often (then the task fails)
 
@@ -100,7 +101,7 @@ class TaskState:
     def save_budget(self) -> None:
         # Epochs from the runs themselves: a run finished by an earlier (killed) zoo reported to no driver.
         epochs = {}
-        for module, horizon in RUNS:
+        for module, horizon in BUNDLE_MODULES:
             summary = self.folder.run(module, horizon) / SUMMARY_FILE
             if summary.is_file():
                 epochs[f"{module}_h{horizon}"] = int(json.loads(summary.read_text())["epochs"])
@@ -189,7 +190,7 @@ class Zoo:
             state.shards.extend(plan.jobs)
             if not plan.jobs:
                 state.stage = "data"
-        state.runs_left = {key for key in RUNS if not folder.run_done(*key)}
+        state.runs_left = {key for key in BUNDLE_MODULES if not folder.run_done(*key)}
         if state.stage == "train" and not state.runs_left:
             state.stage = "evaluate"
         return state
@@ -216,7 +217,7 @@ class Zoo:
         return []
 
     def _runs(self, state: TaskState, room: int) -> list[tuple[str, Callable, tuple]]:
-        keys = [key for key in RUNS if key in state.runs_left][:room]
+        keys = [key for key in BUNDLE_MODULES if key in state.runs_left][:room]
         state.runs_left -= set(keys)  # submitted; a failure fails the task
         return [(f"train_{m}_h{h}", stages.train_run, (self.config, state.folder, m, h)) for m, h in keys]
 
@@ -279,7 +280,7 @@ class Zoo:
         if state.stage in nxt:
             state.stage = nxt[state.stage]
             if state.stage == "train":
-                state.runs_left = {key for key in RUNS if not state.folder.run_done(*key)}
+                state.runs_left = {key for key in BUNDLE_MODULES if not state.folder.run_done(*key)}
                 if not state.runs_left:
                     state.stage = "evaluate"
 

@@ -13,8 +13,9 @@ from pathlib import Path
 
 from bag_dynamics_training.atomic import staged, write_text
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
+from bag_dynamics_training.model.config import BUNDLE_MODULES
 from bag_dynamics_training.zoo.config import ZooConfig
-from bag_dynamics_training.zoo.stages import BUDGET_FILE, REPORT_FILE, RUNS, TaskFolder
+from bag_dynamics_training.zoo.stages import BUDGET_FILE, REPORT_FILE, TaskFolder
 
 BUNDLES = Path("ros_ws/src/bag_dynamics_predictor/bundles")
 MODELS = Path("models")
@@ -114,7 +115,7 @@ def published_with(root: Path, index: int, config: ZooConfig) -> bool:
         manifest = read_manifest(bundle)
     except BundleError:
         return False
-    for module, horizon in RUNS:
+    for module, horizon in BUNDLE_MODULES:
         run = manifest["modules"].get(f"{module}_h{horizon}", {})
         if not config.trains_run_as(module, horizon, run.get("config", {})):
             return False

@@ -25,11 +25,11 @@ from pathlib import Path
 
 from bag_dynamics_training.atomic import clear_stale, staged, write_json
 from bag_dynamics_training.errors import DatasetError
+from bag_dynamics_training.model.config import BUNDLE_MODULES
 from bag_dynamics_training.sim.generate import Job, Plan, assemble, prepare, simulate_job
 from bag_dynamics_training.tasks import SPLITS, task
 from bag_dynamics_training.zoo.config import ZooConfig
 
-RUNS = (("apm", 1), ("ppm", 1), ("apm", 5), ("ppm", 5))
 REPORT_FILE = "report.md"
 BUDGET_FILE = "budget.json"
 
@@ -125,7 +125,7 @@ def retire_stale_runs(config: ZooConfig, folder: TaskFolder) -> Path | None:
             return True
         return not config.trains_run_as(module, horizon, record)
 
-    if not any(stale(m, h) for m, h in RUNS):
+    if not any(stale(m, h) for m, h in BUNDLE_MODULES):
         return None
     target = folder.root / "previous" / time.strftime("%Y%m%d-%H%M%S")
     target.mkdir(parents=True, exist_ok=True)
