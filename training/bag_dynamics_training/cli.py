@@ -9,7 +9,7 @@
     bagdyn train --train BAG... --valid BAG... --module apm|ppm --horizon H --run RUN_DIR
     bagdyn export --runs RUNS_DIR --out BUNDLE     (RUNS_DIR/{apm,ppm}_h{1,5})
     bagdyn evaluate --bundle BUNDLE --split NAME=BAG[,BAG] ... --out REPORT
-    bagdyn zoo --tasks 1-20 --counts 64 8 16 --out ZOO [--address RAY] [--publish REPO]
+    bagdyn zoo --tasks 1-20 --counts 64 8 16 --out ZOO [--engine ray|local] [--address RAY] [--publish REPO]
     bagdyn benchmark reader|model|simulator
 
 Errors in the data are reported as one line naming the file and the problem,
@@ -24,7 +24,8 @@ import sys
 from pathlib import Path
 
 from bag_dynamics_training.errors import BagDynamicsError
-from bag_dynamics_training.model.config import CONFIG_DIR
+from bag_dynamics_training.model.config import CONFIG_DIR, DEVICES
+from bag_dynamics_training.zoo.executors import ENGINES
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -157,13 +158,22 @@ def _zoo(args: argparse.Namespace) -> int:
     from bag_dynamics_training.zoo.config import ZooConfig, parse_tasks
     from bag_dynamics_training.zoo.engine import Zoo, ZooInterruptedError
 
-    config = ZooConfig(counts=tuple(args.counts), seed=args.seed, ppm=load_train_config(args.ppm_config),
-                       apm=load_train_config(args.apm_config), ppm_epochs=args.ppm_epochs, apm_epochs=args.apm_epochs,
-                       batches=args.batches, steps=args.steps,
-                       sim=SimSettings(shape=BagShape(spacing=args.spacing)))  # fmt: skip
+    # Only what was given: the defaults live in ZooConfig and the config files.
+    given = {name: getattr(args, name) for name in ("seed", "ppm_epochs", "apm_epochs", "batches", "steps", "device")
+             if getattr(args, name) is not None}  # fmt: skip
+    if args.counts is not None:
+        given["counts"] = tuple(args.counts)
+    if args.ppm_config is not None:
+        given["ppm"] = load_train_config(args.ppm_config)
+    if args.apm_config is not None:
+        given["apm"] = load_train_config(args.apm_config)
+    if args.spacing is not None:
+        given["sim"] = SimSettings(shape=BagShape(spacing=args.spacing))
+    config = ZooConfig(**given)
     zoo = Zoo(config, args.out, parse_tasks(args.tasks), publish_root=args.publish)
     try:
-        result = zoo.run(address=args.address, cpus=args.cpus, progress=not args.quiet, retrain=args.retrain)
+        result = zoo.run(engine=args.engine, address=args.address, cpus=args.cpus, progress=not args.quiet,
+                         retrain=args.retrain)  # fmt: skip
     except ZooInterruptedError as error:
         print(f"bagdyn zoo: {error}", file=sys.stderr)
         return 130
@@ -301,28 +311,34 @@ def build_parser() -> argparse.ArgumentParser:
     summary.add_argument("--out", type=Path, required=True, help="folder for README.md, ablation.png and copies")
     summary.set_defaults(handler=_ablate_summary)
 
-    zoo = commands.add_parser("zoo", help="every stage of many tasks, run by Ray (locally or on a cluster); resumed")
+    zoo = commands.add_parser("zoo", help="every stage of one task or many, on Ray (local or a cluster) or in local "
+                                           "processes; resumed")  # fmt: skip
     zoo.add_argument(
         "--tasks",
         nargs="+",
         required=True,
         help="task indices or ranges, worked on in this order: 1-20, or 11 13 1-20, or 2,4",
     )
-    zoo.add_argument("--counts", nargs=3, type=int, default=[64, 8, 16], help="trajectories: train valid test")
+    zoo.add_argument("--counts", nargs=3, type=int, help="trajectories: train valid test (default 64 8 16)")
     zoo.add_argument("--out", type=Path, required=True, help="zoo folder, task<N>/ per task (resumed)")
-    zoo.add_argument("--ppm-config", type=Path, default=CONFIG_DIR / "default.json", help="PPM TrainConfig JSON")
-    zoo.add_argument("--apm-config", type=Path, default=CONFIG_DIR / "apm.json", help="APM TrainConfig JSON")
-    zoo.add_argument("--ppm-epochs", type=int, default=24, help="PPM epoch cap (default 24)")
-    zoo.add_argument("--apm-epochs", type=int, default=5, help="APM epoch cap (default 5)")
-    zoo.add_argument("--batches", type=int, default=60, help="batch cap per epoch; 0: all (default 60)")
-    zoo.add_argument("--steps", type=int, default=60, help="long-horizon evaluation steps (default 60)")
-    zoo.add_argument("--spacing", type=float, default=0.02, help="mesh resolution in metres")
-    zoo.add_argument("--seed", type=int, default=0, help="base seed of simulation and training")
+    zoo.add_argument("--ppm-config", type=Path,
+                     help=f"PPM TrainConfig JSON (default {CONFIG_DIR.name}/default.json)")  # fmt: skip
+    zoo.add_argument("--apm-config", type=Path, help=f"APM TrainConfig JSON (default {CONFIG_DIR.name}/apm.json)")
+    zoo.add_argument("--ppm-epochs", type=int, help="PPM epoch cap (default 24)")
+    zoo.add_argument("--apm-epochs", type=int, help="APM epoch cap (default 5)")
+    zoo.add_argument("--batches", type=int, help="batch cap per epoch; 0: all (default 60)")
+    zoo.add_argument("--steps", type=int, help="long-horizon evaluation steps (default 60)")
+    zoo.add_argument("--spacing", type=float, help="mesh resolution in metres (default 0.02)")
+    zoo.add_argument("--seed", type=int, help="base seed of simulation and training (default 0)")
     zoo.add_argument("--retrain", action="store_true",
                      help="take other training settings than the zoo was started with: tasks trained otherwise are "
                           "trained again on their data (old runs kept under task<N>/previous/)")  # fmt: skip
+    zoo.add_argument("--engine", choices=ENGINES, default="ray",
+                     help="ray: a local Ray or the cluster at --address (default); local: child processes of this "
+                          "one, without Ray")  # fmt: skip
     zoo.add_argument("--address", help="a running Ray cluster (e.g. auto or ray://HEAD:10001); default: a local Ray")
-    zoo.add_argument("--cpus", type=int, help="local Ray: CPUs to use (default: all)")
+    zoo.add_argument("--cpus", type=int, help="a local Ray's CPUs, or the local engine's processes (default: all)")
+    zoo.add_argument("--device", choices=DEVICES, help="torch device of the trainings (default cpu)")
     zoo.add_argument("--publish", type=Path, help="repository root: copy each finished task in, write models/README.md")
     zoo.add_argument("--quiet", action="store_true", help="no progress bar")
     zoo.set_defaults(handler=_zoo)

@@ -1,7 +1,9 @@
-"""The zoo on a local Ray with 2 CPUs: a tiny zoo (2 tasks, short coarse
-trajectories, a few training steps) run straight through, and run again with
-one Ray worker killed mid-stage and then the whole run stopped (Ctrl-C); the resumed
-run must give the same data, weights and evaluation, redo nothing that was
+"""The zoo with 2 CPUs: a tiny zoo (2 tasks, short coarse trajectories, a few
+training steps) run straight through on the local engine (no Ray), and run
+again on a two-node Ray cluster on this machine (the README's cluster path,
+`--address`) with one Ray worker killed mid-stage and then the whole run
+stopped (Ctrl-C); the resumed run must give the same data, weights and
+evaluation as the straight one, use both nodes, redo nothing that was
 finished, and publish every task with a summary."""
 
 from __future__ import annotations
@@ -63,18 +65,25 @@ tiny = load_train_config(Path({tiny!r}))
 config = ZooConfig(counts=(2, 1, 1), ppm=tiny, apm=tiny, ppm_epochs={ppm_epochs}, apm_epochs=2, batches=2, steps=5,
                    sim=FAST_SIM)
 publish = Path({publish!r}) if {publish!r} else None
-result = Zoo(config, {out!r}, {tasks!r}, publish_root=publish).run(cpus=2, progress=False, retrain={retrain})
+result = Zoo(config, {out!r}, {tasks!r}, publish_root=publish).run(engine={engine!r}, address={address!r},
+                                                                    cpus=2, progress=False, retrain={retrain})
 print("RESULT", result.done, result.failed, result.skipped, flush=True)
 sys.exit(1 if result.failed else 0)
 """
 
 
 def _command(
-    out: Path, tiny: Path, publish: Path | None = None, ppm_epochs: int = 2, retrain: bool = False
+    out: Path,
+    tiny: Path,
+    publish: Path | None = None,
+    ppm_epochs: int = 2,
+    retrain: bool = False,
+    engine: str = "ray",
+    address: str | None = None,
 ) -> list[str]:
     script = RUN.format(
         tests=str(ROOT / "tests"), tiny=str(tiny), out=str(out), tasks=list(TASKS), publish=str(publish or ""),
-        ppm_epochs=ppm_epochs, retrain=retrain,
+        ppm_epochs=ppm_epochs, retrain=retrain, engine=engine, address=address,
     )  # fmt: skip
     return [sys.executable, "-c", script]
 
@@ -100,6 +109,28 @@ def _wait(condition, process: subprocess.Popen, what: str, timeout: float = 300.
             raise AssertionError(f"the zoo ended ({process.returncode}) before {what}:\n{process.stdout.read()}")
         assert time.monotonic() < deadline, f"no {what} within {timeout} s"
         time.sleep(0.05)
+
+
+def _nodes(log: Path) -> set[str]:
+    return set(re.findall(r"^--- \S+, pid \d+, [^,]+, node (\S+)$", log.read_text(), re.M)) if log.is_file() else set()
+
+
+@pytest.fixture(scope="module")
+def ray_cluster():
+    """Two Ray nodes of one CPU each on this machine, as `ray start --head` and `ray start --address`
+    make them on a cluster (README); the zoo connects with --address."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    from ray.cluster_utils import Cluster
+
+    memory = 100 * 1024**2
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "object_store_memory": memory,
+                                                           "include_dashboard": False})  # fmt: skip
+    cluster.add_node(num_cpus=1, object_store_memory=memory)
+    cluster.wait_for_nodes()
+    try:
+        yield cluster.address
+    finally:
+        cluster.shutdown()
 
 
 def _pids(log: Path) -> list[int]:
@@ -132,14 +163,14 @@ def _assert_same_task(a: TaskFolder, b: TaskFolder) -> None:
 @pytest.mark.slow
 @pytest.mark.serial
 @pytest.mark.timeout(1200)
-def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_straight_one(tmp_path):
+def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_straight_one(tmp_path, ray_cluster):
     tiny = tmp_path / "tiny.json"
     tiny.write_text(json.dumps(TINY_MODEL))
     straight, resumed, repo = tmp_path / "straight", tmp_path / "resumed", tmp_path / "repo"
-    _run(_command(straight, tiny))
+    _run(_command(straight, tiny, engine="local"))  # the same zoo without Ray: compared with the Ray run below
 
     process = subprocess.Popen(
-        _command(resumed, tiny, repo),
+        _command(resumed, tiny, repo, address=ray_cluster),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -159,7 +190,7 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
         _kill_group(process)
     assert not first.done()
     simulated_before = len(_pids(first.log("simulate")))
-    output = _run(_command(resumed, tiny, repo))
+    output = _run(_command(resumed, tiny, repo, address=ray_cluster))
     assert f"RESULT {list(TASKS)} {{}} []" in output
 
     trajectories = sum(COUNTS.values())
@@ -181,6 +212,9 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
     # (the killed one was retried within the first run: its worker's header, then the retry's).
     assert len(_pids(first.log("simulate"))) == simulated_before
     assert trajectories <= simulated_before <= trajectories + 1
+    # The cluster's two nodes both ran stages; the local engine ran none on Ray.
+    assert len(set().union(*(_nodes(TaskFolder.of(resumed, i).log("simulate")) for i in TASKS)) - {"local"}) == 2
+    assert _nodes(TaskFolder.of(straight, TASKS[0]).log("simulate")) == {"local"}
     summary = (repo / "models" / "README.md").read_text()
     for index in TASKS:
         assert re.search(rf"^\| {index} \| ", summary, re.M), summary
@@ -188,7 +222,7 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
     assert (repo / "models" / "zoo_long_horizon_per_action.png").stat().st_size > 0
 
     # Run again: every task is published with these settings, so none is made again.
-    output = _run(_command(resumed, tiny, repo))
+    output = _run(_command(resumed, tiny, repo, address=ray_cluster))
     assert f"RESULT [] {{}} {list(TASKS)}" in output
     # Publishing again replaces the zoo's own files, never a README written by hand.
     (models_dir(repo, TASKS[0]) / "README.md").write_text("# by hand\n")
@@ -198,7 +232,7 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
     # Other training settings with --retrain: every task is trained again on its data, kept aside, published again.
     simulated = {i: len(_pids(TaskFolder.of(resumed, i).log("simulate"))) for i in TASKS}
     before = {i: json.loads((TaskFolder.of(resumed, i).root / "budget.json").read_text()) for i in TASKS}
-    output = _run(_command(resumed, tiny, repo, ppm_epochs=3, retrain=True))
+    output = _run(_command(resumed, tiny, repo, ppm_epochs=3, retrain=True, address=ray_cluster))
     assert f"RESULT {list(TASKS)} {{}} []" in output
     for index in TASKS:
         folder = TaskFolder.of(resumed, index)
@@ -211,7 +245,7 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
         assert budget["epochs"] == {"apm_h1": 2, "ppm_h1": 3, "apm_h5": 2, "ppm_h5": 3}
         manifest = json.loads((bundle_dir(repo, index) / "manifest.json").read_text())
         assert manifest["modules"]["ppm_h5"]["config"]["max_epochs"] == 3
-    output = _run(_command(resumed, tiny, repo, ppm_epochs=3))
+    output = _run(_command(resumed, tiny, repo, ppm_epochs=3, address=ray_cluster))
     assert f"RESULT [] {{}} {list(TASKS)}" in output
 
 

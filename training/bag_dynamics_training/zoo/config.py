@@ -15,7 +15,7 @@ from typing import Any
 
 from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.model.config import CONFIG_DIR, TrainConfig, from_dict, load_train_config, to_dict
+from bag_dynamics_training.model.config import CONFIG_DIR, DEVICES, TrainConfig, from_dict, load_train_config, to_dict
 from bag_dynamics_training.sim.episode import SimSettings
 from bag_dynamics_training.sim.generate import settings_record
 from bag_dynamics_training.tasks import SPLITS, TASKS
@@ -48,6 +48,7 @@ class ZooConfig:
     batches: int = 60  # per epoch; 0: all
     steps: int = 60  # long-horizon evaluation
     sim: SimSettings = field(default_factory=SimSettings)
+    device: str = "cpu"  # the trainings' torch device (recorded in each run: another device trains again)
 
     def __post_init__(self) -> None:
         if len(self.counts) != len(SPLITS) or min(self.counts) < 1:
@@ -63,13 +64,15 @@ class ZooConfig:
                 raise ConfigError(f"{name} is out of range: {getattr(self, name)!r}")
         if self.steps > self.sim.frames - 1:
             raise ConfigError(f"steps {self.steps} exceeds the trajectories' {self.sim.frames - 1} steps")
+        if self.device not in DEVICES:
+            raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
 
     @property
     def split_counts(self) -> dict[str, int]:
         return dict(zip(SPLITS, self.counts, strict=True))
 
     def train_config(self, module: str, horizon: int) -> TrainConfig:
-        """The run of one module at one horizon: one torch thread (one core per run)."""
+        """The run of one module at one horizon: one torch thread (one core per run), on the zoo's device."""
         base, epochs = (self.ppm, self.ppm_epochs) if module == "ppm" else (self.apm, self.apm_epochs)
         return dataclasses.replace(
             base,
@@ -79,7 +82,7 @@ class ZooConfig:
             max_epochs=epochs,
             max_batches_per_epoch=self.batches,
             threads=1,
-            device="cpu",
+            device=self.device,
         )
 
     def trains_run_as(self, module: str, horizon: int, record: Any) -> bool:

@@ -1,8 +1,10 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
-"""The zoo's engine: every stage of every task is a Ray task needing one CPU
-(one torch thread), on a local Ray that the run starts (the default) or on a
-running cluster (``address``) whose nodes share the output folder.
+"""The zoo's engine: every stage of every task needs one CPU (one torch thread)
+and runs as a Ray task, on a local Ray that the run starts (the default) or on a
+running cluster (``address``) whose nodes share the output folder, or with
+``engine="local"`` as a child process of the driver, without Ray
+(:mod:`.executors`).
 
 The driver keeps at most as many Ray tasks in flight as the cluster has CPUs,
 and submits the next stage of the earliest task first (an earlier task's trainings before
@@ -17,7 +19,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import signal
 import threading
 import time
@@ -35,10 +36,9 @@ from bag_dynamics_training.model.config import BUNDLE_MODULES
 from bag_dynamics_training.model.train import SUMMARY_FILE
 from bag_dynamics_training.zoo import stages
 from bag_dynamics_training.zoo.config import ZooConfig
+from bag_dynamics_training.zoo.executors import Executor, check_engine, make_executor
 from bag_dynamics_training.zoo.publish import BUDGET_FILE, publish, published_with
 from bag_dynamics_training.zoo.stages import TaskFolder
-
-RETRIES = 3  # a stage whose worker died is run again this often (then the task fails)
 
 
 @contextlib.contextmanager
@@ -127,36 +127,29 @@ class Zoo:
         self.publish_root = publish_root.resolve() if publish_root else None
 
     def run(
-        self, *, address: str | None = None, cpus: int | None = None, progress: bool = True, retrain: bool = False
+        self,
+        *,
+        engine: str = "ray",
+        address: str | None = None,
+        cpus: int | None = None,
+        progress: bool = True,
+        retrain: bool = False,
     ) -> ZooResult:
-        """``retrain``: take other training settings than the zoo was started
+        """``engine``: ``ray`` (a local Ray of ``cpus`` CPUs, or the cluster at
+        ``address``) or ``local`` (``cpus`` child processes, no Ray).
+        ``retrain``: take other training settings than the zoo was started
         with (see :meth:`ZooConfig.save_or_check`); tasks trained otherwise are
         trained again on their data and published again."""
-        import ray
-
+        check_engine(engine, address, cpus)
         self.config.save_or_check(self.out, retrain=retrain)
         skipped = [i for i in self.tasks if self.publish_root and published_with(self.publish_root, i, self.config)]
         states = [self._state(i) for i in self.tasks if i not in skipped]
         if not states:
             return ZooResult(done=[], failed={}, skipped=skipped)
-        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        executor = make_executor(engine, address=address, cpus=cpus)
         try:
-            if address:
-                ray.init(address=address, log_to_driver=False, logging_level="ERROR")
-            else:
-                ray.init(
-                    num_cpus=cpus or os.cpu_count() or 1,
-                    include_dashboard=False,
-                    log_to_driver=False,
-                    logging_level="ERROR",
-                    object_store_memory=200 * 1024**2,
-                )
-        except Exception as error:  # Ray raises many types (ConnectionError, RuntimeError, ValueError)
-            raise ZooError(f"cannot start Ray{f' at {address}' if address else ''}: {error}") from error
-        try:
-            capacity = max(1, int(ray.cluster_resources().get("CPU", 1)))
             with terminate_as_interrupt():
-                self._drive(states, capacity, ray, progress)
+                self._drive(states, executor, progress)
         except KeyboardInterrupt:
             for state in states:
                 if not state.finished:
@@ -165,7 +158,7 @@ class Zoo:
                 "interrupted; what finished is kept, run the same command again to continue"
             ) from None
         finally:
-            ray.shutdown()
+            executor.close()
         return ZooResult(
             done=[s.folder.index for s in states if s.stage == "done"],
             failed={s.folder.index: s.error for s in states if s.stage == "failed"},
@@ -221,11 +214,8 @@ class Zoo:
         state.runs_left -= set(keys)  # submitted; a failure fails the task
         return [(f"train_{m}_h{h}", stages.train_run, (self.config, state.folder, m, h)) for m, h in keys]
 
-    def _drive(self, states: list[TaskState], capacity: int, ray: Any, progress: bool) -> None:
-        remote = {
-            fn: ray.remote(num_cpus=1, max_retries=RETRIES)(fn)
-            for fn in (stages.simulate, stages.make_data, stages.train_run, stages.export_and_evaluate)
-        }
+    def _drive(self, states: list[TaskState], executor: Executor, progress: bool) -> None:
+        capacity = executor.capacity
         units = sum(
             len(s.shards) + (s.stage in ("simulate", "data")) + len(s.runs_left) + (s.stage != "publish")
             for s in states
@@ -236,7 +226,7 @@ class Zoo:
         def submit(state: TaskState, stage: str, fn: Callable, args: tuple) -> None:
             state.running += 1
             state.log(f"{stage} started")
-            in_flight[remote[fn].remote(*args)] = (state, stage)
+            in_flight[executor.submit(fn, args)] = (state, stage)
 
         while True:
             for state in states:
@@ -250,15 +240,14 @@ class Zoo:
             if not in_flight:
                 break
             # A timeout, so Ctrl-C reaches Python between waits (a blocking wait would hold it back).
-            ready, _ = ray.wait(list(in_flight), num_returns=1, timeout=0.5)
-            if not ready:
+            ready = executor.wait(list(in_flight), timeout=0.5)
+            if ready is None:
                 continue
-            state, stage = in_flight.pop(ready[0])
+            state, stage = in_flight.pop(ready)
             state.running -= 1
             try:
-                result = ray.get(ready[0])
-            except Exception as error:  # a stage's own error, or its worker died RETRIES times
-                cause = getattr(error, "cause", None) or error
+                result = executor.result(ready)
+            except Exception as cause:  # a stage's own error, or its worker died RETRIES times
                 state.stage, state.error = "failed", f"{stage}: {type(cause).__name__}: {cause}"
                 state.shards.clear()
                 state.log(f"FAILED {state.error} (see logs/{stage.split('_')[0]}*.log)")

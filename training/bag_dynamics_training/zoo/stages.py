@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import sys
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -89,13 +90,21 @@ class TaskFolder:
         return (self.report / REPORT_FILE).is_file()
 
 
+def _node() -> str:
+    """The Ray node this stage runs on (its id), or ``local`` outside Ray."""
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        return ray.get_runtime_context().get_node_id()
+    return "local"
+
+
 @contextlib.contextmanager
 def logged(folder: TaskFolder, stage: str) -> Iterator[None]:
     """Send what a stage prints (and its traceback, if it fails) to the task's log of that stage."""
     path = folder.log(stage)
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("a", buffering=1) as log:
-        log.write(f"--- {stage}, pid {os.getpid()}, {time.strftime('%Y-%m-%d %H:%M:%S')}\n")
+        log.write(f"--- {stage}, pid {os.getpid()}, {time.strftime('%Y-%m-%d %H:%M:%S')}, node {_node()}\n")
         with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
             try:
                 yield
