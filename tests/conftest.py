@@ -13,10 +13,6 @@ from support import ProcessPool
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-# Fixtures of tests that start busy processes of their own (nodes, a Ray cluster, the main job).
-PROCESS_FIXTURES = {"ros_domain", "processes", "module_processes"}
-
-
 def pytest_configure(config: pytest.Config) -> None:
     import torch
 
@@ -32,12 +28,13 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under pytest-xdist (scripts/test.sh runs one worker per core) the tests that start busy
-    processes run one at a time, on one worker, while the other worker takes the rest: two of
-    them at once would put four busy processes on two cores and stretch every stop and answer
-    they wait for."""
+    """Under pytest-xdist (scripts/test.sh runs one worker per core) the tests marked ``serial``
+    (several busy processes of their own, or an answer they time: Ray, the main job, lifecycle
+    changes and signals under load, concurrent clients, the closed loop) run one at a time on one
+    worker: two of them at once would put four busy processes on two cores and stretch every stop
+    and answer they wait for. The other tests, DDS ones included, share both workers."""
     for item in items:
-        if item.get_closest_marker("serial") or PROCESS_FIXTURES & set(getattr(item, "fixturenames", ())):
+        if item.get_closest_marker("serial"):
             item.add_marker(pytest.mark.xdist_group("serial"))
 
 

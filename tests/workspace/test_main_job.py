@@ -10,6 +10,9 @@ import numpy as np
 import pytest
 from support import ROOT
 
+# Several busy processes, or answers timed under load: one such module's tests at a time (tests/conftest.py).
+pytestmark = pytest.mark.serial
+
 EPISODES = 1  # of the committed test bag's 16: the whole bag takes minutes through the service
 
 

@@ -65,6 +65,7 @@ class Client:
         import rclpy
         from bag_dynamics_msgs.msg import Action, Rollout
         from bag_dynamics_msgs.srv import PredictRollout, PredictRollouts
+        from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
         from rclpy.executors import SingleThreadedExecutor
         from sensor_msgs.msg import PointCloud2
@@ -79,10 +80,13 @@ class Client:
         self.spheres_pub = self.node.create_publisher(PointCloud2, f"{namespace}/spheres", 10)
         self.action_pub = self.node.create_publisher(Action, f"{namespace}/action", 10)
         self.rollouts, self.finals = [], []
+        self.received: dict[str, int] = {}  # the node's cloud counts in its latest /diagnostics report
+        self.published = {"keypoints_clouds": 0, "spheres_clouds": 0}
         subs = [
             self.node.create_subscription(Rollout, f"{namespace}/rollout", self.rollouts.append, 10),
             self.node.create_subscription(PoseArray, f"{namespace}/predicted_keypoints", self.finals.append, 10),
         ]
+        self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diagnostics, 10)
         assert self.client.wait_for_service(timeout_sec=30), "predict_rollout is not offered"
         assert self.batch_client.wait_for_service(timeout_sec=30), "predict_rollouts is not offered"
         # Matched both ways before a test publishes once: on a loaded machine discovery takes seconds.
@@ -90,6 +94,22 @@ class Client:
         assert self.spin_until(
             lambda: all(p.get_subscription_count() for p in pubs) and all(s.get_publisher_count() for s in subs)
         ), "the node's topics did not match"
+
+    def _on_diagnostics(self, message) -> None:
+        for status in message.status:
+            values = {v.key: v.value for v in status.values}
+            if "keypoints_clouds" in values and status.name.startswith(self.namespace.rstrip("/") + "/"):
+                self.received = {k: int(values[k]) for k in self.published if k in values}
+
+    def publish_clouds(self, keypoints, spheres, timeout=30.0) -> None:
+        """Publish a keypoint and a sphere cloud and wait until the node reports both received
+        (its /diagnostics counts), so that what the test sends next comes after them."""
+        self.spheres_pub.publish(spheres)
+        self.keypoints_pub.publish(keypoints)
+        self.published["keypoints_clouds"] += 1
+        self.published["spheres_clouds"] += 1
+        assert self.spin_until(lambda: all(self.received.get(k, 0) >= n for k, n in self.published.items()),
+                               timeout), f"the node reported {self.received}, {self.published} were sent"  # fmt: skip
 
     def spin_until(self, done, timeout=30.0):
         deadline = time.monotonic() + timeout

@@ -17,6 +17,9 @@ from bag_dynamics_training.sim.pushes import aim_push
 from bag_dynamics_training.tasks import task
 from support import ROOT, mesh_bundle, wait_for_line
 
+# Several busy processes, or answers timed under load: one such module's tests at a time (tests/conftest.py).
+pytestmark = pytest.mark.serial
+
 BIN = ROOT / "ros_ws" / "install" / "bag_dynamics_predictor" / "lib" / "bag_dynamics_predictor"
 NAMESPACE = "/closed_loop_test"
 SPACING, SEED, HORIZON, REPLAN = 0.03, 3, 10, 5

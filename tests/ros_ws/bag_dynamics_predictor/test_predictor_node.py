@@ -14,10 +14,8 @@ from .conftest import EXECUTABLE, Client, K, start_node
 
 
 def refused_action(client, node, keypoints, spheres):
-    """Publish the clouds, then an action; the node's warning line about it."""
-    client.spheres_pub.publish(spheres)
-    client.keypoints_pub.publish(keypoints)
-    client.spin_until(lambda: False, timeout=0.5)
+    """Publish the clouds, then (once the node has them) an action; the node's warning line about it."""
+    client.publish_clouds(keypoints, spheres)
     client.action_pub.publish(action())
     return wait_for_line(node, "ignored action", timeout=20)[-1]
 

@@ -8,11 +8,17 @@ from __future__ import annotations
 import statistics
 import time
 
+import numpy as np
 import pytest
+import rclpy
+from bag_dynamics_predictor.rollout_adapter import pose_array_points
 from support import wait_for_line
 
 from .conftest import Client, start_node
 from .test_predictor_node import action, clouds, request
+
+# Several busy processes, or answers timed under load: one such module's tests at a time (tests/conftest.py).
+pytestmark = pytest.mark.serial
 
 LONG = 60  # steps of the topic rollout a short call must not wait behind
 
@@ -41,10 +47,7 @@ def _timed_call(client: Client, r: object) -> float:
 @pytest.mark.dds
 @pytest.mark.slow
 def test_a_short_call_does_not_wait_behind_a_topic_rollout(client):
-    kp, sp = clouds()
-    client.keypoints_pub.publish(kp)
-    client.spheres_pub.publish(sp)
-    client.spin_until(lambda: False, timeout=0.5)
+    client.publish_clouds(*clouds())
     alone = [_timed_call(client, request(steps=1, mode=3)) for _ in range(5)]
 
     def topic_alone() -> float:
@@ -55,37 +58,71 @@ def test_a_short_call_does_not_wait_behind_a_topic_rollout(client):
         return time.perf_counter() - sent
 
     long_alone = [topic_alone() for _ in range(2)][-1]
-    during, order = [], []
-    for _ in range(3):
+    # 1-step calls back to back from the moment the action is sent until its rollout arrives. Behind the
+    # topic rollout (one executor thread for both) no call would be answered once the node has taken the
+    # action, so only the calls before that (a few ms) could be; beside it they keep being answered.
+    answered, during = [], []
+    for _ in range(2):
         client.rollouts.clear()
         client.action_pub.publish(action(points=LONG + 1))
-        client.spin_until(lambda: False, timeout=min(0.05, long_alone / 4))  # the topic rollout is running now
-        start = time.perf_counter()
-        future = client.client.call_async(request(steps=1, mode=3))
-        assert client.spin_until(lambda f=future: f.done() or bool(client.rollouts), timeout=60)
-        order.append("call" if future.done() and not client.rollouts else "rollout")
-        assert client.spin_until(future.done, timeout=60) and future.result().success
-        during.append(time.perf_counter() - start)
-        assert client.spin_until(lambda: bool(client.rollouts), timeout=60)
+        count = 0
+        while not client.rollouts:
+            start = time.perf_counter()
+            future = client.client.call_async(request(steps=1, mode=3))
+            assert client.spin_until(future.done, timeout=60) and future.result().success
+            if not client.rollouts:
+                count += 1
+                during.append(time.perf_counter() - start)
+        answered.append(count)
     print(f"\n1-step call alone: median {1000 * statistics.median(alone):.0f} ms; {LONG}-step topic rollout alone: "
-          f"{1000 * long_alone:.0f} ms; 1-step call during it: median {1000 * statistics.median(during):.0f} ms "
-          f"(answered first {order.count('call')}/3)")  # fmt: skip
-    # Behind the topic rollout (one executor thread for both) every call would come after the rollout.
-    assert order.count("call") >= 2, order
+          f"{1000 * long_alone:.0f} ms; 1-step calls answered during it: {answered} (median "
+          f"{1000 * statistics.median(during or [0.0]):.0f} ms)")  # fmt: skip
+    assert min(answered) >= 3, answered
 
 
 @pytest.mark.dds
 @pytest.mark.slow
-def test_concurrent_clients_are_all_served(client):
-    r = request(steps=10, mode=3)
-    alone = [_timed_call(client, r) for _ in range(3)]
-    start = time.perf_counter()
-    futures = [client.client.call_async(request(steps=10, mode=3)) for _ in range(8)]
-    assert client.spin_until(lambda: all(f.done() for f in futures), timeout=120)
-    total = time.perf_counter() - start
-    assert all(f.result().success for f in futures), [f.result().message for f in futures]
-    print(f"\n10-step call alone: median {1000 * statistics.median(alone):.0f} ms; 8 concurrent: all answered in "
-          f"{1000 * total:.0f} ms ({1000 * total / 8:.0f} ms per call; 2 workers)")  # fmt: skip
+def test_concurrent_clients_are_all_served_each_with_its_own_answer(client, rclpy_context):
+    """Eight client nodes call at once, each with another request (3 to 10 steps): every call is
+    answered, and each with the rollout of its own request (the one a lone call of it gets)."""
+    from bag_dynamics_msgs.srv import PredictRollout
+
+    requests = [request(steps=steps, mode=3) for steps in range(3, 11)]
+    nodes = [rclpy.create_node(f"concurrent_client_{i}", context=rclpy_context) for i in range(len(requests))]
+    try:
+        callers = [n.create_client(PredictRollout, f"{client.namespace}/predict_rollout") for n in nodes]
+        alone, expected, resent = [], [], 0
+        for node, caller, r in zip(nodes, callers, requests, strict=True):
+            client.executor.add_node(node)
+            assert caller.wait_for_service(timeout_sec=30)
+            # Each client's own lone call first. wait_for_service sees the server, not the server seeing
+            # this new client's response reader: DDS may drop an answer sent before that match (a known
+            # rmw race for fresh clients), so the lone call is sent again after a silence.
+            for _ in range(3):
+                started = time.perf_counter()
+                future = caller.call_async(r)
+                if client.spin_until(future.done, timeout=15):
+                    break
+                caller.remove_pending_request(future)
+                resent += 1
+            assert future.done() and future.result().success, "a lone call was never answered"
+            alone.append(time.perf_counter() - started)
+            expected.append(pose_array_points(future.result().rollout.keypoints[-1]))
+        start = time.perf_counter()
+        futures = [caller.call_async(r) for caller, r in zip(callers, requests, strict=True)]
+        assert client.spin_until(lambda: all(f.done() for f in futures), timeout=120), "a call was never answered"
+        total = time.perf_counter() - start
+        for r, future, final in zip(requests, futures, expected, strict=True):
+            response = future.result()
+            assert response.success, response.message
+            assert len(response.rollout.keypoints) == r.steps, "an answer to another request"
+            np.testing.assert_allclose(pose_array_points(response.rollout.keypoints[-1]), final, atol=1e-6)
+    finally:
+        for node in nodes:
+            client.executor.remove_node(node)
+            node.destroy_node()
+    print(f"\n3- to 10-step calls alone: {1000 * sum(alone):.0f} ms in all ({resent} lone calls sent again); "
+          f"8 clients at once: all answered in {1000 * total:.0f} ms (2 workers)")  # fmt: skip
 
 
 @pytest.mark.dds
@@ -98,10 +135,7 @@ def test_a_burst_of_actions_ends_in_the_latest_and_counts_the_drops(client):
         DiagnosticArray, "/diagnostics", lambda m: reports.extend({v.key: v.value for v in s.values} for s in m.status),
         10,
     )  # fmt: skip
-    kp, sp = clouds()
-    client.keypoints_pub.publish(kp)
-    client.spheres_pub.publish(sp)
-    client.spin_until(lambda: False, timeout=0.5)
+    client.publish_clouds(*clouds())
     for _ in range(50):
         client.action_pub.publish(action(points=31))
     client.action_pub.publish(action(points=7))  # the latest: a 6-step rollout

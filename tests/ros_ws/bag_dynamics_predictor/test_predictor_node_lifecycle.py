@@ -13,6 +13,9 @@ from support import wait_for_line
 from .conftest import start_node
 from .test_predictor_node import request
 
+# Several busy processes, or answers timed under load: one such module's tests at a time (tests/conftest.py).
+pytestmark = pytest.mark.serial
+
 
 class LifecycleClient:
     def __init__(self, context, namespace: str) -> None:

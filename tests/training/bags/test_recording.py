@@ -92,6 +92,14 @@ def test_training_takes_an_imported_recording(tmp_path, capsys):
     config = TrainConfig(module="ppm", horizon=1, batch_size=8, max_epochs=1, model=ModelConfig(processing_steps=2))
     summary = train(config, [bags[0]], [bags[1]], tmp_path / "run", progress=False)
     assert np.isfinite(summary["best_valid_loss"])
+    # Trained on the recording's own 10 Hz frames: the (t, t + 1) pairs of each imported episode from
+    # t = 1 (HorizonSamples), and normalization statistics fitted on them.
+    for name, bag in (("train", bags[0]), ("valid", bags[1])):
+        episodes = read_bag(bag).episodes
+        assert len(episodes) == 2
+        assert summary[f"{name}_samples"] == sum(e.num_frames - 1 - config.horizon for e in episodes) > 0
+    assert [str(b) for b in summary["bags"]["train"]] == [str(bags[0])]
+    assert summary["normalization"]["node"]["std"][0] != 1.0
 
 
 def test_bad_recordings_are_refused(tmp_path):

@@ -67,3 +67,8 @@ def test_damaged_cache_is_rebuilt(generated_file, tmp_path, monkeypatch):
     calls = _count_decodes(monkeypatch)
     assert len(load_episodes(bag).episodes) == 4
     assert len(calls) == 1
+    # Rewritten, not only worked around: the next load is served from the cache again.
+    (rewritten,) = bag.parent.glob("*.npz")
+    assert rewritten.read_bytes()[:7] != b"garbage"
+    assert len(load_episodes(bag).episodes) == 4
+    assert len(calls) == 1

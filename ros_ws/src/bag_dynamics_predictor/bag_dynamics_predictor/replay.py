@@ -111,7 +111,7 @@ class ServicePredictor:
         return torch.from_numpy(out_kp), torch.from_numpy(out_sp)
 
     def _header(self) -> Header:
-        """The current clouds' header: stamped at 1 s, so the previous state's stamp stays positive."""
+        """Return the current clouds' header: stamped at 1 s, so the previous state's stamp stays positive."""
         header = Header(frame_id=schema.DATA_FRAME)
         header.stamp.sec = 1
         return header

@@ -25,7 +25,7 @@ __all__ = ["action_message", "previous_header", "rollout_request", "state_clouds
 
 
 def previous_header(header: Header, time_step: float) -> Header:
-    """``header``'s frame, stamped ``time_step`` seconds earlier (not before 0)."""
+    """Return ``header``'s frame, stamped ``time_step`` seconds earlier (not before 0)."""
     stamp = max(0, header.stamp.sec * 1_000_000_000 + header.stamp.nanosec - round(time_step * 1e9))
     earlier = Header(frame_id=header.frame_id)
     earlier.stamp.sec, earlier.stamp.nanosec = divmod(stamp, 1_000_000_000)
@@ -54,7 +54,7 @@ def state_clouds(
 def action_message(
     positions: np.ndarray, controlled_object: int, radius: float, time_step: float, header: Header | None = None
 ) -> Action:
-    """An ``Action`` of the controlled object's planned positions (T + 1, 3), now first."""
+    """Return an ``Action`` of the controlled object's planned positions (T + 1, 3), now first."""
     action = Action(controlled_object=int(controlled_object), radius=float(radius), time_step=float(time_step))
     if header is not None:
         action.header = header
@@ -74,7 +74,7 @@ def rollout_request(
     steps: int,
     mode: int = PredictRollout.Request.MODE_NODE_DEFAULT,
 ) -> PredictRollout.Request:
-    """A ``predict_rollout`` request: ``state`` and its clouds at ``header``, the first ``steps + 1`` positions."""
+    """Return a ``predict_rollout`` request: ``state``'s clouds at ``header``, the first ``steps + 1`` positions."""
     request = PredictRollout.Request(steps=int(steps), mode=int(mode))
     request.keypoints, request.spheres, request.previous_keypoints, request.previous_spheres = state_clouds(
         state, header, time_step

@@ -5,6 +5,8 @@
 from __future__ import annotations
 
 import threading
+import time
+from collections import Counter
 
 import pytest
 from bag_dynamics_predictor.concurrency import BoundedCallbackGroup, Cancellation, CancelledError, Counters, LatestSlot
@@ -31,8 +33,20 @@ def test_latest_slot_keeps_the_newest_and_counts_drops():
     assert not slot.put(4) and slot.dropped == 2
 
 
+class _YieldingCounter(Counter):
+    """A read that gives the other threads a turn, between an increment's read and its write."""
+
+    def __getitem__(self, key: str) -> int:
+        value = super().__getitem__(key)
+        time.sleep(0)
+        return value
+
+
 def test_counters_from_many_threads():
     counters = Counters()
+    # Without the lock, 4 x 1000 increments would fit in one GIL switch interval; the yielding read
+    # interleaves them, so an unlocked add loses most of its updates.
+    counters._counts = _YieldingCounter()
     threads = [threading.Thread(target=lambda: [counters.add("x") for _ in range(1000)]) for _ in range(4)]
     for t in threads:
         t.start()
