@@ -136,7 +136,7 @@ def surely_bad(r: object) -> str:
         "controlled_object": a.controlled_object != 0,
         "positions": len(a.positions) < r.steps + 1,
         "position values": any(not (math.isfinite(v) and abs(v) <= 10.0) for p in used for v in (p.x, p.y, p.z)),
-        "frames": not frame or a.header.frame_id != frame
+        "frames": frame != "world" or a.header.frame_id != frame  # the bundle's frame (parameter frame_id empty)
         or (r.spheres.width * r.spheres.height > 0 and r.spheres.header.frame_id != frame),
         "stamp": bool(stamp.sec or stamp.nanosec) and abs(stamp.sec + 1e-9 * stamp.nanosec - 100.0) > 0.5,
     }  # fmt: skip

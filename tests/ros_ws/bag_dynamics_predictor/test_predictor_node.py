@@ -121,6 +121,10 @@ BAD_REQUESTS = {
     "controlled object": (dict(controlled=1), "action controls object 1, the bundle's task controls 0"),
     "empty frame": (dict(frame="", action_frame=""), "keypoint cloud has an empty header.frame_id"),
     "cloud frames": (dict(sphere_frame="camera"), "sphere cloud is in frame 'camera', the keypoints in 'world'"),
+    "not the bundle's frame": (
+        dict(frame="camera_color_optical_frame", action_frame="camera_color_optical_frame"),
+        "clouds are in frame 'camera_color_optical_frame': the bundle's models predict in its z-up frame 'world'",
+    ),
     "zero time step": (dict(time_step=0.0), "action time_step must be in [0.001, 10.0] seconds, got 0.0"),
     "negative time step": (dict(time_step=-0.1), "action time_step must be in [0.001, 10.0] seconds, got -0.1"),
     "huge time step": (dict(time_step=1e300), "action time_step must be in [0.001, 10.0] seconds, got 1e+300"),
@@ -477,7 +481,7 @@ def test_topic_refusals_are_counted_and_name_the_reason(processes, ros_domain, b
         camera = action(frame="camera")
         client.action_pub.publish(camera)
         line = wait_for_line(node, "ignored action", timeout=20)[-1]
-        assert "clouds are in frame 'camera', parameter frame_id is 'world'" in line
+        assert "clouds are in frame 'camera': parameter frame_id is 'world'" in line
         assert not client.rollouts
     finally:
         client.close()

@@ -102,3 +102,21 @@ def test_an_action_of_another_time_step_or_object_is_refused(adapters):
         adapter.trajectory(handle, STEPS, "world")
     with pytest.raises(RequestError, match="a 6-step rollout needs 7 action positions, got 3"):
         adapter.trajectory(action_message(_path()[:3], Action.CONTROLLED_SPHERE_EFFECTOR, 0.03, 0.1), STEPS, "")
+
+
+def test_clouds_are_predicted_in_the_bundles_frame_or_the_one_the_node_is_given(adapters):
+    adapter = adapters[False]
+    assert adapter.bundle.frame == "world"
+    base = Header(frame_id="base_link")
+    clouds = state_clouds(_state(), base, adapter.bundle.time_step)
+    action = action_message(_path(), Action.CONTROLLED_SPHERE_EFFECTOR, 0.03, adapter.bundle.time_step, base)
+    with pytest.raises(
+        RequestError,
+        match="clouds are in frame 'base_link': the bundle's models predict in its z-up "
+        "frame 'world' \\(parameter frame_id names another z-up frame of yours\\)",
+    ):
+        adapter.predict_actions(clouds, [action], STEPS, 3)
+    rollouts, kp, _, _ = adapter.predict_actions(clouds, [action], STEPS, 3, frame_id="base_link")
+    assert rollouts[0].header.frame_id == "base_link" and kp.shape == (1, STEPS, K, 3)
+    with pytest.raises(RequestError, match="clouds are in frame 'base_link': parameter frame_id is 'odom'"):
+        adapter.predict_actions(clouds, [action], STEPS, 3, frame_id="odom")

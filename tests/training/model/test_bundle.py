@@ -23,7 +23,7 @@ from bag_dynamics_training.model.bundle import (
 )
 from bag_dynamics_training.model.config import TrainConfig
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
-from bag_dynamics_training.model.predictor import MIXED_HORIZON, Predictor
+from bag_dynamics_training.model.predictor import Predictor
 from bag_dynamics_training.tasks import task
 from support import SMALL_SPEC
 
@@ -96,28 +96,46 @@ def test_exported_bundle_in_a_fresh_process_matches_the_eager_model(tmp_path, co
     exported = np.load(tmp_path / "out.npz")
     eager = _eager_rollouts(modules)
     for key, value in eager.items():
-        mask = np.ones_like(value, bool)
-        if key.startswith("spheres"):
-            mask[1, :, 1] = False  # the second scene's second sphere slot is padding
-        np.testing.assert_allclose(exported[key][mask], value[mask], atol=2e-5, err_msg=key)
+        np.testing.assert_allclose(_valid(key, exported[key]), _valid(key, value), atol=2e-5, err_msg=key)
 
 
-def test_bundle_matches_the_committed_golden_outputs(tmp_path):
-    _, modules = _export(tmp_path / "bundle")
+def _valid(key: str, value: np.ndarray) -> np.ndarray:
+    mask = np.ones_like(value, bool)
+    if key.startswith("spheres"):
+        mask[1, :, 1] = False  # the second scene's second sphere slot is padding
+    return value[mask]
+
+
+@pytest.mark.parametrize(("config", "name"), [(SMALL, "small_bundle_rollouts.npz"),
+                                              (SMALL_RADIUS, "small_radius_bundle_rollouts.npz")],
+                         ids=["full-graph", "radius-graph"])  # fmt: skip
+def test_bundle_matches_the_committed_golden_outputs(tmp_path, config, name):
+    """Every mode's keypoints and spheres, eager and exported, against outputs committed when the
+    architecture was last changed on purpose (BAG_DYNAMICS_UPDATE_GOLDEN=1 writes them again)."""
+    golden_path = GOLDEN.with_name(name)
+    bundle_path, modules = _export(tmp_path / "bundle", config=config)
     outputs = _eager_rollouts(modules)
     if os.environ.get("BAG_DYNAMICS_UPDATE_GOLDEN"):
-        GOLDEN.parent.mkdir(exist_ok=True)
-        np.savez(GOLDEN, **outputs)
-    golden = np.load(GOLDEN)
-    bundle = load_bundle(tmp_path / "bundle")
+        golden_path.parent.mkdir(exist_ok=True)
+        np.savez(golden_path, **outputs)
+    golden = np.load(golden_path)
+    assert set(golden) == set(outputs) == {f"{part}_{mode}" for part in ("keypoints", "spheres") for mode in (1, 2, 3)}
+    bundle = load_bundle(bundle_path)
     scene_inputs, trajectory, radius, previous = _inputs()
-    with torch.inference_mode():
-        kp, _ = bundle.predictor.rollout(MIXED_HORIZON, 12, *map(torch.from_numpy, scene_inputs),
-                                         torch.from_numpy(trajectory), torch.from_numpy(radius),
-                                         *map(torch.from_numpy, previous))  # fmt: skip
-    # Same seed, same architecture and features -> same numbers (up to CPU kernels).
-    np.testing.assert_allclose(kp.numpy(), golden["keypoints_3"], atol=1e-4)
-    np.testing.assert_allclose(outputs["keypoints_1"], golden["keypoints_1"], atol=1e-4)
+    for mode in (1, 2, 3):
+        with torch.inference_mode():
+            kp, sp = bundle.predictor.rollout(mode, 12, *map(torch.from_numpy, scene_inputs),
+                                              torch.from_numpy(trajectory), torch.from_numpy(radius),
+                                              *map(torch.from_numpy, previous))  # fmt: skip
+        exported = {f"keypoints_{mode}": kp.numpy(), f"spheres_{mode}": sp.numpy()}
+        # Same seed, same architecture and features -> same numbers (up to CPU kernels).
+        for key, value in exported.items():
+            np.testing.assert_allclose(_valid(key, value), _valid(key, golden[key]), atol=1e-4, err_msg=key)
+            np.testing.assert_allclose(_valid(key, outputs[key]), _valid(key, golden[key]), atol=1e-4, err_msg=key)
+    # Mixed-horizon differs from one-stage here, so its comparison checks the h=5 modules too. (The untrained
+    # APM gates every node as moving at the default threshold, so two-stage equals one-stage on these inputs:
+    # test_predictor checks the gate node by node.)
+    assert not np.allclose(golden["keypoints_1"], golden["keypoints_3"], atol=1e-4)
 
 
 def test_radius_graph_predictors_run_larger_chunks():
@@ -143,6 +161,11 @@ def test_manifest_describes_the_bundle(tmp_path):
     loaded = load_bundle(bundle)
     assert loaded.task_index == 3 and loaded.spec == SMALL_SPEC
     assert torch.equal(loaded.connectivity, torch.from_numpy(SMALL_SPEC.connectivity()))
+    assert manifest["frame"] == loaded.frame == "world"  # the z-up frame of the training data
+    # A bundle from before the manifest named its frame was trained in the dataset's frame.
+    del manifest["frame"]
+    (bundle / MANIFEST).write_text(json.dumps(manifest))
+    assert load_bundle(bundle).frame == "world"
 
 
 def _tamper(bundle: Path, change: str) -> None:
@@ -161,6 +184,8 @@ def _tamper(bundle: Path, change: str) -> None:
         del manifest["files"]["predictor.pt"]
     elif change == "time_step":
         manifest["time_step"] = -0.1
+    elif change == "frame":
+        manifest["frame"] = ""
     elif change == "json":
         manifest_path.write_text("{")
         return
@@ -177,6 +202,7 @@ def _tamper(bundle: Path, change: str) -> None:
         ("files", "field 'files' must list exactly"),
         ("json", "manifest.json: not readable JSON"),
         ("time_step", "field 'time_step' is -0.1, expected a positive number of seconds"),
+        ("frame", "field 'frame' is '', expected a frame name"),
     ],
 )
 def test_mismatched_bundles_are_refused(tmp_path, change, message):

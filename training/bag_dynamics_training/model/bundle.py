@@ -32,6 +32,7 @@ import torch
 
 import bag_dynamics_training
 from bag_dynamics_training.atomic import staged
+from bag_dynamics_training.bags.schema import DATA_FRAME
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.config import BUNDLE_MODULES, TrainConfig, to_dict
@@ -119,12 +120,14 @@ def export_bundle(
     baselines: dict[str, Any] | None = None,
     serving: dict[str, Any] | None = None,
     time_step: float = TIME_STEP,
+    frame: str = DATA_FRAME,
 ) -> Path:
     """Script the four modules and the predictor into a bundle at ``out``;
     ``thresholds`` are the APM decision thresholds per horizon (default 0.5),
     ``gates`` how they were chosen, ``serving`` the mode a node serves by
     default and how it was chosen, ``time_step`` the seconds one model step
-    spans (the training data's frame period; all recorded in the manifest)."""
+    spans (the training data's frame period), ``frame`` the z-up frame the
+    training data is in (all recorded in the manifest)."""
     out = Path(out)
     missing = sorted(set(BUNDLE_MODULES) - set(modules))
     if missing:
@@ -133,6 +136,8 @@ def export_bundle(
         raise BundleError(f"{out}: already exists")
     if not (math.isfinite(time_step) and time_step > 0):
         raise BundleError(f"{out}: time_step must be a positive number of seconds, got {time_step!r}")
+    if not (isinstance(frame, str) and frame):
+        raise BundleError(f"{out}: frame must be a frame name, got {frame!r}")
     # Modules may differ (a single-frame APM beside history PPMs: from a scene at rest a history APM sees
     # no motion anywhere and never lets a rollout start); callers pass the previous state if any uses it.
     motion_history = any(bool(config.model.motion_history) for config in configs.values())
@@ -150,6 +155,8 @@ def export_bundle(
             "horizons": [1, 5],
             # Seconds one model step spans: the frame period of the training data. Actions must have it.
             "time_step": float(time_step),
+            # The z-up frame the training data is in: the models know gravity along its z only.
+            "frame": frame,
             "modes": {"one-stage": 1, "two-stage": 2, "mixed-horizon": 3},
             # "history": callers must pass the state one step before the current one.
             "inputs": "history" if motion_history else "single-frame",
@@ -220,6 +227,13 @@ class Bundle:
         return float(self.manifest.get("time_step", TIME_STEP))
 
     @property
+    def frame(self) -> str:
+        """The z-up frame of the training data, the one the models predict in.
+        Bundles made before the manifest recorded it were all trained in
+        the dataset's frame (bags.schema.DATA_FRAME)."""
+        return str(self.manifest.get("frame", DATA_FRAME))
+
+    @property
     def serving_mode(self) -> str:
         """The mode served by default (``mode: auto``): chosen on the validation
         split at export; mixed-horizon for bundles made before that choice."""
@@ -267,6 +281,8 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
         step = manifest["time_step"]
         if isinstance(step, bool) or not isinstance(step, int | float) or not (math.isfinite(step) and step > 0):
             raise BundleError(f"{manifest_path}: field 'time_step' is {step!r}, expected a positive number of seconds")
+    if "frame" in manifest and not (isinstance(manifest["frame"], str) and manifest["frame"]):
+        raise BundleError(f"{manifest_path}: field 'frame' is {manifest['frame']!r}, expected a frame name")
     files = manifest["files"]
     expected = {PREDICTOR_FILE}
     if not isinstance(files, dict) or set(files) != expected:

@@ -54,7 +54,8 @@ def declare_parameters(node: Node) -> None:
             **_floats(0.0, 3600.0))  # fmt: skip
     declare("stamp_tolerance", 0.5, "seconds an action's stamp may differ from its clouds' (stamp 0: now)",
             **_floats(0.0, 3600.0))  # fmt: skip
-    declare("frame_id", "", "frame the clouds and actions must be in; empty: any, outputs in the input frame")
+    declare("frame_id", "", "z-up frame the clouds and actions must be in; empty: the bundle's (its training data's); "
+            "outputs in the input frame")  # fmt: skip
     declare("sensor_qos", "sensor_data", f"QoS of the cloud subscriptions: {', '.join(QOS_CHOICES)}",
             read_only=True)  # fmt: skip
     # One thread: torch's pool stalls when another process holds a core (a 10-step rollout took 18 s

@@ -238,15 +238,19 @@ class RolloutAdapter:
         Predict one scene, (keypoints, spheres, previous keypoints, previous spheres), under N actions.
 
         Returns (rollouts, keypoints (N, T, K, 3), spheres (N, T, M, 3),
-        radii (M,)). ``frame_id``: the frame the clouds must be in (empty:
-        any); an action stamped (non-zero) more than ``stamp_tolerance`` s
+        radii (M,)). ``frame_id``: the z-up frame the clouds must be in
+        (empty: the bundle's); an action stamped (non-zero) more than ``stamp_tolerance`` s
         from its clouds is refused; with ``batch``, refusals name the
         candidate (``actions[i]: ...``).
         """
         keypoints = clouds[0]
         scene = self.scene(*clouds)
-        if frame_id and scene.header.frame_id != frame_id:
-            raise RequestError(f"clouds are in frame '{scene.header.frame_id}', parameter frame_id is '{frame_id}'")
+        expected = frame_id or self.bundle.frame
+        if scene.header.frame_id != expected:
+            why = (f"parameter frame_id is '{frame_id}'" if frame_id else
+                   f"the bundle's models predict in its z-up frame '{expected}' (parameter frame_id names another "
+                   "z-up frame of yours)")  # fmt: skip
+            raise RequestError(f"clouds are in frame '{scene.header.frame_id}': {why}")
         trajectories = []
         for i, action in enumerate(actions):
             try:
