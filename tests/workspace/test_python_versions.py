@@ -32,12 +32,12 @@ def test_training_resolves_for_python_3_12(tmp_path):
     assert uv.is_file(), "scripts/setup.sh installs uv into the venv"
     result = subprocess.run(
         [str(uv), "pip", "compile", "--python-version", "3.12", "--python-platform", "x86_64-manylinux_2_28",
-         "--no-header", "--no-annotate", "--quiet", "-c", str(ROOT / "constraints.txt"),
+         "--no-header", "--no-annotate", "--quiet", "-c", str(ROOT / "constraints.txt"), "--all-extras",
          str(ROOT / "training" / "pyproject.toml")],
         capture_output=True, text=True, timeout=240, cwd=tmp_path,
     )  # fmt: skip
     assert result.returncode == 0, result.stderr[-3000:]
     resolved = dict(line.split("==", 1) for line in result.stdout.splitlines() if "==" in line)
     assert resolved["torch"] == "2.13.0" and resolved["mujoco"] == "4.0.1", resolved
-    assert {"rosbags", "mcap", "h5py", "numpy"} <= set(resolved), sorted(resolved)
+    assert {"rosbags", "h5py", "numpy", "matplotlib"} <= set(resolved), sorted(resolved)
     assert resolved["ray"] == "2.61.0", resolved
