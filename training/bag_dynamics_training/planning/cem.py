@@ -1,0 +1,129 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""The cross-entropy method over action parameters, and over pushes through the model.
+
+Each iteration scores a population in one call (for pushes: one batched
+rollout of every candidate through the bundle's predictor), keeps the
+``elites`` cheapest, refits a diagonal Gaussian to them and samples the next
+population from it; the first population is given (pushes aimed as the
+dataset's, so the search starts among pushes that reach the bag). The best
+candidate seen in any iteration is the answer, so more iterations never make
+it worse. Model calls are counted, to compare with random shooting at equal
+cost.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from bag_dynamics_training.errors import ConfigError
+from bag_dynamics_training.planning.planner import Planner
+from bag_dynamics_training.scene import SceneState
+from bag_dynamics_training.sim.pushes import Push
+
+# A push as parameters: start x, start y (m), heading (rad), speed (m/s).
+PUSH_PARAMETERS = ("x", "y", "heading", "speed")
+SPEED_RANGE = (0.02, 0.2)  # m/s, the range continue_push keeps to
+
+
+@dataclass(frozen=True)
+class CemConfig:
+    population: int = 32
+    elites: int = 6
+    iterations: int = 3
+    # Floors of the sampling spread per parameter, so that the search never collapses to one point.
+    min_std: tuple[float, ...] = (0.005, 0.005, 0.02, 0.005)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.population < 2:
+            raise ConfigError(f"population must be >= 2, got {self.population}")
+        if not 1 <= self.elites < self.population:
+            raise ConfigError(f"elites must be 1 .. population - 1 ({self.population - 1}), got {self.elites}")
+        if self.iterations < 1:
+            raise ConfigError(f"iterations must be >= 1, got {self.iterations}")
+        if any(not (math.isfinite(s) and s >= 0) for s in self.min_std):
+            raise ConfigError(f"min_std must be finite and >= 0, got {self.min_std}")
+
+
+@dataclass
+class CemResult:
+    best: np.ndarray  # the cheapest parameters seen
+    cost: float
+    calls: int  # candidates scored
+    best_per_iteration: list[float] = field(default_factory=list)  # the best cost so far after each
+
+
+def cem_minimize(
+    cost: Callable[[np.ndarray], np.ndarray],
+    first: np.ndarray,
+    config: CemConfig,
+    *,
+    project: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> CemResult:
+    """Minimise ``cost`` (P, D) -> (P,) from the population ``first`` (P, D); ``project`` maps
+    sampled parameters into the feasible set (clipping)."""
+    if first.ndim != 2 or first.shape[0] < 2:
+        raise ConfigError(f"the first population must be (P >= 2, D), got {first.shape}")
+    if len(config.min_std) != first.shape[1]:
+        raise ConfigError(f"min_std has {len(config.min_std)} entries, the parameters {first.shape[1]}")
+    rng = np.random.default_rng(config.seed)
+    population, elites = np.asarray(first, np.float64), min(config.elites, first.shape[0] - 1)
+    best, best_cost, calls, history = population[0], math.inf, 0, []
+    for iteration in range(config.iterations):
+        costs = np.asarray(cost(population), np.float64)
+        calls += len(population)
+        order = np.argsort(costs, kind="stable")
+        if costs[order[0]] < best_cost:
+            best, best_cost = population[order[0]].copy(), float(costs[order[0]])
+        history.append(best_cost)
+        if iteration == config.iterations - 1:
+            break
+        chosen = population[order[:elites]]
+        mean, std = chosen.mean(axis=0), np.maximum(chosen.std(axis=0), config.min_std)
+        population = mean + std * rng.standard_normal((config.population, first.shape[1]))
+        if project is not None:
+            population = project(population)
+    return CemResult(best, best_cost, calls, history)
+
+
+def push_parameters(push: Push) -> np.ndarray:
+    return np.array([push.origin[0], push.origin[1], math.atan2(push.direction[1], push.direction[0]), push.speed])
+
+
+def push_of(parameters: np.ndarray, height: float) -> Push:
+    """The push of parameters (x, y, heading, speed), its effector ``height`` above the floor."""
+    x, y, heading, speed = (float(v) for v in parameters)
+    return Push(np.array([x, y, height]), np.array([math.cos(heading), math.sin(heading), 0.0]), speed)
+
+
+def _feasible(population: np.ndarray) -> np.ndarray:
+    population = population.copy()
+    population[:, 3] = np.clip(population[:, 3], *SPEED_RANGE)
+    return population
+
+
+def plan_push_cem(
+    planner: Planner,
+    state: SceneState,
+    first: list[Push],
+    radius: float,
+    steps: int,
+    goal: np.ndarray,
+    config: CemConfig,
+) -> tuple[Push, CemResult]:
+    """The push whose predicted final keypoints lie nearest ``goal`` (K, 3), searched by CEM from the
+    pushes ``first`` (aimed as the dataset's): ``config.iterations`` batched rollouts of
+    ``config.population`` candidates each (the first population is ``first``)."""
+    height = float(first[0].origin[2])
+
+    def cost(population: np.ndarray) -> np.ndarray:
+        trajectories = np.stack([push_of(p, height).positions(steps) for p in population])
+        return planner.plan(state, trajectories, radius, steps, goal).costs
+
+    result = cem_minimize(cost, np.stack([push_parameters(p) for p in first]), config, project=_feasible)
+    return push_of(result.best, height), result
