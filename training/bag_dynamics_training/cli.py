@@ -145,7 +145,7 @@ def _plan(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     config = PlanningConfig(starts=args.starts, candidates=args.candidates, steps=args.steps, mode=args.mode,
-                            seed=args.seed, oracle=not args.no_oracle)  # fmt: skip
+                            seed=args.seed, oracle=not args.no_oracle, cem_iterations=args.cem_iterations)  # fmt: skip
     Experiment(args.bundle, config, args.out).run(progress=not args.quiet)
     print((Path(args.out) / REPORT).read_text())
     return 0
@@ -377,6 +377,9 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="simulate only the chosen and the random push, not every candidate (faster, no regret)",
     )
+    plan.add_argument("--cem-iterations", type=int, default=0,
+                      help="also plan by the cross-entropy method (this many iterations of --candidates) against "
+                           "random shooting at the same model calls, both executed (default 0: not)")  # fmt: skip
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(handler=_plan)
 

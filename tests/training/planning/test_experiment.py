@@ -64,6 +64,29 @@ def test_plans_executes_and_reports_then_resumes(tmp_path):
     assert json.loads((out / "results.json").read_text())["chosen_beats_random"] == int(row["chosen_beats_random"])
 
 
+@pytest.mark.slow
+def test_cem_is_planned_and_executed_beside_random_shooting_at_equal_calls(tmp_path):
+    bundle = tiny_bundle(tmp_path / "bundle")
+    config = PlanningConfig(starts=1, candidates=3, steps=3, seed=4, cem_iterations=2)
+    results = Experiment(bundle, config, tmp_path / "plan", FAST).run(progress=False)
+    row = results["rows"][0]
+    cem, shooting = row["cem"], row["shooting_equal_calls"]
+    assert cem["calls"] == shooting["calls"] == 6  # 2 iterations of 3 against 6 aimed pushes
+    assert len(cem["best_per_iteration_m"]) == 2 and cem["best_per_iteration_m"][1] <= cem["best_per_iteration_m"][0]
+    # CEM's first iteration is the candidates themselves: its best predicted cost is at most theirs.
+    assert cem["predicted_cost_m"] <= min(row["predicted_costs_m"]) + 1e-9
+    assert shooting["predicted_cost_m"] <= min(row["predicted_costs_m"]) + 1e-9  # the candidates come first
+    assert np.isfinite(cem["simulated_cost_m"]) and np.isfinite(shooting["simulated_cost_m"])
+    assert row["cem_beats_shooting"] == (cem["simulated_cost_m"] < shooting["simulated_cost_m"])
+    assert row["cem_beats_random"] == (cem["simulated_cost_m"] < row["simulated_cost_m"]["random"])
+    assert cem["regret_m"] == pytest.approx(cem["simulated_cost_m"] - row["oracle_cost_m"])
+    assert results["cem"]["cem_beats_shooting"] == int(row["cem_beats_shooting"])
+    assert (
+        "The cross-entropy method (2 iterations of 3: 6 predicted rollouts)"
+        in (tmp_path / "plan" / "report.md").read_text()
+    )
+
+
 def test_refuses_a_task_that_does_not_push_and_a_foreign_mesh(tmp_path):
     with pytest.raises(PlanningError, match="task 3 is not a pushing task"):
         Experiment(tiny_bundle(tmp_path / "circle", task_index=3), PlanningConfig(steps=3), tmp_path / "a", FAST)
@@ -76,6 +99,7 @@ def test_refuses_a_task_that_does_not_push_and_a_foreign_mesh(tmp_path):
     ("candidates", 1, "candidates must be >= 2"),
     ("steps", 61, "steps must be 1 .. 60, got 61"),
     ("mode", "fast", "mode must be one of one-stage, two-stage, mixed-horizon, got 'fast'"),
+    ("cem_iterations", 1, "cem_iterations must be 0 \\(none\\) or >= 2, got 1"),
 ])  # fmt: skip
 def test_config_is_checked(field, value, message):
     with pytest.raises(ConfigError, match=message):

@@ -12,7 +12,12 @@ rest as the simulator sets them up:
    nearest the goal shape (mean distance) is chosen;
 3. the chosen push and one candidate drawn at random are executed in the
    simulator, and their simulated final shapes scored against the goal; with
-   the oracle (the default), every candidate is, so the best one is known.
+   the oracle (the default), every candidate is, so the best one is known;
+4. with ``cem_iterations`` (I > 0) the cross-entropy method searches from the
+   N candidates for I iterations (N x I predicted rollouts), and random
+   shooting gets the same model calls (the best predicted of N x I aimed
+   pushes, the N candidates first); both chosen pushes are executed too, and
+   compared with each other and with the best of the N candidates.
 
 Reported per start and in sum: the simulated cost of the chosen and the
 random push (and of doing nothing), whether the chosen one beat the random
@@ -42,6 +47,7 @@ from bag_dynamics_training.bags.convert import episode_frames
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.model.predictor import MODES
+from bag_dynamics_training.planning.cem import CemConfig, plan_push_cem
 from bag_dynamics_training.planning.planner import Planner, PlanningError, shape_cost
 from bag_dynamics_training.scene import SceneState
 from bag_dynamics_training.sim.episode import PhysicsError, Push, PushingStart, SimSettings, Simulator
@@ -60,8 +66,11 @@ class PlanningConfig:
     mode: str = "mixed-horizon"
     seed: int = 0
     oracle: bool = True  # simulate every candidate, not only the chosen and the random one
+    cem_iterations: int = 0  # > 0: also plan by CEM, against random shooting at the same model calls
 
     def __post_init__(self) -> None:
+        if self.cem_iterations < 0 or self.cem_iterations == 1:
+            raise ConfigError(f"cem_iterations must be 0 (none) or >= 2, got {self.cem_iterations}")
         if self.starts < 1:
             raise ConfigError(f"starts must be >= 1, got {self.starts}")
         if self.candidates < 2:
@@ -140,6 +149,8 @@ class Experiment:
                 "random_regret_m": cost["random"] - best,
                 "spearman": spearman(plan.costs, costs),
             }
+        if c.cem_iterations:
+            oracle |= self._cem(start, state, pushes, goal, rng, cost, oracle.get("oracle_cost_m"))
         return {
             **oracle,
             "index": index,
@@ -156,6 +167,55 @@ class Experiment:
             "goal_push": _push_record(goal_push),
             "chosen_push": _push_record(pushes[plan.best]),
         }
+
+    def _cem(
+        self,
+        start: PushingStart,
+        state: SceneState,
+        pushes: list[Push],
+        goal: np.ndarray,
+        rng: np.random.Generator,
+        cost: dict[str, float],
+        best: float | None,
+    ) -> dict[str, Any]:
+        """CEM from the candidates, and random shooting at its model calls; both executed."""
+        c = self.config
+        config = CemConfig(population=c.candidates, elites=max(1, c.candidates // 5), iterations=c.cem_iterations,
+                           seed=int(rng.integers(2**31)))  # fmt: skip
+        started = time.perf_counter()
+        cem_push, result = plan_push_cem(self.planner, state, pushes, start.radius, c.steps, goal, config)
+        cem_seconds = time.perf_counter() - started
+        more = pushes + self.sim.sample_pushes(start, rng, result.calls - len(pushes))
+        shot = self.planner.plan(state, np.stack([p.positions(c.steps) for p in more]), start.radius, c.steps, goal)
+        simulated = {name: self._simulated_cost(start, push, goal)
+                     for name, push in (("cem", cem_push), ("shooting", more[shot.best]))}  # fmt: skip
+        row = {
+            "cem": {
+                "calls": result.calls, "predicted_cost_m": result.cost, "simulated_cost_m": simulated["cem"],
+                "best_per_iteration_m": result.best_per_iteration, "planning_s": cem_seconds,
+                "push": _push_record(cem_push),
+            },
+            "shooting_equal_calls": {
+                "calls": len(more), "predicted_cost_m": float(shot.costs[shot.best]),
+                "simulated_cost_m": simulated["shooting"], "planning_s": shot.seconds,
+                "push": _push_record(more[shot.best]),
+            },
+            # A push the simulator could not run (nan) beats nothing.
+            "cem_beats_shooting": bool(simulated["cem"] < simulated["shooting"]),
+            "cem_beats_random": bool(simulated["cem"] < cost["random"]),
+        }  # fmt: skip
+        if best is not None:
+            row["cem"]["regret_m"] = simulated["cem"] - best
+            row["shooting_equal_calls"]["regret_m"] = simulated["shooting"] - best
+        return row
+
+    def _simulated_cost(self, start: PushingStart, push: Push, goal: np.ndarray) -> float:
+        """The simulated final shape's cost of one push; nan when the simulator cannot run it."""
+        try:
+            final = self._final_keypoints(self.sim.execute_push(start, push))[-1]
+        except PhysicsError:
+            return float("nan")
+        return float(shape_cost(final[None], goal)[0])
 
     def run(self, progress: bool = True) -> dict[str, Any]:
         from tqdm import tqdm
@@ -232,6 +292,20 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) 
         }
         results["mean_prediction_error_m"] = float(np.mean([r["prediction_error_m"] for r in done]))
         results["median_planning_s"] = float(np.median([r["planning_s"] for r in done]))
+    searched = [r for r in done if "cem" in r]
+    if searched:
+        results["cem"] = {
+            "starts": len(searched),
+            "calls": searched[0]["cem"]["calls"],
+            "cem_beats_shooting": sum(r["cem_beats_shooting"] for r in searched),
+            "cem_beats_random": sum(r["cem_beats_random"] for r in searched),
+            "mean_simulated_cost_m": {
+                k: float(np.nanmean([r[k]["simulated_cost_m"] for r in searched]))
+                for k in ("cem", "shooting_equal_calls")
+            },
+            "physics_failures": int(sum(np.isnan(r["cem"]["simulated_cost_m"]) for r in searched)),
+            "median_planning_s": float(np.median([r["cem"]["planning_s"] for r in searched])),
+        }
     judged = [r for r in done if "oracle_cost_m" in r]
     if judged:
         results["oracle"] = {
@@ -280,6 +354,18 @@ def markdown(results: dict[str, Any]) -> str:
             f"{oracle['median_chosen_rank']:.0f} of {c['candidates']}. Spearman rank correlation of predicted "
             f"and simulated costs: {oracle['mean_spearman_per_start']:.2f} within a start (mean), "
             f"{oracle['spearman_all']:.2f} over all candidates (each start about its median).",
+            "",
+        ]
+    cem = results.get("cem")
+    if cem:
+        m = cem["mean_simulated_cost_m"]
+        lines += [
+            f"The cross-entropy method ({c['cem_iterations']} iterations of {c['candidates']}: {cem['calls']} "
+            f"predicted rollouts) against random shooting at the same {cem['calls']} rollouts: CEM's push is "
+            f"better in the simulator on {cem['cem_beats_shooting']}/{cem['starts']} starts, better than the "
+            f"random candidate on {cem['cem_beats_random']}/{cem['starts']}; mean simulated cost CEM "
+            f"{m['cem'] * 1000:.1f} mm, shooting {m['shooting_equal_calls'] * 1000:.1f} mm; CEM's median planning "
+            f"time {cem['median_planning_s']:.2f} s.",
             "",
         ]
     lines += [
