@@ -169,6 +169,8 @@ def _zoo(args: argparse.Namespace) -> int:
         given["apm"] = load_train_config(args.apm_config)
     if args.spacing is not None:
         given["sim"] = SimSettings(shape=BagShape(spacing=args.spacing))
+    if args.ablate:
+        given["ablate"] = tuple(args.ablate)
     config = ZooConfig(**given)
     zoo = Zoo(config, args.out, parse_tasks(args.tasks), publish_root=args.publish)
     try:
@@ -339,6 +341,9 @@ def build_parser() -> argparse.ArgumentParser:
     zoo.add_argument("--address", help="a running Ray cluster (e.g. auto or ray://HEAD:10001); default: a local Ray")
     zoo.add_argument("--cpus", type=int, help="a local Ray's CPUs, or the local engine's processes (default: all)")
     zoo.add_argument("--device", choices=DEVICES, help="torch device of the trainings (default cpu)")
+    zoo.add_argument("--ablate", nargs="+", metavar="VARIANT",
+                     help="PPM variants (bagdyn ablate's) each task trains and scores on its validation split "
+                          "before its PPMs, which then take the variant chosen (default: none)")  # fmt: skip
     zoo.add_argument("--publish", type=Path, help="repository root: copy each finished task in, write models/README.md")
     zoo.add_argument("--quiet", action="store_true", help="no progress bar")
     zoo.set_defaults(handler=_zoo)

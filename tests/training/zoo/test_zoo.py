@@ -284,6 +284,47 @@ def test_tasks_parse_as_ranges_and_lists():
             parse_tasks(bad)
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_an_ablating_zoo_trains_its_ppms_with_the_variant_its_validation_split_chose(tmp_path):
+    from bag_dynamics_training.zoo.engine import Zoo
+
+    tiny = tmp_path / "tiny.json"
+    tiny.write_text(json.dumps(TINY_MODEL))
+    tiny_config = load_train_config(tiny)
+    config = ZooConfig(counts=(2, 1, 1), ppm=tiny_config, apm=tiny_config, ppm_epochs=2, apm_epochs=2, batches=2,
+                       steps=5, sim=FAST_SIM, ablate=("base", "half-latent"))  # fmt: skip
+    out, repo = tmp_path / "zoo", tmp_path / "repo"
+    result = Zoo(config, out, [7], publish_root=repo).run(engine="local", cpus=2, progress=False)
+    assert result.done == [7] and not result.failed, result
+    folder = TaskFolder.of(out, 7)
+    ablation = json.loads((folder.ablation / "ablation.json").read_text())
+    assert ablation["scored_on"] == "validation" and ablation["rollout_steps"] == 5
+    assert sorted(r["variant"] for r in ablation["rows"]) == ["base", "half-latent"]
+    chosen = next(r for r in ablation["rows"] if r["variant"] == ablation["chosen"])
+    # Both PPMs were trained with the chosen variant's model; the APMs with the zoo's own.
+    for horizon in (1, 5):
+        ppm = json.loads((folder.run("ppm", horizon) / "config.json").read_text())
+        apm = json.loads((folder.run("apm", horizon) / "config.json").read_text())
+        assert ppm["model"] == chosen["config"]["model"] and ppm["max_epochs"] == 2
+        assert apm["model"]["encoder_node"] == TINY_MODEL["model"]["encoder_node"]
+    manifest = json.loads((bundle_dir(repo, 7) / "manifest.json").read_text())
+    assert manifest["modules"]["ppm_h1"]["config"]["model"] == chosen["config"]["model"]
+    assert json.loads((out / "zoo.json").read_text())["ablate"] == ["base", "half-latent"]
+    # Done and published with these settings: nothing runs again; without --ablate it is not the same zoo.
+    again = Zoo(config, out, [7], publish_root=repo).run(engine="local", cpus=2, progress=False)
+    assert again.skipped == [7] and not again.done
+    with pytest.raises(ConfigError, match=r"\(ablate differ\); use --retrain"):
+        Zoo(dataclasses.replace(config, ablate=()), out, [7]).run(engine="local", cpus=2, progress=False)
+
+
+def test_ablate_names_variants():
+    with pytest.raises(ConfigError, match="ablate must name two or more different variants"):
+        ZooConfig(ablate=("base",))
+    with pytest.raises(ConfigError, match=r"ablate must name .* got \['base', 'sideways'\]"):
+        ZooConfig(ablate=("base", "sideways"))
+
+
 def test_a_zoo_refuses_to_resume_with_other_settings(tmp_path):
     ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)
     ZooConfig(sim=FAST_SIM, steps=5).save_or_check(tmp_path)  # the same settings resume

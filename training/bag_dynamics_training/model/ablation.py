@@ -95,6 +95,7 @@ RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "l
                    "mesh-space-linear-prior-rollout-8-4-steps")  # fmt: skip
 ROLLOUT_STEPS = 60
 SCORE_FILE = "score.json"
+CHOSEN_FILE = "chosen_config.json"  # the chosen variant as a --config: written last, a finished ablation's mark
 
 
 def variant_config(base: TrainConfig, name: str) -> TrainConfig:
@@ -194,11 +195,16 @@ def ablate(
     workers: int = 1,
     tolerance: float = 0.05,
     metric: str = "test_error_m",
+    rollout_steps: int = ROLLOUT_STEPS,
+    scored_on: str = "test",
 ) -> dict:
     """Train every variant (resuming finished or interrupted runs), score it
     (``score.json`` in its run, so a finished variant is scored once), write
     ablation.json/.md/.png; ``metric`` is what ``choose`` compares
-    (``test_error_m``: single step, ``rollout_error_m``: the rollout)."""
+    (``test_error_m``: single step, ``rollout_error_m``: the rollout), on the
+    ``test_bags`` (``scored_on`` names their split: the zoo chooses on
+    validation). ``chosen_config.json`` is written last, so it marks a
+    finished ablation."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(variant_config(base, name), list(train_bags), list(valid_bags), out / name) for name in variants]
@@ -209,13 +215,13 @@ def ablate(
         for job in jobs:
             _train_one(job)
     train_episodes = [e for bag in train_bags for e in load_episodes(bag).episodes]
-    damping = fit_damping(train_episodes, ROLLOUT_STEPS)
+    damping = fit_damping(train_episodes, rollout_steps)
     linear = LinearBaselines.fit(train_episodes)
     # The test bags are read once for every variant.
     tests = [load_episodes(bag) for bag in test_bags]
     samples = HorizonSamples([e for contents in tests for e in contents.episodes], tests[0].spec, 1)
     rows = [
-        score(name, config, run, samples, damping, linear)
+        score(name, config, run, samples, damping, linear, rollout_steps)
         for name, (config, *_, run) in zip(variants, jobs, strict=True)
     ]
     best = min(r["test_error_m"] for r in rows)
@@ -225,29 +231,30 @@ def ablate(
         r["rollout_ratio_to_best"] = r["rollout_error_m"] / best_rollout
     chosen = choose(rows, tolerance, metric)
     result = {"rows": rows, "chosen": chosen, "tolerance": tolerance, "metric": metric,
-              "rollout_steps": ROLLOUT_STEPS}  # fmt: skip
-    (out / "ablation.json").write_text(json.dumps(result, indent=1))
+              "rollout_steps": rollout_steps, "scored_on": scored_on}  # fmt: skip
+    write_json(out / "ablation.json", result)
     # The chosen variant as a --config for `bagdyn train`: what it learns, not the budget or the run.
     config = next(r["config"] for r in rows if r["variant"] == chosen)
     run_only = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch", "patience")
     keep = {k: v for k, v in config.items() if k not in run_only}
-    (out / "chosen_config.json").write_text(json.dumps(keep, indent=1))
-    (out / "ablation.md").write_text(markdown(result))
+    write_text(out / "ablation.md", markdown(result))
     _plot(result, out / "ablation.png")
+    write_json(out / CHOSEN_FILE, keep)
     return result
 
 
 def score(name: str, config: TrainConfig, run: Path, samples: HorizonSamples, damping: np.ndarray,
-          linear: LinearBaselines) -> dict:  # fmt: skip
+          linear: LinearBaselines, rollout_steps: int = ROLLOUT_STEPS) -> dict:  # fmt: skip
     """One variant's row (read from its ``score.json`` when its run was scored after it finished)."""
     summary = json.loads((run / "summary.json").read_text())
     path = run / SCORE_FILE
     if path.is_file():
         saved = json.loads(path.read_text())
-        if saved.get("epochs") == summary["epochs"] and saved.get("variant") == name:
+        if (saved.get("epochs") == summary["epochs"] and saved.get("variant") == name
+                and saved.get("rollout_steps", ROLLOUT_STEPS) == rollout_steps):  # fmt: skip
             return saved
     errors = test_error(run, samples, damping, linear)
-    rollouts = rollout_error(run, samples, damping, linear)
+    rollouts = rollout_error(run, samples, damping, linear, rollout_steps)
     ppm = np.asarray(rollouts["ppm"])
     row = {"variant": name, "test_error_m": errors["ppm"], "zero_motion_m": errors[BASELINE],
            "damped_velocity_m": errors[DAMPED_VELOCITY], "linear_dynamics_m": errors[LINEAR_DYNAMICS],
@@ -256,7 +263,7 @@ def score(name: str, config: TrainConfig, run: Path, samples: HorizonSamples, da
            "rollout_linear_follow_m": float(np.mean(rollouts[LINEAR_FOLLOW])),
            "rollout_episodes": rollouts,
            "rollout_beats_linear": int((ppm < np.asarray(rollouts[LINEAR_DYNAMICS])).sum()),
-           "episodes": int(ppm.size), "epochs": summary["epochs"],
+           "episodes": int(ppm.size), "epochs": summary["epochs"], "rollout_steps": rollout_steps,
            "gflop_per_pass": pass_gflop(config.model, scenes=None if config.model.edges == "full" else
                                         flop_scenes(samples)),
            "noise_std_m": summary["noise_std_m"], "config": to_dict(config)}  # fmt: skip
@@ -273,7 +280,7 @@ def choose(rows: Sequence[dict], tolerance: float, metric: str = "test_error_m")
 
 def markdown(result: dict) -> str:
     steps = result.get("rollout_steps", ROLLOUT_STEPS)
-    lines = ["# PPM h=1 ablation (test split, mean keypoint error per frame, mm)", "",
+    lines = [f"# PPM h=1 ablation ({result.get('scored_on', 'test')} split, mean keypoint error per frame, mm)", "",
              f"Single step over every frame t >= 1; rollout: one-stage from frame 0, {steps} steps fed back, the "
              f"mean over steps 1-{steps}. Baselines fitted on the same training bags; 'beats linear' counts the "
              "test episodes whose rollout error is below the linear dynamics rollout's.", "",

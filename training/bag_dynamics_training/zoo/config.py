@@ -49,6 +49,9 @@ class ZooConfig:
     steps: int = 60  # long-horizon evaluation
     sim: SimSettings = field(default_factory=SimSettings)
     device: str = "cpu"  # the trainings' torch device (recorded in each run: another device trains again)
+    # PPM variants (model/ablation.py) each task ablates on its own data before training; the one chosen on
+    # its validation split (rollout error, cheapest within 5% of the best) is its PPMs' recipe. (): none.
+    ablate: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.counts) != len(SPLITS) or min(self.counts) < 1:
@@ -66,14 +69,24 @@ class ZooConfig:
             raise ConfigError(f"steps {self.steps} exceeds the trajectories' {self.sim.frames - 1} steps")
         if self.device not in DEVICES:
             raise ConfigError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
+        if self.ablate:
+            from bag_dynamics_training.model.ablation import VARIANTS
+
+            unknown = [name for name in self.ablate if name not in VARIANTS]
+            if unknown or len(self.ablate) < 2 or len(set(self.ablate)) != len(self.ablate):
+                raise ConfigError(f"ablate must name two or more different variants of {', '.join(VARIANTS)}; "
+                                  f"got {list(self.ablate)}")  # fmt: skip
 
     @property
     def split_counts(self) -> dict[str, int]:
         return dict(zip(SPLITS, self.counts, strict=True))
 
-    def train_config(self, module: str, horizon: int) -> TrainConfig:
-        """The run of one module at one horizon: one torch thread (one core per run), on the zoo's device."""
+    def train_config(self, module: str, horizon: int, chosen: TrainConfig | None = None) -> TrainConfig:
+        """The run of one module at one horizon: one torch thread (one core per run), on the zoo's device;
+        ``chosen``: the recipe a task's ablation chose for its PPMs (:meth:`chosen_ppm`)."""
         base, epochs = (self.ppm, self.ppm_epochs) if module == "ppm" else (self.apm, self.apm_epochs)
+        if module == "ppm" and chosen is not None:
+            base = chosen
         return dataclasses.replace(
             base,
             module=module,
@@ -85,12 +98,21 @@ class ZooConfig:
             device=self.device,
         )
 
-    def trains_run_as(self, module: str, horizon: int, record: Any) -> bool:
+    def chosen_ppm(self, folder: Any) -> TrainConfig | None:
+        """The PPM recipe a task's finished ablation chose (``folder``: its TaskFolder); None without one."""
+        if not self.ablate or not folder.ablation_done(self.ablate):
+            return None
+        return load_train_config(folder.chosen_config)
+
+    def trains_run_as(self, module: str, horizon: int, record: Any, chosen: TrainConfig | None = None) -> bool:
         """Whether a run recorded as ``record`` (a TrainConfig's JSON) is the run
-        this zoo trains for ``module`` at ``horizon``: fields added since the
-        record was written take their defaults; an unreadable record is not."""
+        this zoo trains for ``module`` at ``horizon`` (with a task's ``chosen``
+        PPM recipe): fields added since the record was written take their
+        defaults; an unreadable record is not."""
+        if module == "ppm" and self.ablate and chosen is None:
+            return False  # the task's ablation has not chosen yet
         try:
-            return normalized_run(record) == _json_plain(to_dict(self.train_config(module, horizon)))
+            return normalized_run(record) == _json_plain(to_dict(self.train_config(module, horizon, chosen)))
         except (ConfigError, TypeError, ValueError):
             return False
 
@@ -101,6 +123,8 @@ class ZooConfig:
             "runs": {f"{m}_h{h}": to_dict(self.train_config(m, h)) for m in ("apm", "ppm") for h in (1, 5)},
             "steps": self.steps,
             "sim": settings_record(self.sim),
+            # Only when set, so that a zoo recorded before the field existed compares equal.
+            **({"ablate": list(self.ablate)} if self.ablate else {}),
         }
 
     def save_or_check(self, out: Path, *, retrain: bool = False) -> None:
@@ -119,14 +143,14 @@ class ZooConfig:
                 with contextlib.suppress(ConfigError, TypeError):
                     saved["runs"] = {name: normalized_run(run) for name, run in saved["runs"].items()}
             changed = sorted(k for k in set(saved) | set(record) if saved.get(k) != record.get(k))
-            if retrain and changed == ["runs"]:
+            if retrain and changed and set(changed) <= {"runs", "ablate"}:
                 write_json(path, record)
                 return
             if changed:
                 raise ConfigError(
                     f"{path}: the zoo was started with other settings ({', '.join(changed)} differ); "
                     + ("use --retrain to train its tasks again with these, or another output folder"
-                       if changed == ["runs"] else "use another output folder")
+                       if set(changed) <= {"runs", "ablate"} else "use another output folder")
                 )  # fmt: skip
             return
         out.mkdir(parents=True, exist_ok=True)

@@ -142,7 +142,8 @@ class Zoo:
         trained again on their data and published again."""
         check_engine(engine, address, cpus)
         self.config.save_or_check(self.out, retrain=retrain)
-        skipped = [i for i in self.tasks if self.publish_root and published_with(self.publish_root, i, self.config)]
+        skipped = [i for i in self.tasks if self.publish_root
+                   and published_with(self.publish_root, i, self.config, TaskFolder.of(self.out, i))]  # fmt: skip
         states = [self._state(i) for i in self.tasks if i not in skipped]
         if not states:
             return ZooResult(done=[], failed={}, skipped=skipped)
@@ -184,9 +185,14 @@ class Zoo:
             if not plan.jobs:
                 state.stage = "data"
         state.runs_left = {key for key in BUNDLE_MODULES if not folder.run_done(*key)}
-        if state.stage == "train" and not state.runs_left:
+        if state.stage == "train" and self._ablation_pending(folder):
+            state.stage = "ablate"
+        elif state.stage == "train" and not state.runs_left:
             state.stage = "evaluate"
         return state
+
+    def _ablation_pending(self, folder: TaskFolder) -> bool:
+        return bool(self.config.ablate) and not folder.ablation_done(self.config.ablate)
 
     def _work(self, state: TaskState, room: int) -> list[tuple[str, Callable, tuple]]:
         """Up to ``room`` stages of ``state`` that may start now."""
@@ -205,6 +211,8 @@ class Zoo:
             return []
         if state.stage == "data":
             return [("data", stages.make_data, (c, f))]
+        if state.stage == "ablate":
+            return [("ablate", stages.ablate_task, (c, f))]
         if state.stage == "evaluate":
             return [("evaluate", stages.export_and_evaluate, (c, f))]
         return []
@@ -217,7 +225,11 @@ class Zoo:
     def _drive(self, states: list[TaskState], executor: Executor, progress: bool) -> None:
         capacity = executor.capacity
         units = sum(
-            len(s.shards) + (s.stage in ("simulate", "data")) + len(s.runs_left) + (s.stage != "publish")
+            len(s.shards)
+            + (s.stage in ("simulate", "data"))
+            + len(s.runs_left)
+            + (s.stage != "publish")
+            + (s.stage in ("simulate", "data", "ablate") and bool(self.config.ablate))
             for s in states
         )
         bar = tqdm(total=units, desc="zoo", unit="stage", disable=not progress)
@@ -263,11 +275,14 @@ class Zoo:
     def _advance(self, state: TaskState) -> None:
         if state.stage == "failed" or state.running:
             return
-        nxt = {"simulate": "data", "data": "train", "train": "evaluate", "evaluate": "publish"}
+        nxt = {"simulate": "data", "data": "ablate" if self.config.ablate else "train", "ablate": "train",
+               "train": "evaluate", "evaluate": "publish"}  # fmt: skip
         if (state.stage == "simulate" and state.shards) or (state.stage == "train" and state.runs_left):
             return
         if state.stage in nxt:
             state.stage = nxt[state.stage]
+            if state.stage == "ablate" and not self._ablation_pending(state.folder):
+                state.stage = "train"
             if state.stage == "train":
                 state.runs_left = {key for key in BUNDLE_MODULES if not state.folder.run_done(*key)}
                 if not state.runs_left:

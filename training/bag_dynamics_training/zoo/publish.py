@@ -105,9 +105,12 @@ def task_readme(folder: TaskFolder) -> str:
     return "\n".join(lines)
 
 
-def published_with(root: Path, index: int, config: ZooConfig) -> bool:
+def published_with(root: Path, index: int, config: ZooConfig, folder: TaskFolder | None = None) -> bool:
     """Whether the repository already holds task ``index`` made with this zoo's
-    models and budget (bundle and report): such a task is not made again."""
+    models and budget (bundle and report): such a task is not made again.
+    With an ablating zoo, its PPMs must be the recipe the task's ablation in
+    ``folder`` chose."""
+    chosen = config.chosen_ppm(folder) if folder is not None else None
     bundle = bundle_dir(root, index)
     if not (models_dir(root, index) / "report" / REPORT_FILE).is_file() or not bundle.is_dir():
         return False
@@ -117,6 +120,6 @@ def published_with(root: Path, index: int, config: ZooConfig) -> bool:
         return False
     for module, horizon in BUNDLE_MODULES:
         run = manifest["modules"].get(f"{module}_h{horizon}", {})
-        if not config.trains_run_as(module, horizon, run.get("config", {})):
+        if not config.trains_run_as(module, horizon, run.get("config", {}), chosen):
             return False
     return True

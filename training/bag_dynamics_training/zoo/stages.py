@@ -72,6 +72,29 @@ class TaskFolder:
         return self.root / "bundle"
 
     @property
+    def ablation(self) -> Path:
+        return self.root / "ablation"
+
+    @property
+    def chosen_config(self) -> Path:
+        from bag_dynamics_training.model.ablation import CHOSEN_FILE
+
+        return self.ablation / CHOSEN_FILE
+
+    def ablation_done(self, variants: tuple[str, ...]) -> bool:
+        """Whether the task's ablation of exactly ``variants`` has chosen (its chosen_config.json is
+        written last)."""
+        import json
+
+        if not self.chosen_config.is_file():
+            return False
+        try:
+            rows = json.loads((self.ablation / "ablation.json").read_text())["rows"]
+        except (OSError, ValueError, KeyError):
+            return False
+        return sorted(r.get("variant") for r in rows) == sorted(variants)
+
+    @property
     def report(self) -> Path:
         return self.root / "report"
 
@@ -132,8 +155,9 @@ def retire_stale_runs(config: ZooConfig, folder: TaskFolder) -> Path | None:
             record = json.loads(path.read_text())
         except ValueError:
             return True
-        return not config.trains_run_as(module, horizon, record)
+        return not config.trains_run_as(module, horizon, record, chosen)
 
+    chosen = config.chosen_ppm(folder)
     if not any(stale(m, h) for m, h in BUNDLE_MODULES):
         return None
     target = folder.root / "previous" / time.strftime("%Y%m%d-%H%M%S")
@@ -190,7 +214,7 @@ def train_run(config: ZooConfig, folder: TaskFolder, module: str, horizon: int) 
 
     started = time.perf_counter()
     run = folder.run(module, horizon)
-    train_config = config.train_config(module, horizon)
+    train_config = config.train_config(module, horizon, config.chosen_ppm(folder))
     configure_training_process(train_config.threads)  # a Ray task is its worker's entry point
     with logged(folder, f"train_{module}_h{horizon}"):
         if folder.run_done(module, horizon):
@@ -201,6 +225,24 @@ def train_run(config: ZooConfig, folder: TaskFolder, module: str, horizon: int) 
             f"{module} h={horizon}: {summary['epochs']} epochs, best validation loss {summary['best_valid_loss']:.4g}"
         )
     return {"seconds": time.perf_counter() - started, "epochs": summary["epochs"]}
+
+
+def ablate_task(config: ZooConfig, folder: TaskFolder) -> dict:
+    """The task's PPM h=1 variants (``config.ablate``) at the zoo's PPM budget, trained on its training
+    split and scored on its validation split (the test split stays unseen until the evaluation); the
+    cheapest within 5% of the best rollout error becomes its PPMs' recipe (resumed like the trainings)."""
+    from bag_dynamics_training.model.ablation import ablate
+    from bag_dynamics_training.process import configure_training_process
+
+    started = time.perf_counter()
+    base = config.train_config("ppm", 1)
+    configure_training_process(base.threads)
+    with logged(folder, "ablate"):
+        result = ablate(base, [folder.bag("train")], [folder.bag("valid")], [folder.bag("valid")], folder.ablation,
+                        variants=config.ablate, workers=1, metric="rollout_error_m", rollout_steps=config.steps,
+                        scored_on="validation")  # fmt: skip
+        print(f"chosen on the validation split: {result['chosen']}")
+    return {"seconds": time.perf_counter() - started}
 
 
 def export_and_evaluate(config: ZooConfig, folder: TaskFolder) -> dict:
