@@ -6,6 +6,7 @@
     bagdyn render TASK_FILE.h5 --trajectory I --frames 0 20 40 60 --out PICTURE.png
     bagdyn convert FILE_OR_FOLDER... --out BAGS [--mesh]
     bagdyn inspect BAG_OR_FOLDER...
+    bagdyn keypoints BUNDLE [--json]
     bagdyn train --train BAG... --valid BAG... --module apm|ppm --horizon H --run RUN_DIR
     bagdyn export --runs RUNS_DIR --out BUNDLE     (RUNS_DIR/{apm,ppm}_h{1,5})
     bagdyn evaluate --bundle BUNDLE --split NAME=BAG[,BAG] ... --out REPORT
@@ -73,6 +74,15 @@ def _convert(args: argparse.Namespace) -> int:
             bags = [convert_task_file(source, args.out, include_mesh=args.mesh, progress=not args.quiet)]
         for bag in bags:
             print(bag)
+    return 0
+
+
+def _keypoints(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.model.bundle import load_bundle
+    from bag_dynamics_training.model.perception import as_json, keypoint_table, text
+
+    table = keypoint_table(load_bundle(args.bundle))
+    print(as_json(table) if args.json else text(table))
     return 0
 
 
@@ -269,6 +279,11 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--spheres-topic", default=schema_topics()[1], help="sphere cloud topic")
     record.add_argument("--action-topic", default=schema_topics()[2], help="action topic")
     record.set_defaults(handler=_import_recording)
+
+    keypoints = commands.add_parser("keypoints", help="print the keypoints a bundle takes, in order (for perception)")
+    keypoints.add_argument("bundle", type=Path, help="a bundle folder")
+    keypoints.add_argument("--json", action="store_true", help="as JSON")
+    keypoints.set_defaults(handler=_keypoints)
 
     inspect = commands.add_parser("inspect", help="print what bags hold")
     inspect.add_argument("bags", nargs="+", type=Path, help="bag folders or folders of them")
