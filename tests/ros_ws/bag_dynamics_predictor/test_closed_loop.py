@@ -63,7 +63,8 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
     executor.add_node(node)
     actions: list = []
     node.create_subscription(Action, f"{NAMESPACE}/action", actions.append, 10)
-    planner = _start(processes, "planner_node", f"goal_path:={scene['goal']}", "candidates:=4",
+    # Two CEM iterations of four candidates per decision: two predict_rollouts calls each.
+    planner = _start(processes, "planner_node", f"goal_path:={scene['goal']}", "candidates:=4", "cem_iterations:=2",
                      f"horizon:={HORIZON}", f"replan_every:={REPLAN}", f"effector_radius:={scene['radius']}",
                      "use_sim_time:=true")  # fmt: skip
     try:
@@ -74,7 +75,7 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
     finally:
         executor.shutdown()
         node.destroy_node()
-    assert any("decision 1: candidate" in line and "predicted cost" in line for line in decisions)
+    assert any("decision 1: the best of 8 candidates (2 iteration(s)), predicted cost" in line for line in decisions)
     assert len(actions) >= 3, f"the planner published {len(actions)} actions"
     first, second = actions[0], actions[1]
     assert len(first.positions) == HORIZON + 1 and first.controlled_object == Action.CONTROLLED_SPHERE_EFFECTOR
@@ -88,12 +89,13 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
     assert stamps[0] > 0 and all(b - a >= REPLAN * 0.1 - 1e-6 for a, b in itertools.pairwise(stamps))
 
 
-@pytest.mark.parametrize(("goal", "message"), [
-    ("missing.npy", "is not a readable .npy file"),
-    ("flat.npy", "holds shape (4,), expected (K, 3)"),
+@pytest.mark.parametrize(("goal", "extra", "message"), [
+    ("missing.npy", (), "is not a readable .npy file"),
+    ("flat.npy", (), "holds shape (4,), expected (K, 3)"),
+    ("flat.npy", ("cem_iterations:=3", "candidates:=2"), "CEM (> 1) needs candidates >= 3"),
 ])  # fmt: skip
-def test_the_planner_refuses_a_goal_it_cannot_use(goal, message, tmp_path, processes, ros_domain):
+def test_the_planner_refuses_a_goal_or_settings_it_cannot_use(goal, extra, message, tmp_path, processes, ros_domain):
     np.save(tmp_path / "flat.npy", np.zeros(4, np.float32))
-    planner = _start(processes, "planner_node", f"goal_path:={tmp_path / goal}")
+    planner = _start(processes, "planner_node", f"goal_path:={tmp_path / goal}", *extra)
     lines = wait_for_line(planner, "cannot start", timeout=60)
     assert message in lines[-1] and planner.wait(timeout=30) == 1

@@ -58,6 +58,50 @@ class CemResult:
     best_per_iteration: list[float] = field(default_factory=list)  # the best cost so far after each
 
 
+class CemSearch:
+    """The method step by step (ask / tell), for callers whose costs come back later (a service
+    call): :attr:`population` is what to score next, :meth:`tell` takes its costs, :attr:`done` says
+    whether ``config.iterations`` populations were scored."""
+
+    def __init__(
+        self,
+        first: np.ndarray,
+        config: CemConfig,
+        project: Callable[[np.ndarray], np.ndarray] | None = None,
+    ) -> None:
+        if first.ndim != 2 or first.shape[0] < 2:
+            raise ConfigError(f"the first population must be (P >= 2, D), got {first.shape}")
+        if len(config.min_std) != first.shape[1]:
+            raise ConfigError(f"min_std has {len(config.min_std)} entries, the parameters {first.shape[1]}")
+        self.config, self.project = config, project
+        self.rng = np.random.default_rng(config.seed)
+        self.population = np.asarray(first, np.float64)
+        self.result = CemResult(self.population[0].copy(), math.inf, 0)
+
+    @property
+    def done(self) -> bool:
+        return len(self.result.best_per_iteration) >= self.config.iterations
+
+    def tell(self, costs: np.ndarray) -> None:
+        """Take the costs of :attr:`population`; sample the next one unless done."""
+        costs = np.asarray(costs, np.float64)
+        if costs.shape != (len(self.population),):
+            raise ConfigError(f"{len(costs)} costs for a population of {len(self.population)}")
+        r = self.result
+        r.calls += len(costs)
+        order = np.argsort(costs, kind="stable")
+        if costs[order[0]] < r.cost:
+            r.best, r.cost = self.population[order[0]].copy(), float(costs[order[0]])
+        r.best_per_iteration.append(r.cost)
+        if self.done:
+            return
+        elites = self.population[order[: min(self.config.elites, len(costs) - 1)]]
+        mean, std = elites.mean(axis=0), np.maximum(elites.std(axis=0), self.config.min_std)
+        self.population = mean + std * self.rng.standard_normal((self.config.population, mean.shape[0]))
+        if self.project is not None:
+            self.population = self.project(self.population)
+
+
 def cem_minimize(
     cost: Callable[[np.ndarray], np.ndarray],
     first: np.ndarray,
@@ -67,28 +111,10 @@ def cem_minimize(
 ) -> CemResult:
     """Minimise ``cost`` (P, D) -> (P,) from the population ``first`` (P, D); ``project`` maps
     sampled parameters into the feasible set (clipping)."""
-    if first.ndim != 2 or first.shape[0] < 2:
-        raise ConfigError(f"the first population must be (P >= 2, D), got {first.shape}")
-    if len(config.min_std) != first.shape[1]:
-        raise ConfigError(f"min_std has {len(config.min_std)} entries, the parameters {first.shape[1]}")
-    rng = np.random.default_rng(config.seed)
-    population, elites = np.asarray(first, np.float64), min(config.elites, first.shape[0] - 1)
-    best, best_cost, calls, history = population[0], math.inf, 0, []
-    for iteration in range(config.iterations):
-        costs = np.asarray(cost(population), np.float64)
-        calls += len(population)
-        order = np.argsort(costs, kind="stable")
-        if costs[order[0]] < best_cost:
-            best, best_cost = population[order[0]].copy(), float(costs[order[0]])
-        history.append(best_cost)
-        if iteration == config.iterations - 1:
-            break
-        chosen = population[order[:elites]]
-        mean, std = chosen.mean(axis=0), np.maximum(chosen.std(axis=0), config.min_std)
-        population = mean + std * rng.standard_normal((config.population, first.shape[1]))
-        if project is not None:
-            population = project(population)
-    return CemResult(best, best_cost, calls, history)
+    search = CemSearch(first, config, project)
+    while not search.done:
+        search.tell(cost(search.population))
+    return search.result
 
 
 def push_parameters(push: Push) -> np.ndarray:

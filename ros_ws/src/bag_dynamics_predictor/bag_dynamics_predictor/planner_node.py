@@ -11,14 +11,30 @@ planning example's cost) and publishes it as the ``action`` the world or the
 robot executes. The first decision samples pushes aimed as the dataset's are
 from the spheres it sees; later ones continue the chosen push from where it
 has brought the effector, the push itself among them, so a replan never
-predicts worse than going on. Each decision is logged with its predicted cost.
+predicts worse than going on. With ``cem_iterations`` > 1 each decision
+refines those candidates by the cross-entropy method
+(:class:`~bag_dynamics_training.planning.cem.CemSearch`: one
+``predict_rollouts`` call per iteration, the elites' Gaussian refitted in
+between; a replan's start stays where the effector is). Each decision is
+logged with its predicted cost.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollouts
+from bag_dynamics_training.planning.cem import (
+    SPEED_RANGE,
+    CemConfig,
+    CemSearch,
+    feasible_pushes,
+    push_of,
+    push_parameters,
+)
+from bag_dynamics_training.scene import SceneState
 from bag_dynamics_training.sim.pushes import Push, aim_push, continue_push
 from bag_dynamics_training.tasks import TIME_STEP
 from rclpy.exceptions import ParameterException
@@ -43,9 +59,14 @@ class PlannerNode(Node):
         self.replan_every = self.declare_parameter("replan_every", 10).value  # frames between decisions
         self.radius = self.declare_parameter("effector_radius", 0.03).value
         self.rng = np.random.default_rng(self.declare_parameter("seed", 0).value)
+        # Predicted rollouts per decision: candidates x cem_iterations (1: the candidates only).
+        self.cem_iterations = self.declare_parameter("cem_iterations", 1).value
         if self.candidates < 1 or self.horizon < 1 or self.replan_every < 1 or not self.radius > 0:
             raise ParameterException("candidates, horizon, replan_every and effector_radius must be > 0",
                                      ["candidates", "horizon", "replan_every", "effector_radius"])  # fmt: skip
+        if self.cem_iterations < 1 or (self.cem_iterations > 1 and self.candidates < 3):
+            raise ParameterException("cem_iterations must be >= 1, and CEM (> 1) needs candidates >= 3",
+                                     ["cem_iterations", "candidates"])  # fmt: skip
         try:
             self.goal = np.load(goal_path).astype(np.float32)
         except (OSError, ValueError) as error:
@@ -91,22 +112,38 @@ class PlannerNode(Node):
             self.plan()
 
     def plan(self) -> None:
-        """Ask the predictor for every candidate's rollout; :meth:`on_rollouts` chooses."""
+        """Start a decision from the current clouds: its candidates, then :meth:`ask`."""
         keypoints, spheres = self.keypoints[-1], self.spheres[-1]
         if self.push is None:
             outside = self.outside_spheres(keypoints, spheres)
             duration = self.horizon * TIME_STEP
             pushes = [aim_push(self.rng, outside, self.radius, duration) for _ in range(self.candidates)]
+            seen = cloud_to_keypoints(keypoints)
+            project = feasible_pushes(SceneState.at_rest(seen.positions, seen.grasped, np.zeros((0, 3)), np.zeros(0)),
+                                      self.radius)  # fmt: skip
         else:
             pushes = continue_push(self.rng, self.push, self.since * TIME_STEP, self.candidates)
+            project = _from(pushes[0].origin[:2])
+        self.height = float(pushes[0].origin[2])
+        config = CemConfig(population=len(pushes), elites=max(1, min(len(pushes) - 1, len(pushes) // 5)),
+                           iterations=self.cem_iterations, seed=int(self.rng.integers(2**31)))  # fmt: skip
+        first = np.stack([push_parameters(p) for p in pushes])
+        self.search = CemSearch(first, config, project) if len(pushes) > 1 else None
+        # The previous frame, or this one again for a scene at rest.
+        previous = (self.keypoints[-2] if len(self.keypoints) > 1 else keypoints,
+                    self.spheres[-2] if len(self.spheres) > 1 else spheres)  # fmt: skip
+        self.clouds = (keypoints, spheres, *previous)
+        self.ask(pushes)
+
+    def ask(self, pushes: list[Push]) -> None:
+        """Ask the predictor for every candidate's rollout; :meth:`on_rollouts` scores them."""
+        keypoints, spheres, previous_keypoints, previous_spheres = self.clouds
         request = PredictRollouts.Request(steps=self.horizon, mode=PredictRollouts.Request.MODE_NODE_DEFAULT)
         request.keypoints, request.spheres = keypoints, spheres
-        # The previous frame, or this one again for a scene at rest.
-        request.previous_keypoints = self.keypoints[-2] if len(self.keypoints) > 1 else keypoints
-        request.previous_spheres = self.spheres[-2] if len(self.spheres) > 1 else spheres
+        request.previous_keypoints, request.previous_spheres = previous_keypoints, previous_spheres
         request.actions = [self.action(p, keypoints) for p in pushes]
         self.pending = self.client.call_async(request)
-        self.pending.add_done_callback(lambda future: self.on_rollouts(future, pushes, request.actions))
+        self.pending.add_done_callback(lambda future: self.on_rollouts(future, pushes))
 
     def action(self, push: Push, cloud: PointCloud2) -> Action:
         return action_message(push.positions(self.horizon), Action.CONTROLLED_SPHERE_EFFECTOR, self.radius, TIME_STEP,
@@ -121,8 +158,8 @@ class PlannerNode(Node):
         return [(p[:2], float(r)) for p, r in zip(seen.positions, seen.radii, strict=True)
                 if np.linalg.norm(p[:2] - centre) > reach]  # fmt: skip
 
-    def on_rollouts(self, future: Future, pushes: list[Push], actions: list[Action]) -> None:
-        """Choose the candidate nearest the goal and publish it."""
+    def on_rollouts(self, future: Future, pushes: list[Push]) -> None:
+        """Score the candidates; ask for the next CEM population, or publish the best push seen."""
         self.pending = None
         response = future.result()
         if response is None or not response.success:
@@ -132,13 +169,34 @@ class PlannerNode(Node):
         if any(final.shape != self.goal.shape for final in finals):
             self.get_logger().error(f"the goal has {len(self.goal)} keypoints, the predictions {len(finals[0])}")
             return
-        costs = [float(np.linalg.norm(final - self.goal, axis=1).mean()) for final in finals]
-        best = int(np.argmin(costs))
-        self.push, self.since = pushes[best], 0
-        self.actions.publish(actions[best])
+        costs = np.array([float(np.linalg.norm(final - self.goal, axis=1).mean()) for final in finals])
+        if self.search is None:  # one candidate: nothing to search
+            best, cost, calls = pushes[0], float(costs[0]), 1
+        else:
+            self.search.tell(costs)
+            if not self.search.done:
+                self.ask([push_of(p, self.height) for p in self.search.population])
+                return
+            result = self.search.result
+            best, cost, calls = push_of(result.best, self.height), result.cost, result.calls
+        self.push, self.since = best, 0
+        self.actions.publish(self.action(best, self.clouds[0]))
         self.decisions += 1
-        self.get_logger().info(f"decision {self.decisions}: candidate {best} of {len(costs)}, predicted cost "
-                               f"{costs[best] * 1000:.1f} mm (median {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
+        self.get_logger().info(f"decision {self.decisions}: the best of {calls} candidates ({self.cem_iterations} "
+                               f"iteration(s)), predicted cost {cost * 1000:.1f} mm (median of the last "
+                               f"{len(costs)} {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
+
+
+def _from(start: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """Return a replan's projection: the start stays where the effector is; speeds as CEM keeps them."""
+
+    def project(population: np.ndarray) -> np.ndarray:
+        population = population.copy()
+        population[:, :2] = start
+        population[:, 3] = np.clip(population[:, 3], *SPEED_RANGE)
+        return population
+
+    return project
 
 
 def main(args: list[str] | None = None) -> None:
