@@ -61,7 +61,7 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "history-3-steps": ({}, {"processing_steps": 3}),
     "history-2-steps": ({}, {"processing_steps": 2}),
     "history-half-latent-2-steps": ({}, {**HALF, "processing_steps": 2}),
-    # Sizes around any base (scripts/make_bundle.sh SIZES=1 runs them on the default config).
+    # Sizes around any base (bagdyn ablate --variants base half-latent ..., or bagdyn zoo --ablate).
     "base": ({}, {}),
     "half-latent": ({}, HALF),
     "3-steps": ({}, {"processing_steps": 3}),
