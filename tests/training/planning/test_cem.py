@@ -17,6 +17,7 @@ from bag_dynamics_training.planning.cem import (
     plan_push_cem,
     push_of,
     push_parameters,
+    pushes_from,
 )
 from bag_dynamics_training.planning.planner import Planner, shape_cost
 from bag_dynamics_training.scene import SceneState
@@ -85,11 +86,12 @@ def test_pushes_are_kept_feasible_outside_the_bag():
     k = SMALL_SPEC.num_keypoints
     angles = np.linspace(0, 2 * math.pi, k, endpoint=False)
     kp = np.stack([0.1 * np.cos(angles), 0.1 * np.sin(angles), np.full(k, 0.05)], axis=1)  # reach 0.1 m
-    state = SceneState.at_rest(kp, np.zeros(k, bool), np.zeros((0, 3)), np.zeros(0))
-    project = feasible_pushes(state, radius=0.03)
+    project = feasible_pushes(kp, radius=0.03)
     out = project(np.array([[0.05, 0.0, 1.0, 0.5], [0.0, 0.3, 2.0, 0.001], [0.0, 0.0, 0.0, 0.05]]))
     np.testing.assert_allclose(out[0, :2], [0.14, 0.0], atol=1e-9)  # moved out along its own bearing
     np.testing.assert_allclose(out[1, :2], [0.0, 0.3])  # outside already: kept
     assert np.linalg.norm(out[2, :2]) == pytest.approx(0.14)  # at the centre: moved out all the same
     np.testing.assert_allclose(out[:, 3], [SPEED_RANGE[1], SPEED_RANGE[0], 0.05])
     np.testing.assert_allclose(out[:, 2], [1.0, 2.0, 0.0])  # headings untouched
+    pinned = pushes_from(np.array([0.3, -0.1]))(np.array([[0.0, 0.0, 1.0, 0.5]]))
+    np.testing.assert_allclose(pinned, [[0.3, -0.1, 1.0, SPEED_RANGE[1]]])  # a replan starts at the effector

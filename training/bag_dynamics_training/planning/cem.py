@@ -23,7 +23,7 @@ import numpy as np
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.planning.planner import Planner
 from bag_dynamics_training.scene import SceneState
-from bag_dynamics_training.sim.pushes import Push
+from bag_dynamics_training.sim.pushes import Push, bag_footprint
 
 # A push as parameters: start x, start y (m), heading (rad), speed (m/s).
 PUSH_PARAMETERS = ("x", "y", "heading", "speed")
@@ -127,21 +127,37 @@ def push_of(parameters: np.ndarray, height: float) -> Push:
     return Push(np.array([x, y, height]), np.array([math.cos(heading), math.sin(heading), 0.0]), speed)
 
 
-def feasible_pushes(state: SceneState, radius: float) -> Callable[[np.ndarray], np.ndarray]:
-    """Speeds clipped to SPEED_RANGE and starts moved out of the bag's footprint (its keypoints' reach
+def _clip_speeds(population: np.ndarray) -> np.ndarray:
+    population = population.copy()
+    population[:, 3] = np.clip(population[:, 3], *SPEED_RANGE)
+    return population
+
+
+def feasible_pushes(keypoints: np.ndarray, radius: float) -> Callable[[np.ndarray], np.ndarray]:
+    """Speeds clipped to SPEED_RANGE and starts moved out of the bag's footprint (``keypoints``' reach
     from their centroid, plus the effector and 1 cm): a start inside the bag is no push a robot can
     begin, and a model has never seen one, so its predictions there are not to be trusted."""
-    centre = state.keypoints[:, :2].astype(np.float64).mean(axis=0)
-    reach = float(np.linalg.norm(state.keypoints[:, :2] - centre, axis=1).max()) + radius + 0.01
+    centre, reach = bag_footprint(keypoints)
+    reach += radius + 0.01
 
     def project(population: np.ndarray) -> np.ndarray:
-        population = population.copy()
-        population[:, 3] = np.clip(population[:, 3], *SPEED_RANGE)
+        population = _clip_speeds(population)
         offset = population[:, :2] - centre
         distance = np.linalg.norm(offset, axis=1, keepdims=True)
         inside = distance[:, 0] < reach
         bearing = np.where(distance > 1e-9, offset / np.maximum(distance, 1e-9), (1.0, 0.0))  # the centre: any
         population[inside, :2] = centre + bearing[inside] * reach
+        return population
+
+    return project
+
+
+def pushes_from(start: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
+    """A replan's projection: every push starts at ``start`` (xy, where the effector is); speeds clipped."""
+
+    def project(population: np.ndarray) -> np.ndarray:
+        population = _clip_speeds(population)
+        population[:, :2] = start
         return population
 
     return project
@@ -165,6 +181,6 @@ def plan_push_cem(
         trajectories = np.stack([push_of(p, height).positions(steps) for p in population])
         return planner.plan(state, trajectories, radius, steps, goal).costs
 
-    project = feasible_pushes(state, radius)
+    project = feasible_pushes(state.keypoints, radius)
     result = cem_minimize(cost, np.stack([push_parameters(p) for p in first]), config, project=project)
     return push_of(result.best, height), result

@@ -37,6 +37,13 @@ class Push:
         return np.stack([self.position(k * time_step) for k in range(steps + 1)]).astype(np.float32)
 
 
+def bag_footprint(keypoints: np.ndarray) -> tuple[np.ndarray, float]:
+    """The bag's footprint as seen from above: its keypoints' xy centroid and their largest distance from it."""
+    bag = np.asarray(keypoints, np.float64)[:, :2]
+    centre = bag.mean(axis=0)
+    return centre, float(np.linalg.norm(bag - centre, axis=1).max())
+
+
 def aim_push(
     rng: np.random.Generator,
     spheres: list[tuple[np.ndarray, float]],

@@ -21,21 +21,18 @@ logged with its predicted cost.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollouts
 from bag_dynamics_training.planning.cem import (
-    SPEED_RANGE,
     CemConfig,
     CemSearch,
     feasible_pushes,
     push_of,
     push_parameters,
+    pushes_from,
 )
-from bag_dynamics_training.scene import SceneState
-from bag_dynamics_training.sim.pushes import Push, aim_push, continue_push
+from bag_dynamics_training.sim.pushes import Push, aim_push, bag_footprint, continue_push
 from bag_dynamics_training.tasks import TIME_STEP
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
@@ -115,15 +112,14 @@ class PlannerNode(Node):
         """Start a decision from the current clouds: its candidates, then :meth:`ask`."""
         keypoints, spheres = self.keypoints[-1], self.spheres[-1]
         if self.push is None:
-            outside = self.outside_spheres(keypoints, spheres)
+            bag = cloud_to_keypoints(keypoints).positions
+            outside = self.outside_spheres(bag, spheres)
             duration = self.horizon * TIME_STEP
             pushes = [aim_push(self.rng, outside, self.radius, duration) for _ in range(self.candidates)]
-            seen = cloud_to_keypoints(keypoints)
-            project = feasible_pushes(SceneState.at_rest(seen.positions, seen.grasped, np.zeros((0, 3)), np.zeros(0)),
-                                      self.radius)  # fmt: skip
+            project = feasible_pushes(bag, self.radius)
         else:
             pushes = continue_push(self.rng, self.push, self.since * TIME_STEP, self.candidates)
-            project = _from(pushes[0].origin[:2])
+            project = pushes_from(pushes[0].origin[:2])
         self.height = float(pushes[0].origin[2])
         config = CemConfig(population=len(pushes), elites=max(1, min(len(pushes) - 1, len(pushes) // 5)),
                            iterations=self.cem_iterations, seed=int(self.rng.integers(2**31)))  # fmt: skip
@@ -149,11 +145,9 @@ class PlannerNode(Node):
         return action_message(push.positions(self.horizon), Action.CONTROLLED_SPHERE_EFFECTOR, self.radius, TIME_STEP,
                               cloud.header)  # fmt: skip
 
-    def outside_spheres(self, keypoints: PointCloud2, spheres: PointCloud2) -> list[tuple[np.ndarray, float]]:
+    def outside_spheres(self, keypoints: np.ndarray, spheres: PointCloud2) -> list[tuple[np.ndarray, float]]:
         """Return the spheres outside the bag's footprint (the one inside it cannot be pushed at)."""
-        bag = cloud_to_keypoints(keypoints).positions[:, :2]
-        centre = bag.mean(axis=0)
-        reach = float(np.linalg.norm(bag - centre, axis=1).max())
+        centre, reach = bag_footprint(keypoints)
         seen = cloud_to_spheres(spheres)
         return [(p[:2], float(r)) for p, r in zip(seen.positions, seen.radii, strict=True)
                 if np.linalg.norm(p[:2] - centre) > reach]  # fmt: skip
@@ -185,18 +179,6 @@ class PlannerNode(Node):
         self.get_logger().info(f"decision {self.decisions}: the best of {calls} candidates ({self.cem_iterations} "
                                f"iteration(s)), predicted cost {cost * 1000:.1f} mm (median of the last "
                                f"{len(costs)} {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
-
-
-def _from(start: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
-    """Return a replan's projection: the start stays where the effector is; speeds as CEM keeps them."""
-
-    def project(population: np.ndarray) -> np.ndarray:
-        population = population.copy()
-        population[:, :2] = start
-        population[:, 3] = np.clip(population[:, 3], *SPEED_RANGE)
-        return population
-
-    return project
 
 
 def main(args: list[str] | None = None) -> None:
