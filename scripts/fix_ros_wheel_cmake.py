@@ -1,7 +1,8 @@
 """Point the ros-jazzy-* wheels' CMake exports at this interpreter's headers.
 
 The wheels were built in a manylinux image, and their exported targets name
-that image's Python include directory (/opt/python/cp311-cp311/...), which does
+that image's Python include directory (/opt/python/cp311-cp311/... for the
+CPython 3.11 wheels, cp312-cp312 for 3.12's), which does
 not exist here; CMake refuses any target whose include directory is missing.
 This rewrites those paths inside the virtual environment only. It is
 idempotent: a second run finds nothing to change.
@@ -15,12 +16,14 @@ from pathlib import Path
 
 import numpy
 
-BUILD_MACHINE_PREFIX = "/opt/python/cp311-cp311"
+_TAG = f"cp{sys.version_info.major}{sys.version_info.minor}"
+_VERSION = f"python{sys.version_info.major}.{sys.version_info.minor}"
+BUILD_MACHINE_PREFIX = f"/opt/python/{_TAG}-{_TAG}"  # the wheels of this interpreter's version
 
 
 def replacements() -> dict[str, str]:
-    build_include = f"{BUILD_MACHINE_PREFIX}/include/python3.11"
-    build_numpy = f"{BUILD_MACHINE_PREFIX}/lib/python3.11/site-packages/numpy/_core/include"
+    build_include = f"{BUILD_MACHINE_PREFIX}/include/{_VERSION}"
+    build_numpy = f"{BUILD_MACHINE_PREFIX}/lib/{_VERSION}/site-packages/numpy/_core/include"
     return {
         build_numpy: numpy.get_include(),
         build_include: sysconfig.get_paths()["include"],

@@ -7,15 +7,20 @@ set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
-PYTHON="${BAG_DYNAMICS_PYTHON:-python3.11}"
-command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
+if [[ -z ${BAG_DYNAMICS_PYTHON:-} && -x "$VENV/bin/python" ]]; then
+  PYTHON="$VENV/bin/python"  # a venv made with BAG_DYNAMICS_PYTHON keeps its interpreter on later runs
+else
+  PYTHON="${BAG_DYNAMICS_PYTHON:-python3.11}"
+  command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
+fi
 
 log() { printf '[setup] %s\n' "$*"; }
 UV_VERSION=0.13.15  # the installer (not a dependency of the project)
 
-"$PYTHON" - <<'PY' || { echo "[setup] the ros-jazzy-* wheels need CPython 3.11 (set BAG_DYNAMICS_PYTHON)" >&2; exit 1; }
+# The ros-jazzy-* wheels exist for CPython 3.11 and 3.12 (Ubuntu 24.04's, apt Jazzy's interpreter).
+"$PYTHON" - <<'PY' || { echo "[setup] the ros-jazzy-* wheels need CPython 3.11 or 3.12 (set BAG_DYNAMICS_PYTHON)" >&2; exit 1; }
 import sys
-raise SystemExit(0 if sys.version_info[:2] == (3, 11) else 1)
+raise SystemExit(0 if sys.version_info[:2] in ((3, 11), (3, 12)) else 1)
 PY
 
 hash_files() { cat "$@" | sha256sum | cut -d' ' -f1; }
@@ -27,6 +32,11 @@ if [[ -x "$VENV/bin/python" && "$(cat "$VENV/.setup-stamp" 2>/dev/null)" == "$ve
 else
   start=$SECONDS
   log "installing pinned dependencies into $VENV"
+  minor() { "$1" -c 'import sys; print(sys.version_info[1])' 2>/dev/null; }
+  if [[ -x "$VENV/bin/python" && "$(minor "$VENV/bin/python")" != "$(minor "$PYTHON")" ]]; then
+    log "the venv's Python differs from $PYTHON: making it again"
+    rm -rf "$VENV"
+  fi
   [[ -x "$VENV/bin/python" ]] || "$PYTHON" -m venv "$VENV"
   rm -f "$VENV/.setup-stamp"
   pip_args=(--no-input --disable-pip-version-check --quiet)

@@ -8,6 +8,7 @@ import json
 import subprocess
 import sys
 import tomllib
+from xml.etree import ElementTree
 
 import pytest
 from support import ROOT, make_bundle
@@ -15,6 +16,10 @@ from support import ROOT, make_bundle
 EXTRAS_ONLY = ("mujoco", "h5py", "matplotlib", "ray")
 # Import names of the base dependencies, and the ROS side that apt / the ROS wheels provide.
 IMPORT_NAMES = {"numpy": "numpy", "torch": "torch", "rosbags": "rosbags", "pyyaml": "yaml", "tqdm": "tqdm"}
+# Their rosdep keys, as rosdistro's rosdep/python.yaml names them for Jazzy's Ubuntu 24.04.
+ROSDEP_KEYS = {"numpy": "python3-numpy", "torch": "python3-torch", "rosbags": "python3-rosbags-pip",
+               "pyyaml": "python3-yaml", "tqdm": "python3-tqdm"}  # fmt: skip
+PACKAGE_XML = ROOT / "ros_ws" / "src" / "bag_dynamics_predictor" / "package.xml"
 
 CHILD = """
 import importlib.abc, json, sys
@@ -57,6 +62,7 @@ def test_the_nodes_run_on_the_base_dependencies(tmp_path):
         "torchgen",
         "typing_extensions",
         "cython_runtime",  # torch's, numpy's
+        "cuda",  # cuda-python, which PyPI's (CUDA) build of torch imports: what a Python 3.12 venv gets here
         "lz4",
         "ruamel",
         "backports",
@@ -69,3 +75,13 @@ def test_the_nodes_run_on_the_base_dependencies(tmp_path):
                    if not m.endswith(("_msgs", "_interfaces"))}  # fmt: skip
     assert not unexplained, f"imported, but neither a base dependency nor ROS: {sorted(unexplained)}"
     assert not set(EXTRAS_ONLY) & set(result["modules"])
+
+
+def test_package_xml_names_a_rosdep_key_for_every_base_dependency():
+    """`rosdep install --from-paths src` on a stock Jazzy must bring every module the nodes import."""
+    root = ElementTree.parse(PACKAGE_XML).getroot()
+    exec_depends = {element.text for element in root.iter("exec_depend")}
+    project = tomllib.loads((ROOT / "training" / "pyproject.toml").read_text())["project"]
+    assert set(ROSDEP_KEYS) == set(project["dependencies"])
+    missing = {name: key for name, key in ROSDEP_KEYS.items() if key not in exec_depends}
+    assert not missing, f"{PACKAGE_XML.name} names no exec_depend for {missing}"

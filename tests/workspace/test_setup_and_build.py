@@ -31,7 +31,7 @@ def test_wheel_cmake_exports_name_existing_include_dirs():
 
     for path in exports:
         text = path.read_text()
-        assert "/opt/python/cp311-cp311" not in text, path
+        assert "/opt/python/cp3" not in text, path  # the wheels' build machine (cp311, cp312)
         found = re.findall(r'INTERFACE_INCLUDE_DIRECTORIES "([^"]*)"', text)
         assert found, f"{path}: no INTERFACE_INCLUDE_DIRECTORIES"
         for directory in (d for entry in found for d in entry.split(";") if d):
@@ -64,7 +64,7 @@ def test_workspace_builds_from_clean_sources(tmp_path):
     }
     env.pop("PYTHONPATH", None)
     install = _clean_install(tmp_path, env)
-    site = "lib/python3.11/site-packages"
+    site = f"lib/python{sys.version_info.major}.{sys.version_info.minor}/site-packages"
     assert (install / "bag_dynamics_msgs" / site / "bag_dynamics_msgs" / "msg" / "_action.py").is_file()
     assert (install / "bag_dynamics_predictor" / site / "bag_dynamics_predictor" / "point_cloud.py").is_file()
     assert (install / "bag_dynamics_msgs" / "share" / "bag_dynamics_msgs" / "srv" / "PredictRollout.srv").is_file()

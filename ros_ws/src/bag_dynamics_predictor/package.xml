@@ -25,7 +25,13 @@
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
+  <!-- The nodes' third-party imports, as rosdep keys (rosdistro's rosdep/python.yaml; on Ubuntu
+       24.04 python3-torch is the apt build, the README says how a venv takes the CPU wheel instead). -->
   <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-torch</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <!-- Also needs the pip package bag-dynamics-training (../../../training):
        the shared point-cloud and scene conventions, and the model bundles. -->
 

@@ -6,6 +6,7 @@ the planner replans from what the world shows."""
 from __future__ import annotations
 
 import itertools
+import re
 import time
 
 import numpy as np
@@ -51,6 +52,7 @@ def _start(processes, executable: str, *params: str):
 def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, processes, ros_domain, rclpy_context):
     import rclpy
     from bag_dynamics_msgs.msg import Action
+    from geometry_msgs.msg import PoseArray
     from rclpy.executors import SingleThreadedExecutor
 
     world = _start(processes, "bag_world", "task:=1", f"spacing:={SPACING}", f"seed:={SEED}")
@@ -63,19 +65,24 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
     executor.add_node(node)
     actions: list = []
     node.create_subscription(Action, f"{NAMESPACE}/action", actions.append, 10)
+    planned: list = []
+    goals: list = []
+    node.create_subscription(PoseArray, f"{NAMESPACE}/planned_keypoints", planned.append, 10)
+    node.create_subscription(PoseArray, f"{NAMESPACE}/goal_keypoints", goals.append, 10)
     # Two CEM iterations of four candidates per decision: two predict_rollouts calls each.
     planner = _start(processes, "planner_node", f"goal_path:={scene['goal']}", "candidates:=4", "cem_iterations:=2",
                      f"horizon:={HORIZON}", f"replan_every:={REPLAN}", f"effector_radius:={scene['radius']}",
                      "use_sim_time:=true")  # fmt: skip
     try:
-        decisions = wait_for_line(planner, "decision 3:", timeout=120)
+        decisions = wait_for_line(planner, "decision 3 (", timeout=120)
         deadline = time.monotonic() + 10
-        while len(actions) < 3 and time.monotonic() < deadline:
+        while min(len(actions), len(planned), len(goals)) < 3 and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
     finally:
         executor.shutdown()
         node.destroy_node()
-    assert any("decision 1: the best of 8 candidates (2 iteration(s)), predicted cost" in line for line in decisions)
+    assert any(re.search(r"decision 1 \(clouds of \d+\.\d{9} s\): the best of 8 candidates \(2 iteration\(s\)\), "
+                         "predicted cost", line) for line in decisions)  # fmt: skip
     assert len(actions) >= 3, f"the planner published {len(actions)} actions"
     first, second = actions[0], actions[1]
     assert len(first.positions) == HORIZON + 1 and first.controlled_object == Action.CONTROLLED_SPHERE_EFFECTOR
@@ -87,12 +94,71 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
     # The predictions came from the clouds the world published: stamped on its clock, 0.1 s apart or more.
     stamps = [a.header.stamp.sec + a.header.stamp.nanosec * 1e-9 for a in actions[:3]]
     assert stamps[0] > 0 and all(b - a >= REPLAN * 0.1 - 1e-6 for a, b in itertools.pairwise(stamps))
+    # For a viewer, each decision's predicted final shape and the goal, stamped with its clouds (the
+    # decision's action's stamp): the planned shape is one a logged decision cost was computed from.
+    # (The observer may miss a decision's first messages while DDS matches: pair by stamp, not by order.)
+    goal = np.load(scene["goal"])
+    stamped = {(a.header.stamp.sec, a.header.stamp.nanosec) for a in actions}
+    for shown in (planned[0], goals[0]):
+        assert (shown.header.stamp.sec, shown.header.stamp.nanosec) in stamped and shown.header.frame_id == "world"
+        assert len(shown.poses) == len(goal)
+    np.testing.assert_allclose([[q.position.x, q.position.y, q.position.z] for q in goals[0].poses], goal, atol=1e-6)
+    logged = {line.split("(clouds of ")[1].split(" s)")[0]: float(line.split("predicted cost ")[1].split(" mm")[0])
+              for line in decisions if "predicted cost" in line}  # fmt: skip
+    paired = [p for p in planned if f"{p.header.stamp.sec}.{p.header.stamp.nanosec:09d}" in logged]
+    assert paired, (logged, [p.header.stamp for p in planned])
+    for shape in paired:
+        final = np.array([[q.position.x, q.position.y, q.position.z] for q in shape.poses])
+        cost = logged[f"{shape.header.stamp.sec}.{shape.header.stamp.nanosec:09d}"]
+        assert np.linalg.norm(final - goal, axis=1).mean() * 1000 == pytest.approx(cost, abs=0.051)
+
+
+class DroppedError(Exception):
+    """The test server's way to leave a call unanswered, as DDS does when it loses one."""
+
+
+def test_the_planner_asks_again_when_a_call_is_never_answered(scene, processes, ros_domain, rclpy_context):
+    import rclpy
+    from bag_dynamics_msgs.srv import PredictRollouts
+    from rclpy.executors import SingleThreadedExecutor
+
+    world = _start(processes, "bag_world", "task:=1", f"spacing:={SPACING}", f"seed:={SEED}")
+    wait_for_line(world, "publishing", timeout=90)
+    node = rclpy.create_node("silent_predictor", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    calls = []
+
+    def answer(request, response):
+        calls.append(time.monotonic())
+        if len(calls) == 1:
+            raise DroppedError  # never answered
+        response.success, response.message = False, "refused by the test"
+        return response
+
+    node.create_service(PredictRollouts, f"{NAMESPACE}/predict_rollouts", answer)
+    planner = _start(processes, "planner_node", f"goal_path:={scene['goal']}", "candidates:=2", "call_timeout:=2.0",
+                     f"horizon:={HORIZON}", f"effector_radius:={scene['radius']}", "use_sim_time:=true")  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while len(calls) < 2 and time.monotonic() < deadline:
+            try:
+                executor.spin_once(timeout_sec=0.05)
+            except DroppedError:
+                pass
+        lines = wait_for_line(planner, "no plan: refused by the test", timeout=30)
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+    assert len(calls) >= 2 and calls[1] - calls[0] >= 2.0, calls
+    assert any("predict_rollouts did not answer in 2 s (1 unanswered so far)" in line for line in lines), lines
 
 
 @pytest.mark.parametrize(("goal", "extra", "message"), [
     ("missing.npy", (), "is not a readable .npy file"),
     ("flat.npy", (), "holds shape (4,), expected (K, 3)"),
     ("flat.npy", ("cem_iterations:=3", "candidates:=2"), "CEM (> 1) needs candidates >= 3"),
+    ("flat.npy", ("call_timeout:=0.0",), "call_timeout must be > 0 s, got 0.0"),
 ])  # fmt: skip
 def test_the_planner_refuses_a_goal_or_settings_it_cannot_use(goal, extra, message, tmp_path, processes, ros_domain):
     np.save(tmp_path / "flat.npy", np.zeros(4, np.float32))

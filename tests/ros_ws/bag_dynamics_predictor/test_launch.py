@@ -56,13 +56,18 @@ def test_rviz_config_and_foxglove_layout_show_the_nodes_topics():
     import json
 
     rviz = yaml.safe_load((PACKAGE / "viz" / "predictor.rviz").read_text())
-    displays = {d["Class"]: d for d in rviz["Visualization Manager"]["Displays"]}
-    assert displays["rviz_default_plugins/MarkerArray"]["Topic"]["Value"] == "/bag_dynamics/rollout_markers"
+    shown = {d["Topic"]["Value"]: d["Class"] for d in rviz["Visualization Manager"]["Displays"] if "Topic" in d}
+    assert shown["/bag_dynamics/rollout_markers"] == "rviz_default_plugins/MarkerArray"
+    # The closed loop's truth (the world's keypoints) beside the planner's prediction and goal.
+    assert shown["/bag_dynamics/keypoints"] == "rviz_default_plugins/PointCloud2"
+    for planner in ("/bag_dynamics/planned_keypoints", "/bag_dynamics/goal_keypoints"):
+        assert shown[planner] == "rviz_default_plugins/PoseArray"
     assert rviz["Visualization Manager"]["Global Options"]["Fixed Frame"] == "world"
     layout = json.loads((PACKAGE / "viz" / "foxglove_layout.json").read_text())
     topics = layout["configById"]["3D!predictor"]["topics"]
     # The node's live topic and the replay bag's two marker topics.
     assert {"/bag_dynamics/rollout_markers", "/truth/markers", "/predicted/markers"} <= set(topics)
+    assert {"/bag_dynamics/keypoints", "/bag_dynamics/planned_keypoints", "/bag_dynamics/goal_keypoints"} <= set(topics)
     for name in ("predictor.rviz", "foxglove_layout.json"):
         assert (INSTALLED / "viz" / name).is_file(), name
 

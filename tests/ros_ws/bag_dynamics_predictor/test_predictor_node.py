@@ -3,6 +3,7 @@ starts) in its own process, with a small untrained bundle."""
 
 from __future__ import annotations
 
+import importlib.util
 import math
 import os
 
@@ -497,6 +498,12 @@ def test_topic_refusals_are_counted_and_name_the_reason(processes, ros_domain, b
         # Out of a declared range or of the wrong type: rclpy refuses at declaration, in one line too.
         ("max_steps:=0", "Parameter max_steps out of range. Min: 1, Max: 1000, value: 0"),
         ("task:=abc", "Trying to set parameter 'task' to 'abc' of type 'STRING', expecting type 'INTEGER'"),
+        # tf2_ros has no wheel: asked for, the node must stop rather than predict in a wrong frame.
+        pytest.param(
+            "use_tf2:=true",
+            "use_tf2 is true but tf2_ros cannot be imported",
+            marks=pytest.mark.skipif(importlib.util.find_spec("tf2_ros") is not None, reason="tf2_ros is here"),
+        ),
     ],
 )
 def test_refuses_to_start_with_a_bad_parameter(processes, ros_domain, bundle, param, message):

@@ -1,7 +1,7 @@
 """predictor_node under load, over real DDS: a service call is answered while a
 topic rollout runs, concurrent clients are all served, and a burst of
-actions ends in the latest one's rollout with the drops counted on
-/diagnostics. Latencies are printed, never asserted."""
+actions ends in the latest one's rollout with the drops and the losses
+(publication sequence numbers) counted on /diagnostics. Latencies are printed, never asserted."""
 
 from __future__ import annotations
 
@@ -136,24 +136,34 @@ def test_a_burst_of_actions_ends_in_the_latest_and_counts_the_drops(client):
         10,
     )  # fmt: skip
     client.publish_clouds(*clouds())
-    for _ in range(50):
+    client.action_pub.publish(action(points=2))  # the sequence numbers' baseline: wait until it is predicted
+    assert client.spin_until(lambda: bool(client.rollouts), timeout=60), "no rollout of the first action"
+    burst = 500
+    for _ in range(burst - 1):
         client.action_pub.publish(action(points=31))
     client.action_pub.publish(action(points=7))  # the latest: a 6-step rollout
+
+    def count(report: dict[str, str], key: str) -> int:
+        return int(report.get(key, 0))
 
     def settled() -> bool:
         if not reports:
             return False
         last = reports[-1]
-        n = {k: int(last.get(k, 0)) for k in ("actions", "topic_rollouts", "dropped_actions", "bad_messages")}
-        return n["actions"] > 0 and n["actions"] == n["topic_rollouts"] + n["dropped_actions"] + n["bad_messages"]
+        n = {k: count(last, k) for k in ("actions", "topic_rollouts", "dropped_actions", "bad_messages")}
+        handled = n["actions"] == n["topic_rollouts"] + n["dropped_actions"] + n["bad_messages"]
+        return handled and n["actions"] + count(last, "lost_actions") == 1 + burst
 
-    assert client.spin_until(lambda: settled() and bool(client.rollouts) and len(client.rollouts[-1].keypoints) == 6,
-                             timeout=60), (reports[-1:], [len(r.keypoints) for r in client.rollouts])  # fmt: skip
+    assert client.spin_until(lambda: settled() and len(client.rollouts[-1].keypoints) == 6, timeout=60), (
+        reports[-1:], [len(r.keypoints) for r in client.rollouts])  # fmt: skip
     last = reports[-1]
-    print(f"\nburst of 51 actions: {last['actions']} received, {last['topic_rollouts']} predicted, "
-          f"{last['dropped_actions']} dropped for a newer one")  # fmt: skip
-    assert int(last["dropped_actions"]) > 0 and int(last["bad_messages"]) == 0
-    assert 1 <= len(client.rollouts) <= int(last["topic_rollouts"]) < 51
+    print(
+        f"\nburst of {burst} actions: {last['actions']} received, {last['lost_actions']} lost before the node "
+        f"(sequence numbers), {last['topic_rollouts']} predicted, {last['dropped_actions']} dropped for a newer one"
+    )
+    # Every action is accounted for: received (predicted or dropped for a newer one) or counted as lost.
+    assert count(last, "lost_actions") > 0 and count(last, "dropped_actions") > 0 and count(last, "bad_messages") == 0
+    assert 2 <= len(client.rollouts) <= count(last, "topic_rollouts") < burst
     # Beside the counts: input rates, the clouds' age and the latency of the predictions.
     assert int(last["keypoints_clouds"]) >= 1 and float(last["keypoints_clouds_per_s"]) >= 0
     assert float(last["keypoints_age_s"]) >= 0

@@ -18,9 +18,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 # What /diagnostics reports, always all of them.
 COUNTERS = ("actions", "topic_rollouts", "dropped_actions", "bad_messages", "requests", "refused_requests",
-            "candidate_rollouts", "internal_errors", "keypoints_clouds", "spheres_clouds")  # fmt: skip
+            "candidate_rollouts", "internal_errors", "keypoints_clouds", "spheres_clouds",
+            "lost_actions", "lost_keypoints_clouds", "lost_spheres_clouds")  # fmt: skip
 RATES = ("keypoints_clouds", "spheres_clouds", "actions")  # reported per second too
-TROUBLE = ("dropped_actions", "bad_messages")  # counts whose growth is a warning
+# Counts whose growth is a warning. dropped: received, then replaced by a newer action before it was
+# predicted (latest wins); lost: sent by the publisher, never received (lost_messages.py).
+TROUBLE = ("dropped_actions", "lost_actions", "bad_messages")
 
 
 class DiagnosticsReport:

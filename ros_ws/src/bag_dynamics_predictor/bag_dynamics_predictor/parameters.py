@@ -56,6 +56,8 @@ def declare_parameters(node: Node) -> None:
             **_floats(0.0, 3600.0))  # fmt: skip
     declare("frame_id", "", "z-up frame the clouds and actions must be in; empty: the bundle's (its training data's); "
             "outputs in the input frame")  # fmt: skip
+    declare("use_tf2", False, "move inputs in other frames into frame_id (or the bundle's) with tf2 at their stamps "
+            "(needs tf2_ros); false: refuse them", read_only=True)  # fmt: skip
     declare("sensor_qos", "sensor_data", f"QoS of the cloud subscriptions: {', '.join(QOS_CHOICES)}",
             read_only=True)  # fmt: skip
     # One thread: torch's pool stalls when another process holds a core (a 10-step rollout took 18 s

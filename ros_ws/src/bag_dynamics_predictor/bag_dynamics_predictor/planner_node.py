@@ -16,10 +16,15 @@ refines those candidates by the cross-entropy method
 (:class:`~bag_dynamics_training.planning.cem.CemSearch`: one
 ``predict_rollouts`` call per iteration, the elites' Gaussian refitted in
 between; a replan's start stays where the effector is). Each decision is
-logged with its predicted cost.
+logged with its predicted cost, and published beside the goal for a viewer:
+``planned_keypoints`` (the chosen rollout's predicted final keypoints) and
+``goal_keypoints`` (PoseArrays stamped with the decision's clouds), to see
+against the keypoints the world shows.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from bag_dynamics_msgs.msg import Action
@@ -34,6 +39,7 @@ from bag_dynamics_training.planning.cem import (
 )
 from bag_dynamics_training.sim.pushes import Push, aim_push, bag_footprint, continue_push
 from bag_dynamics_training.tasks import TIME_STEP
+from geometry_msgs.msg import PoseArray
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.task import Future
@@ -42,7 +48,7 @@ from sensor_msgs.msg import PointCloud2
 from bag_dynamics_predictor.node_main import run
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
 from bag_dynamics_predictor.requests import action_message
-from bag_dynamics_predictor.rollout_adapter import pose_array_points
+from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points
 
 
 class PlannerNode(Node):
@@ -58,9 +64,13 @@ class PlannerNode(Node):
         self.rng = np.random.default_rng(self.declare_parameter("seed", 0).value)
         # Predicted rollouts per decision: candidates x cem_iterations (1: the candidates only).
         self.cem_iterations = self.declare_parameter("cem_iterations", 1).value
+        # s of wall time: a call DDS lost (several in flight, or a fresh client's first) is asked again.
+        self.call_timeout = self.declare_parameter("call_timeout", 30.0).value
         if self.candidates < 1 or self.horizon < 1 or self.replan_every < 1 or not self.radius > 0:
             raise ParameterException("candidates, horizon, replan_every and effector_radius must be > 0",
                                      ["candidates", "horizon", "replan_every", "effector_radius"])  # fmt: skip
+        if not self.call_timeout > 0:
+            raise ParameterException(f"call_timeout must be > 0 s, got {self.call_timeout}", ["call_timeout"])
         if self.cem_iterations < 1 or (self.cem_iterations > 1 and self.candidates < 3):
             raise ParameterException("cem_iterations must be >= 1, and CEM (> 1) needs candidates >= 3",
                                      ["cem_iterations", "candidates"])  # fmt: skip
@@ -77,10 +87,15 @@ class PlannerNode(Node):
         self.push: Push | None = None  # the push being executed
         self.since = 0  # frames since it started
         self.pending: Future | None = None
+        self.asked = 0.0  # time.monotonic() of the pending call
+        self.unanswered = 0
         self.decisions = 0
         self.create_subscription(PointCloud2, "keypoints", self.on_keypoints, 10)
         self.create_subscription(PointCloud2, "spheres", self.on_spheres, 10)
         self.actions = self.create_publisher(Action, "action", 10)
+        self.planned_pub = self.create_publisher(PoseArray, "planned_keypoints", 10)
+        self.goal_pub = self.create_publisher(PoseArray, "goal_keypoints", 10)
+        self.best_seen: tuple[float, PoseArray | None] = (np.inf, None)  # this decision's cheapest prediction
         self.client = self.create_client(PredictRollouts, "predict_rollouts")
         self.get_logger().info(f"planning {self.candidates} pushes x {self.horizon} steps every "
                                f"{self.replan_every} frames towards {goal_path}")  # fmt: skip
@@ -105,6 +120,11 @@ class PlannerNode(Node):
         if not (self.keypoints and self.spheres) or self.keypoints[-1].header.stamp != self.spheres[-1].header.stamp:
             return
         due = self.push is None or self.since >= self.replan_every
+        if self.pending is not None and time.monotonic() - self.asked > self.call_timeout:
+            self.client.remove_pending_request(self.pending)
+            self.pending, self.unanswered = None, self.unanswered + 1
+            self.get_logger().warning(f"predict_rollouts did not answer in {self.call_timeout:g} s ({self.unanswered} "
+                                      "unanswered so far): planning again from the latest clouds")  # fmt: skip
         if due and self.pending is None and self.client.service_is_ready():
             self.plan()
 
@@ -129,6 +149,7 @@ class PlannerNode(Node):
         previous = (self.keypoints[-2] if len(self.keypoints) > 1 else keypoints,
                     self.spheres[-2] if len(self.spheres) > 1 else spheres)  # fmt: skip
         self.clouds = (keypoints, spheres, *previous)
+        self.best_seen = (np.inf, None)
         self.ask(pushes)
 
     def ask(self, pushes: list[Push]) -> None:
@@ -138,7 +159,7 @@ class PlannerNode(Node):
         request.keypoints, request.spheres = keypoints, spheres
         request.previous_keypoints, request.previous_spheres = previous_keypoints, previous_spheres
         request.actions = [self.action(p, keypoints) for p in pushes]
-        self.pending = self.client.call_async(request)
+        self.pending, self.asked = self.client.call_async(request), time.monotonic()
         self.pending.add_done_callback(lambda future: self.on_rollouts(future, pushes))
 
     def action(self, push: Push, cloud: PointCloud2) -> Action:
@@ -164,6 +185,9 @@ class PlannerNode(Node):
             self.get_logger().error(f"the goal has {len(self.goal)} keypoints, the predictions {len(finals[0])}")
             return
         costs = np.array([float(np.linalg.norm(final - self.goal, axis=1).mean()) for final in finals])
+        cheapest = int(np.argmin(costs))  # the first of equals, as CEM keeps it
+        if costs[cheapest] < self.best_seen[0]:
+            self.best_seen = (float(costs[cheapest]), response.rollouts[cheapest].keypoints[-1])
         if self.search is None:  # one candidate: nothing to search
             best, cost, calls = pushes[0], float(costs[0]), 1
         else:
@@ -174,11 +198,16 @@ class PlannerNode(Node):
             result = self.search.result
             best, cost, calls = push_of(result.best, self.height), result.cost, result.calls
         self.push, self.since = best, 0
+        header = self.clouds[0].header
         self.actions.publish(self.action(best, self.clouds[0]))
+        if self.best_seen[1] is not None:
+            self.planned_pub.publish(PoseArray(header=header, poses=self.best_seen[1].poses))
+        self.goal_pub.publish(pose_array(self.goal, header))
         self.decisions += 1
-        self.get_logger().info(f"decision {self.decisions}: the best of {calls} candidates ({self.cem_iterations} "
-                               f"iteration(s)), predicted cost {cost * 1000:.1f} mm (median of the last "
-                               f"{len(costs)} {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
+        at = f"{header.stamp.sec}.{header.stamp.nanosec:09d}"
+        self.get_logger().info(f"decision {self.decisions} (clouds of {at} s): the best of {calls} candidates "
+                               f"({self.cem_iterations} iteration(s)), predicted cost {cost * 1000:.1f} mm (median "
+                               f"of the last {len(costs)} {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
 
 
 def main(args: list[str] | None = None) -> None:

@@ -3,12 +3,10 @@
 """
 Predicted futures of a bag and spheres under a planned action, as topics and services.
 
-``ros2 run bag_dynamics_predictor predictor_node``, or the launch file. A thin adapter:
-messages in, :class:`RolloutAdapter` (arrays, the bundle's predictor), messages out: the
-latest ``action`` on the latest fresh clouds gives ``rollout``, the final step and markers;
-``predict_rollout`` / ``predict_rollouts`` (N candidates) answer requests. A managed node:
-transitions and signals cancel predictions in flight, which answer first. Bad input is
-refused with a reason and never brings it down.
+``ros2 run bag_dynamics_predictor predictor_node``, or the launch file. A thin adapter: messages in, the
+:class:`RolloutAdapter` (arrays, the bundle's predictor), messages out. The latest ``action`` on the latest fresh
+clouds gives ``rollout``, its final step and markers; ``predict_rollout`` / ``predict_rollouts`` answer requests. A
+managed node: transitions and signals cancel predictions in flight, which answer first; bad input is refused.
 """
 
 from __future__ import annotations
@@ -32,7 +30,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from rclpy.qos import qos_profile_sensor_data
 from rclpy.qos_overriding_options import QoSOverridingOptions
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import PointCloud2
@@ -41,7 +39,9 @@ from visualization_msgs.msg import MarkerArray
 from bag_dynamics_predictor.cloud_history import CloudHistory
 from bag_dynamics_predictor.concurrency import BoundedCallbackGroup, Cancellation, Counters, LatestSlot
 from bag_dynamics_predictor.diagnostics import DiagnosticsReport, Latencies
+from bag_dynamics_predictor.frames import Tf2Frames
 from bag_dynamics_predictor.installed import installed_bundle
+from bag_dynamics_predictor.lost_messages import LostMessages
 from bag_dynamics_predictor.markers import edges, rollout_markers
 from bag_dynamics_predictor.parameters import AUTO, check_change, declare_parameters, limits_of
 from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, Clouds, RequestError, RolloutAdapter
@@ -51,7 +51,7 @@ from bag_dynamics_predictor.warm_up import warm_up
 
 DRAIN_TIMEOUT = 10.0  # s a transition waits for cancelled predictions to answer (one chunk each)
 DIAGNOSTICS_PERIOD = 1.0  # s
-OVERRIDABLE = QoSOverridingOptions.with_default_policies()  # history, depth, reliability
+OVERRIDABLE = {"qos_overriding_options": QoSOverridingOptions.with_default_policies()}  # history, depth, reliability
 
 
 class PredictorNode(PredictionServices, LifecycleNode):
@@ -69,6 +69,8 @@ class PredictorNode(PredictionServices, LifecycleNode):
         self.clouds = CloudHistory()
         self.latest_action: LatestSlot[Action] = LatestSlot()
         self.latencies = Latencies()
+        self.lost = LostMessages()
+        self.frames = Tf2Frames(self) if self.get_parameter("use_tf2").value else None  # raises without tf2_ros
         self._last_report = self.get_clock().now().nanoseconds
         self.report = DiagnosticsReport(f"{self.get_fully_qualified_name()}: rollouts",
                                         self.get_parameter("device").value)  # fmt: skip
@@ -149,8 +151,7 @@ class PredictorNode(PredictionServices, LifecycleNode):
         topic = BoundedCallbackGroup(1)  # one topic rollout at a time
         service = BoundedCallbackGroup(self.workers)
         self._busy_groups = [service, topic]  # what a lifecycle transition waits for
-        sensor = self.get_parameter("sensor_qos").value == "sensor_data"
-        qos = qos_profile_sensor_data if sensor else QoSProfile(depth=10)
+        qos = qos_profile_sensor_data if self.get_parameter("sensor_qos").value == "sensor_data" else 10  # a depth
         pub = self.create_lifecycle_publisher
         self.rollout_pub = pub(Rollout, "rollout", 10)
         self.final_keypoints_pub = pub(PoseArray, "predicted_keypoints", 10)
@@ -163,13 +164,15 @@ class PredictorNode(PredictionServices, LifecycleNode):
         def keep(name: str) -> Callable[[PointCloud2], None]:
             return lambda msg: self.clouds.keep(name, msg, self.get_clock().now().nanoseconds)
 
-        def sub(*args: Any, **kwargs: Any) -> Any:  # queue depths and reliability from qos_overrides.* parameters
-            return self.create_subscription(*args, **kwargs, qos_overriding_options=OVERRIDABLE)
+        def sub(kind: Any, name: str, lost: str, callback: Callable[[Any], None], depth: Any) -> Any:
+            # Queue depths and reliability from qos_overrides.* parameters; losses from sequence numbers.
+            counted = self.lost.counting(lost, callback, lambda: self.count_publishers(self.resolve_topic_name(name)))
+            return self.create_subscription(kind, name, counted, depth, callback_group=intake, **OVERRIDABLE)
 
         self._entities = [
-            (self.destroy_subscription, sub(PointCloud2, "keypoints", keep("keypoints"), qos, callback_group=intake)),
-            (self.destroy_subscription, sub(PointCloud2, "spheres", keep("spheres"), qos, callback_group=intake)),
-            (self.destroy_subscription, sub(Action, "action", self._on_action, 10, callback_group=intake)),
+            (self.destroy_subscription, sub(PointCloud2, "keypoints", "lost_keypoints_clouds", keep("keypoints"), qos)),
+            (self.destroy_subscription, sub(PointCloud2, "spheres", "lost_spheres_clouds", keep("spheres"), qos)),
+            (self.destroy_subscription, sub(Action, "action", "lost_actions", self._on_action, 10)),
             (self.destroy_service,
              self.create_service(PredictRollout, "predict_rollout", self._on_request, callback_group=service)),
             (self.destroy_service,
@@ -247,7 +250,7 @@ class PredictorNode(PredictionServices, LifecycleNode):
         started = time.perf_counter()
         out = adapter.predict_actions(clouds, actions, steps, mode, frame_id=self.get_parameter("frame_id").value,
                                       stamp_tolerance=self.get_parameter("stamp_tolerance").value, batch=batch,
-                                      check=self.cancellation.check)  # fmt: skip
+                                      check=self.cancellation.check, into=self.frames and self.frames.into)  # fmt: skip
         self.latencies.add(time.perf_counter() - started)
         return out
 
@@ -256,6 +259,7 @@ class PredictorNode(PredictionServices, LifecycleNode):
         elapsed, self._last_report = 1e-9 * (now.nanoseconds - self._last_report), now.nanoseconds
         ages = {f"{name}_age_s": self.clouds.age(name, now.nanoseconds) for name in ("keypoints", "spheres")}
         counts = self.counters.snapshot() | self.clouds.received() | {"dropped_actions": self.latest_action.dropped}
+        counts |= self.lost.counts()
         array = self.report.array(counts, elapsed, ages | self.latencies.report())
         array.header.stamp = now.to_msg()
         self.diagnostics_pub.publish(array)

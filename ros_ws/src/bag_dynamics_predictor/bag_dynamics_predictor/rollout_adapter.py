@@ -233,6 +233,7 @@ class RolloutAdapter:
         stamp_tolerance: float = math.inf,
         batch: bool = False,
         check: Callable[[], None] | None = None,
+        into: Callable[[Clouds, list[Action], str], tuple[Clouds, list[Action]]] | None = None,
     ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:
         """
         Predict one scene, (keypoints, spheres, previous keypoints, previous spheres), under N actions.
@@ -241,11 +242,14 @@ class RolloutAdapter:
         radii (M,)). ``frame_id``: the z-up frame the clouds must be in
         (empty: the bundle's); an action stamped (non-zero) more than ``stamp_tolerance`` s
         from its clouds is refused; with ``batch``, refusals name the
-        candidate (``actions[i]: ...``).
+        candidate (``actions[i]: ...``); ``into`` (frames.Tf2Frames.into) moves inputs in other
+        frames into that frame first.
         """
+        expected = frame_id or self.bundle.frame
+        if into is not None:
+            clouds, actions = into(clouds, actions, expected)
         keypoints = clouds[0]
         scene = self.scene(*clouds)
-        expected = frame_id or self.bundle.frame
         if scene.header.frame_id != expected:
             why = (f"parameter frame_id is '{frame_id}'" if frame_id else
                    f"the bundle's models predict in its z-up frame '{expected}' (parameter frame_id names another "

@@ -10,6 +10,7 @@
     max_steps: 120             # largest rollout a request or action may ask for
     max_input_age: 1.0         # s a received cloud stays usable for an action
     frame_id: ""               # z-up frame clouds and actions must be in; empty: the bundle's
+    use_tf2: false             # move inputs in other frames into frame_id with tf2 (needs tf2_ros)
     sensor_qos: sensor_data    # sensor_data (best effort) | reliable
     torch_threads: 1           # per worker; 1: torch stalls with more when another process holds a core
     workers: 2                 # service requests predicted in parallel, beside one topic rollout
