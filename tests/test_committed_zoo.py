@@ -46,11 +46,25 @@ def test_the_whole_zoo_is_at_most_100_mb():
 def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     # A change of the default models or budget must retrain the zoo (bagdyn zoo --retrain); until then the
     # summary says which tasks are behind. Issue "All 20 tasks" is done when none is.
+    # Tasks an ablating zoo made (PPMs of the variant their validation split chose) are named apart, and
+    # their bundles' PPMs are that variant.
     published = [int(b.name.removeprefix("task")) for b in sorted(BUNDLES.glob("task*"))]
-    stale = [i for i in published if not published_with(ROOT, i, ZooConfig())]
+    other = [i for i in published if not published_with(ROOT, i, ZooConfig())]
+    ablated = [i for i in other if (MODELS / f"task{i}" / "zoo_ablation" / "ablation.json").is_file()]
+    stale = [i for i in other if i not in ablated]
     summary = (MODELS / "README.md").read_text()
-    said = re.search(r"not trained with them \(yet\): tasks? ([\d, ]+)\.", summary)
-    assert (sorted(int(x) for x in said.group(1).split(",")) if said else []) == sorted(stale), summary[:2000]
+
+    def named(pattern: str) -> list[int]:
+        said = re.search(pattern + r": tasks? ([\d, ]+)[.;]", summary)
+        return sorted(int(x) for x in said.group(1).split(",")) if said else []
+
+    assert named(r"not trained with them \(yet\)") == sorted(stale), summary[:2000]
+    assert named(r"PPMs of the variant their own ablation chose \(`models/task<N>/zoo_ablation/`\)") == ablated
+    for index in ablated:
+        chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())
+        modules = read_manifest(BUNDLES / f"task{index}")["modules"]
+        for horizon in (1, 5):
+            assert modules[f"ppm_h{horizon}"]["config"]["model"] == chosen["model"], (index, horizon)
 
 
 def test_committed_training_bags_are_their_tasks_and_carry_the_linear_baselines_of_their_bundle():

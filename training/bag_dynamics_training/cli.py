@@ -24,7 +24,7 @@ import os
 import sys
 from pathlib import Path
 
-from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.errors import BagDynamicsError, ConfigError
 from bag_dynamics_training.model.config import CONFIG_DIR, DEVICES
 from bag_dynamics_training.zoo.executors import ENGINES
 
@@ -49,6 +49,26 @@ def _render(args: argparse.Namespace) -> int:
     from bag_dynamics_training.sim.render import render_trajectory
 
     print(render_trajectory(args.file, args.trajectory, args.frames, args.out))
+    return 0
+
+
+def _scaling_summary(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.model.scaling import summarize_scaling
+
+    points: dict[int, list[Path]] = {}
+    for point in args.point:
+        count, _, folders = point.partition("=")
+        if not count.isdigit() or not folders:
+            raise ConfigError(f"--point must be TRAJECTORIES=FOLDER[,FOLDER...], got {point!r}")
+        points[int(count)] = [Path(f) for f in folders.split(",")]
+    print(summarize_scaling(points, args.out, args.variant, args.title).read_text())
+    return 0
+
+
+def _subset(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.bags.subset import subset_bag
+
+    print(subset_bag(args.bag, args.out, args.episodes))
     return 0
 
 
@@ -129,9 +149,8 @@ def _ablate(args: argparse.Namespace) -> int:
 
 def _ablate_summary(args: argparse.Namespace) -> int:
     import json
-    import shutil
 
-    from bag_dynamics_training.model.ablation import summarize
+    from bag_dynamics_training.model.ablation import copy_outputs, summarize
 
     results = {}
     for folder in args.ablations:
@@ -140,11 +159,9 @@ def _ablate_summary(args: argparse.Namespace) -> int:
             raise BagDynamicsError(f"{path}: missing; has `bagdyn ablate` finished there?")
         name = folder.name
         results[name] = json.loads(path.read_text())
-        target = args.out / name
-        target.mkdir(parents=True, exist_ok=True)
-        for file in ("ablation.json", "ablation.md", "ablation.png", "chosen_config.json"):
-            shutil.copy2(folder / file, target / file)
-    print(summarize(results, args.out).read_text())
+        copy_outputs(folder, args.out / name)
+    given = {k: v for k, v in (("title", args.title), ("base", args.base)) if v is not None}
+    print(summarize(results, args.out, **given).read_text())
     return 0
 
 
@@ -155,8 +172,10 @@ def _plan(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     config = PlanningConfig(starts=args.starts, candidates=args.candidates, steps=args.steps, mode=args.mode,
-                            seed=args.seed, oracle=not args.no_oracle, cem_iterations=args.cem_iterations)  # fmt: skip
-    Experiment(args.bundle, config, args.out).run(progress=not args.quiet)
+                            seed=args.seed, oracle=not args.no_oracle, cem_iterations=args.cem_iterations,
+                            replan_every=args.replan_every)  # fmt: skip
+    success = None if args.success_mm is None else args.success_mm / 1000
+    Experiment(args.bundle, config, args.out).run(progress=not args.quiet, success_m=success)
     print((Path(args.out) / REPORT).read_text())
     return 0
 
@@ -285,6 +304,24 @@ def build_parser() -> argparse.ArgumentParser:
     keypoints.add_argument("--json", action="store_true", help="as JSON")
     keypoints.set_defaults(handler=_keypoints)
 
+    scaling = commands.add_parser("scaling-summary", help="a data-scaling curve from ablate folders of one variant")
+    scaling.add_argument(
+        "--point",
+        action="append",
+        required=True,
+        help="TRAJECTORIES=FOLDER: a finished `bagdyn ablate` folder trained on that many",
+    )
+    scaling.add_argument("--variant", default="base", help="the variant row of each folder (default base)")
+    scaling.add_argument("--title", default="", help="the table's heading")
+    scaling.add_argument("--out", type=Path, required=True, help="folder for README.md and scaling.png")
+    scaling.set_defaults(handler=_scaling_summary)
+
+    subset = commands.add_parser("subset", help="the first N episodes of a dataset bag as a bag (data-scaling runs)")
+    subset.add_argument("bag", type=Path, help="a dataset bag folder")
+    subset.add_argument("--episodes", type=int, required=True, help="how many of its first episodes to keep")
+    subset.add_argument("--out", type=Path, required=True, help="the new bag folder")
+    subset.set_defaults(handler=_subset)
+
     inspect = commands.add_parser("inspect", help="print what bags hold")
     inspect.add_argument("bags", nargs="+", type=Path, help="bag folders or folders of them")
     inspect.set_defaults(handler=_inspect)
@@ -326,6 +363,8 @@ def build_parser() -> argparse.ArgumentParser:
     summary = commands.add_parser("ablate-summary", help="one table and figure across the ablations of several tasks")
     summary.add_argument("ablations", nargs="+", type=Path, help="finished `bagdyn ablate` folders (named by task)")
     summary.add_argument("--out", type=Path, required=True, help="folder for README.md, ablation.png and copies")
+    summary.add_argument("--title", default=None, help="the table's heading (default: the recipe ablation's)")
+    summary.add_argument("--base", default=None, help="what the base variant is, in words (default: the recipe's)")
     summary.set_defaults(handler=_ablate_summary)
 
     zoo = commands.add_parser("zoo", help="every stage of one task or many, on Ray (local or a cluster) or in local "
@@ -383,11 +422,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     evaluate.set_defaults(handler=_evaluate)
 
-    plan = commands.add_parser("plan", help="model-predictive pushes: plan with a bundle, execute in MuJoCo")
-    plan.add_argument("--bundle", type=Path, required=True, help="a pushing task's bundle (task 1, 2, 11 or 12)")
+    plan = commands.add_parser("plan", help="model-predictive pushes or openings: plan with a bundle, run in MuJoCo")
+    plan.add_argument(
+        "--bundle", type=Path, required=True, help="a pushing (1, 2, 11, 12) or opening (7, 8, 17, 18) task's bundle"
+    )
     plan.add_argument("--out", type=Path, required=True, help="result folder (report.md, plans.png; resumed)")
     plan.add_argument("--starts", type=int, default=10, help="seeded start scenes (default 10)")
-    plan.add_argument("--candidates", type=int, default=32, help="candidate pushes per start (default 32)")
+    plan.add_argument("--candidates", type=int, default=32, help="candidate actions per start (default 32)")
     plan.add_argument("--steps", type=int, default=60, help="planning horizon in steps of 0.1 s (default 60)")
     plan.add_argument("--mode", default="mixed-horizon", help="rollout mode (default mixed-horizon)")
     plan.add_argument("--seed", type=int, default=0, help="seed of the start scenes and candidates (default 0)")
@@ -400,6 +441,12 @@ def build_parser() -> argparse.ArgumentParser:
     plan.add_argument("--cem-iterations", type=int, default=0,
                       help="also plan by the cross-entropy method (this many iterations of --candidates) against "
                            "random shooting at the same model calls, both executed (default 0: not)")  # fmt: skip
+    plan.add_argument("--replan-every", type=int, default=0,
+                      help="also run each start in a closed loop, replanning every this many frames from the "
+                           "simulated state (default 0: open loop only; adds to an open-loop folder)")  # fmt: skip
+    plan.add_argument("--success-mm", type=float, default=None,
+                      help="the report's success: final shape within this distance of the goal (default 20 mm for "
+                           "pushes, 5 for openings; changes the report only)")  # fmt: skip
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(handler=_plan)
 

@@ -69,3 +69,6 @@ def test_summary_across_tasks(ablation, tmp_path):
     assert "| rollout-8 |" in text and text.count("| - | - | - | - |") == 1
     assert text.count("chosen there:") == 2 and "- task7: single step zero-motion" in text
     assert (tmp_path / "summary" / "ablation.png").stat().st_size > 0
+    assert text.startswith("# The recipe ablation") and "(the base is the recipe the zoo used before:" in text
+    sizes = summarize({"task1": result}, tmp_path / "sizes", title="Sizes", base="the default recipe").read_text()
+    assert sizes.startswith("# Sizes\n") and "(the base is the default recipe)" in sizes

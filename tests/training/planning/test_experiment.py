@@ -4,13 +4,18 @@ coarse mesh, a small untrained bundle of that mesh's keypoints."""
 from __future__ import annotations
 
 import json
+import os
+import time
 
 import numpy as np
 import pytest
 from bag_dynamics_training.errors import ConfigError
+from bag_dynamics_training.planning.closed_loop import run_closed_loop
 from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, spearman
 from bag_dynamics_training.planning.planner import PlanningError, shape_cost
 from bag_dynamics_training.sim.episode import Simulator
+from bag_dynamics_training.sim.live import LiveWorld
+from bag_dynamics_training.tasks import TASKS
 from support import FAST_SIM as FAST
 from support import mesh_bundle
 
@@ -52,10 +57,26 @@ def test_plans_executes_and_reports_then_resumes(tmp_path):
     report = (out / "report.md").read_text()
     assert f"on {int(row['chosen_beats_random'])}/1 starts" in report and (out / "plans.png").stat().st_size > 10_000
     assert "Spearman rank correlation of predicted and simulated costs" in report
+    assert "3 candidate pushes x 3 steps per start" in report
+    assert (out / "starts" / "000.png").stat().st_size > 10_000  # a figure per start
+    # Success: the simulated final shape within the push's default 20 mm of the goal, per planner.
+    assert results["success_m"] == 0.02 and "within 20 mm of the goal" in report
+    assert results["success"] == {
+        "chosen": int(sim["chosen"] <= 0.02),
+        "random": int(sim["random"] <= 0.02),
+        "no push": int(sim["no push"] <= 0.02),
+        "best candidate": int(costs.min() <= 0.02),
+    }
     # Resumed: a finished start is read back, not planned again; other settings in the folder are refused.
     stamp = (out / "starts" / "000.json").stat().st_mtime_ns
     again = Experiment(bundle, config, out, FAST).run(progress=False)
     assert (out / "starts" / "000.json").stat().st_mtime_ns == stamp and again["rows"] == results["rows"]
+    # Another success distance changes the report, not the run.
+    tight = Experiment(bundle, config, out, FAST).run(progress=False, success_m=1e-9)
+    assert tight["rows"] == results["rows"] and sum(tight["success"].values()) == 0
+    assert "within 1e-06 mm of the goal" in (out / "report.md").read_text()
+    with pytest.raises(ConfigError, match="the success distance must be > 0 m, got -1"):
+        Experiment(bundle, config, out, FAST).run(progress=False, success_m=-1.0)
     with pytest.raises(ConfigError, match="this folder holds a run with other settings"):
         Experiment(bundle, PlanningConfig(starts=1, candidates=4, steps=3, seed=4), out, FAST).run(progress=False)
     # Deterministic per seed: a fresh folder gives the same start, goal and choice.
@@ -87,8 +108,120 @@ def test_cem_is_planned_and_executed_beside_random_shooting_at_equal_calls(tmp_p
     )
 
 
-def test_refuses_a_task_that_does_not_push_and_a_foreign_mesh(tmp_path):
-    with pytest.raises(PlanningError, match="task 3 is not a pushing task"):
+@pytest.mark.slow
+def test_an_opening_task_is_planned_by_shooting_and_cem_and_executed(tmp_path):
+    """A handle task (7, opening): candidates pull the left handle as the dataset's openings do."""
+    bundle = tiny_bundle(tmp_path / "bundle", task_index=7)
+    config = PlanningConfig(starts=1, candidates=3, steps=3, seed=2, cem_iterations=2)
+    out = tmp_path / "plan"
+    results = Experiment(bundle, config, out, FAST).run(progress=False)
+    assert not results["failed"] and results["action"] == "opening"
+    row = results["rows"][0]
+    data = np.load(out / "starts" / "000.npz")
+    np.testing.assert_array_equal(data["simulated_chosen"][0], data["start"])
+    costs = np.array(row["simulated_costs_m"])
+    assert costs[row["chosen"]] == pytest.approx(row["simulated_cost_m"]["chosen"])
+    # The path starts at the handle, and the handle moves as far as the chosen opening says.
+    pulled = np.linalg.norm(data["chosen_path"][-1] - data["chosen_path"][0])
+    assert pulled == pytest.approx(row["chosen_push"]["distance"], rel=1e-5)
+    assert -0.3 <= row["chosen_push"]["deflection"] <= 0.3 and 0.04 <= row["chosen_push"]["distance"] <= 0.1
+    assert row["cem"]["calls"] == 6 and -0.3 <= row["cem"]["push"]["deflection"] <= 0.3
+    report = (out / "report.md").read_text()
+    assert report.startswith("# Planning an opening with the model") and "candidate openings" in report
+
+
+@pytest.mark.slow
+def test_a_closed_loop_is_added_to_an_open_loop_run_and_replans_from_the_simulated_state(tmp_path):
+    bundle = tiny_bundle(tmp_path / "bundle")
+    out = tmp_path / "plan"
+    Experiment(bundle, PlanningConfig(starts=1, candidates=3, steps=4, seed=4), out, FAST).run(progress=False)
+    opened = (out / "starts" / "000.npz").stat().st_mtime_ns
+    config = PlanningConfig(starts=1, candidates=3, steps=4, seed=4, replan_every=2)
+    results = Experiment(bundle, config, out, FAST).run(progress=False)
+    assert (out / "starts" / "000.npz").stat().st_mtime_ns == opened  # the open loop is read back, not replanned
+    row = results["rows"][0]
+    closed = row["closed_loop"]
+    assert closed["replan_every"] == 2 and [d["frame"] for d in closed["decisions"]] == [2]  # frame 0: the open loop's
+    assert closed["decisions"][0]["candidates"] == 3 and closed["model_calls"] == 3
+    data, start = np.load(out / "starts" / "000.closed.npz"), np.load(out / "starts" / "000.npz")
+    np.testing.assert_array_equal(data["keypoints"][0], start["start"])  # the open loop's start scene
+    np.testing.assert_allclose(data["path"][:3], start["chosen_path"][:3], atol=1e-6)  # its choice until the replan
+    assert closed["simulated_cost_m"] == pytest.approx(float(shape_cost(data["keypoints"][-1][None], start["goal"])[0]))
+    summary = results["closed_loop"]
+    assert summary["starts"] == 1 and summary["closed_beats_open"] == int(
+        closed["simulated_cost_m"] < row["simulated_cost_m"]["chosen"]
+    )
+    assert summary["mean_regret_m"]["closed loop"] == pytest.approx(closed["simulated_cost_m"] - row["oracle_cost_m"])
+    report = (out / "report.md").read_text()
+    assert "Closed loop (replanning every 2 frames from the simulated state" in report
+    assert f"| {closed['simulated_cost_m'] * 1000:.1f} |" in report.splitlines()[-4]  # the start's row
+    # Deterministic per seed; without --replan-every the folder still opens, the closed loop kept.
+    again = Experiment(bundle, config, tmp_path / "again", FAST).run(progress=False)
+    assert again["rows"][0]["closed_loop"]["simulated_cost_m"] == closed["simulated_cost_m"]
+    kept = Experiment(bundle, PlanningConfig(starts=1, candidates=3, steps=4, seed=4), out, FAST).run(progress=False)
+    assert kept["rows"][0]["closed_loop"] == closed
+
+
+@pytest.mark.slow
+def test_a_closed_loop_that_keeps_its_first_push_is_the_open_loop(tmp_path):
+    """One candidate per replan (the push continued): the frame-by-frame world must end where the open
+    loop's simulation ended, so the replans' bookkeeping (paths, frames since a decision) is right."""
+    bundle = tiny_bundle(tmp_path / "bundle")
+    steps = 5
+    experiment = Experiment(bundle, PlanningConfig(starts=1, candidates=2, steps=steps, seed=1), tmp_path / "p", FAST)
+    family = experiment.family
+    scene = family.scene(7)
+    push = family.sample(scene, np.random.default_rng(0), 1)[0]
+    simulated = experiment._final_keypoints(family.execute(scene, push))
+    world = LiveWorld(TASKS[1], experiment.sim.settings, 7)
+    row, keypoints, path = run_closed_loop(world, family, experiment.planner, scene, push, simulated[-1], steps, 2, 1,
+                                           np.random.default_rng(0))  # fmt: skip
+    assert [d["frame"] for d in row["decisions"]] == [2, 4] and all(d["kept"] for d in row["decisions"])
+    np.testing.assert_allclose(path, push.positions(steps), atol=1e-6)
+    np.testing.assert_allclose(keypoints, simulated, atol=1e-4)
+    assert row["simulated_cost_m"] < 1e-4 and np.abs(keypoints[-1] - keypoints[0]).max() > 1e-3
+
+
+@pytest.mark.slow
+def test_processes_share_a_folder_start_by_start(tmp_path, monkeypatch):
+    """A start claimed by another live process is left to it and waited for; once that process is gone,
+    its claim is taken over and the run completes."""
+    import socket
+    import subprocess
+    import threading
+
+    from bag_dynamics_training.planning import experiment
+
+    monkeypatch.setattr(experiment, "POLL_S", 0.2)
+    bundle = tiny_bundle(tmp_path / "bundle")
+    out = tmp_path / "plan"
+    (out / "starts").mkdir(parents=True)
+    holder = subprocess.Popen(["sleep", "120"])  # another process, working on start 1
+    claim = out / "starts" / "001.claim"
+    claim.write_text(f"{socket.gethostname()} {holder.pid}")
+    config = PlanningConfig(starts=3, candidates=2, steps=2, seed=4, oracle=False)
+    results = {}
+    run = threading.Thread(target=lambda: results.update(Experiment(bundle, config, out, FAST).run(progress=False)))
+    run.start()
+    try:
+        deadline = time.monotonic() + 240
+        while not all((out / "starts" / f"{i:03d}.json").is_file() for i in (0, 2)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.0)  # several looks at the claimed start
+        assert run.is_alive() and not (out / "starts" / "001.json").exists(), "a claimed start was planned"
+    finally:
+        holder.kill()
+        holder.wait()
+    run.join(timeout=240)
+    assert not run.is_alive() and results["starts"] == 3 and not claim.exists()
+    rows = results["rows"]
+    assert [r["index"] for r in rows] == [0, 1, 2] and {r["planned_by"] for r in rows} == {
+        f"{socket.gethostname()} {os.getpid()}"
+    }
+
+
+def test_refuses_a_task_it_cannot_plan_and_a_foreign_mesh(tmp_path):
+    with pytest.raises(PlanningError, match="task 3 \\(circle\\): the example plans pushes and openings"):
         Experiment(tiny_bundle(tmp_path / "circle", task_index=3), PlanningConfig(steps=3), tmp_path / "a", FAST)
     with pytest.raises(PlanningError, match="its keypoint spec is not the simulator's"):
         Experiment(tiny_bundle(tmp_path / "b"), PlanningConfig(steps=3), tmp_path / "b_out")  # default mesh
@@ -100,6 +233,8 @@ def test_refuses_a_task_that_does_not_push_and_a_foreign_mesh(tmp_path):
     ("steps", 61, "steps must be 1 .. 60, got 61"),
     ("mode", "fast", "mode must be one of one-stage, two-stage, mixed-horizon, got 'fast'"),
     ("cem_iterations", 1, "cem_iterations must be 0 \\(none\\) or >= 2, got 1"),
+    ("replan_every", 60, "replan_every must be 0 \\(open loop only\\) or 1 .. 59 frames, got 60"),
+    ("replan_every", -1, "replan_every must be 0 \\(open loop only\\) or 1 .. 59 frames, got -1"),
 ])  # fmt: skip
 def test_config_is_checked(field, value, message):
     with pytest.raises(ConfigError, match=message):

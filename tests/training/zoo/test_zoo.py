@@ -300,6 +300,7 @@ def test_an_ablating_zoo_trains_its_ppms_with_the_variant_its_validation_split_c
     folder = TaskFolder.of(out, 7)
     ablation = json.loads((folder.ablation / "ablation.json").read_text())
     assert ablation["scored_on"] == "validation" and ablation["rollout_steps"] == 5
+    assert "counts the validation episodes whose rollout error" in (folder.ablation / "ablation.md").read_text()
     assert sorted(r["variant"] for r in ablation["rows"]) == ["base", "half-latent"]
     chosen = next(r for r in ablation["rows"] if r["variant"] == ablation["chosen"])
     # Both PPMs were trained with the chosen variant's model; the APMs with the zoo's own.
@@ -310,6 +311,11 @@ def test_an_ablating_zoo_trains_its_ppms_with_the_variant_its_validation_split_c
         assert apm["model"]["encoder_node"] == TINY_MODEL["model"]["encoder_node"]
     manifest = json.loads((bundle_dir(repo, 7) / "manifest.json").read_text())
     assert manifest["modules"]["ppm_h1"]["config"]["model"] == chosen["config"]["model"]
+    # Published with the table it was chosen from, and the README says which variant and why.
+    published = models_dir(repo, 7)
+    assert json.loads((published / "zoo_ablation" / "ablation.json").read_text())["chosen"] == ablation["chosen"]
+    assert (f"PPMs: the variant `{ablation['chosen']}`, chosen on the validation split among base, half-latent"
+            in (published / "README.md").read_text())  # fmt: skip
     assert json.loads((out / "zoo.json").read_text())["ablate"] == ["base", "half-latent"]
     # Done and published with these settings: nothing runs again; without --ablate it is not the same zoo.
     again = Zoo(config, out, [7], publish_root=repo).run(engine="local", cpus=2, progress=False)

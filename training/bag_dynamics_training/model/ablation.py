@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -48,6 +49,9 @@ from bag_dynamics_training.scene import SceneBatch
 
 HALF = {"encoder_node": (32, 32), "encoder_edge": (32, 32), "encoder_global": (64,), "core_node": (64, 32),
         "core_edge": (64, 32), "core_global": (64,)}  # fmt: skip
+# Twice the default recipe's widths (training/configs/default.json): issue 21's option (e).
+DOUBLE = {"encoder_node": (64, 64), "encoder_edge": (64, 64), "encoder_global": (128,), "core_node": (128, 64),
+          "core_edge": (128, 64), "core_global": (128,)}  # fmt: skip
 
 # name -> (TrainConfig changes, ModelConfig changes) from the base.
 VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
@@ -68,6 +72,8 @@ VARIANTS: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "2-steps": ({}, {"processing_steps": 2}),
     "half-latent-3-steps": ({}, {**HALF, "processing_steps": 3}),
     "half-latent-2-steps": ({}, {**HALF, "processing_steps": 2}),
+    "4-steps": ({}, {"processing_steps": 4}),
+    "double-latent": ({}, DOUBLE),
 }
 SIZE_VARIANTS = ("base", "half-latent", "3-steps", "2-steps", "half-latent-3-steps", "half-latent-2-steps")
 # Issue 21's options around the default recipe (training/configs/default.json), each alone and together:
@@ -96,6 +102,15 @@ RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "l
 ROLLOUT_STEPS = 60
 SCORE_FILE = "score.json"
 CHOSEN_FILE = "chosen_config.json"  # the chosen variant as a --config: written last, a finished ablation's mark
+# What a finished ablation folder holds beside its variants' training runs: what is copied to show it.
+OUTPUT_FILES = ("ablation.json", "ablation.md", "ablation.png", CHOSEN_FILE)
+
+
+def copy_outputs(folder: Path, target: Path) -> None:
+    """Copy a finished ablation's table, results, figure and choice (not its training runs) into ``target``."""
+    target.mkdir(parents=True, exist_ok=True)
+    for name in OUTPUT_FILES:
+        shutil.copy2(folder / name, target / name)
 
 
 def variant_config(base: TrainConfig, name: str) -> TrainConfig:
@@ -279,11 +294,11 @@ def choose(rows: Sequence[dict], tolerance: float, metric: str = "test_error_m")
 
 
 def markdown(result: dict) -> str:
-    steps = result.get("rollout_steps", ROLLOUT_STEPS)
-    lines = [f"# PPM h=1 ablation ({result.get('scored_on', 'test')} split, mean keypoint error per frame, mm)", "",
+    steps, split = result.get("rollout_steps", ROLLOUT_STEPS), result.get("scored_on", "test")
+    lines = [f"# PPM h=1 ablation ({split} split, mean keypoint error per frame, mm)", "",
              f"Single step over every frame t >= 1; rollout: one-stage from frame 0, {steps} steps fed back, the "
              f"mean over steps 1-{steps}. Baselines fitted on the same training bags; 'beats linear' counts the "
-             "test episodes whose rollout error is below the linear dynamics rollout's.", "",
+             f"{split} episodes whose rollout error is below the linear dynamics rollout's.", "",
              "| variant | single step | x best | rollout | x best | rollout / linear dynamics | beats linear "
              "| GFLOP/pass | epochs |",
              "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -350,11 +365,16 @@ def _plot(result: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def summarize(results: dict[str, dict], out: Path | str) -> Path:
+RECIPE_TITLE = "The recipe ablation: PPM h=1 options on several tasks"
+RECIPE_BASE = "the recipe the zoo used before: motion history, damped-velocity prior, one-step loss"
+
+
+def summarize(results: dict[str, dict], out: Path | str, title: str = RECIPE_TITLE, base: str = RECIPE_BASE) -> Path:
     """One table and figure across tasks from each task's ``ablation.json``
     (``results``: task name -> that result): per variant and task the
     single-step error, the rollout error over the linear dynamics rollout's
-    and the episodes beating it. Writes ``out/README.md`` and ``out/ablation.png``."""
+    and the episodes beating it. Writes ``out/README.md`` and ``out/ablation.png``;
+    ``title`` heads it and ``base`` says what the variants change."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tasks = list(results)
@@ -362,10 +382,10 @@ def summarize(results: dict[str, dict], out: Path | str) -> Path:
     rows = {(t, r["variant"]): r for t, result in results.items() for r in result["rows"]}
     steps = next(iter(results.values())).get("rollout_steps", ROLLOUT_STEPS)
     lines = [
-        "# The recipe ablation: PPM h=1 options on several tasks",
+        f"# {title}",
         "",
-        "Each variant is trained on the same bags at the same budget per task (the base is the recipe the zoo "
-        "used before: motion history, damped-velocity prior, one-step loss) and scored on the task's test split: "
+        f"Each variant is trained on the same bags at the same budget per task (the base is {base}) and scored "
+        "on the task's test split: "
         f"single step (mm) and a one-stage rollout from frame 0 over {steps} steps (mean over steps, mm), beside "
         "the linear dynamics baseline fitted on the same training bags. Per task: `<task>/ablation.md`, "
         "`ablation.json` (per-episode errors) and `ablation.png`.",
@@ -414,7 +434,7 @@ def summarize(results: dict[str, dict], out: Path | str) -> Path:
     ax.axhline(0.8, color="tab:red", ls=":", label="the bar: 0.8 x linear")
     ax.set_xticks(np.arange(len(variants)), variants, rotation=25, ha="right", fontsize=7)
     ax.set_ylabel(f"rollout error / linear dynamics ({steps} steps)")
-    ax.set_title("PPM h=1 options: one-stage rollout error against the linear baseline (test split)", fontsize=9)
+    ax.set_title(f"{title}\none-stage rollout error against the linear baseline (test split)", fontsize=8)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "ablation.png", dpi=120)

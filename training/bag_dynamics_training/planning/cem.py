@@ -176,11 +176,29 @@ def plan_push_cem(
     pushes ``first`` (aimed as the dataset's): ``config.iterations`` batched rollouts of
     ``config.population`` candidates each (the first population is ``first``)."""
     height = float(first[0].origin[2])
+    result = plan_cem(
+        planner, state, np.stack([push_parameters(p) for p in first]),
+        lambda population: np.stack([push_of(p, height).positions(steps) for p in population]),
+        radius, steps, goal, config, feasible_pushes(state.keypoints, radius),
+    )  # fmt: skip
+    return push_of(result.best, height), result
+
+
+def plan_cem(
+    planner: Planner,
+    state: SceneState,
+    first: np.ndarray,
+    trajectories: Callable[[np.ndarray], np.ndarray],
+    radius: float,
+    steps: int,
+    goal: np.ndarray,
+    config: CemConfig,
+    project: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> CemResult:
+    """CEM over any action's parameters: ``trajectories`` maps a population (P, D) to the controlled
+    object's paths (P, steps + 1, 3); the cost is the predicted final keypoints' distance to ``goal``."""
 
     def cost(population: np.ndarray) -> np.ndarray:
-        trajectories = np.stack([push_of(p, height).positions(steps) for p in population])
-        return planner.plan(state, trajectories, radius, steps, goal).costs
+        return planner.plan(state, trajectories(population), radius, steps, goal).costs
 
-    project = feasible_pushes(state.keypoints, radius)
-    result = cem_minimize(cost, np.stack([push_parameters(p) for p in first]), config, project=project)
-    return push_of(result.best, height), result
+    return cem_minimize(cost, first, config, project=project)

@@ -1,13 +1,15 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
-"""The model-predictive example: plan a push with the model, execute it in MuJoCo.
+"""The model-predictive example: plan an action with the model, execute it in MuJoCo.
 
-For each of ``starts`` seeded start scenes of the bundle's pushing task, at
-rest as the simulator sets them up:
+The bundle's task says what is planned (planning/actions.py): a push of the
+sphere effector (pushing tasks) or an opening by the left handle (opening
+tasks: direction and distance of the pull). For each of ``starts`` seeded
+start scenes, at rest as the simulator sets them up:
 
-1. the goal: the bag's keypoint shape after a hidden push (sampled the way the
-   dataset's pushes are, simulated), so every goal is physically reachable;
-2. ``candidates`` pushes sampled the same way; the bundle predicts each one's
+1. the goal: the bag's keypoint shape after a hidden action (sampled the way
+   the dataset's are, simulated), so every goal is physically reachable;
+2. ``candidates`` actions sampled the same way; the bundle predicts each one's
    rollout in one batch, and the one whose predicted final keypoints lie
    nearest the goal shape (mean distance) is chosen;
 3. the chosen push and one candidate drawn at random are executed in the
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -44,15 +47,20 @@ import numpy as np
 
 from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.bags.convert import episode_frames
+from bag_dynamics_training.claims import claimed, owner
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.model.predictor import MODES
-from bag_dynamics_training.planning.cem import CemConfig, plan_push_cem
+from bag_dynamics_training.planning.actions import StartScene, family_of
+from bag_dynamics_training.planning.cem import CemConfig, plan_cem
+from bag_dynamics_training.planning.closed_loop import closed_lines, run_closed_loop, summarize_closed
 from bag_dynamics_training.planning.planner import Planner, PlanningError, shape_cost
 from bag_dynamics_training.scene import SceneState
-from bag_dynamics_training.sim.episode import PhysicsError, Push, PushingStart, SimSettings, Simulator
-from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, TASKS, Action
+from bag_dynamics_training.sim.episode import PhysicsError, SimSettings, Simulator
+from bag_dynamics_training.sim.live import LiveWorld
+from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, TASKS
 
+POLL_S = 5.0  # s between looks at starts another process has claimed
 RESULTS = "results.json"
 REPORT = "report.md"
 FIGURE = "plans.png"
@@ -67,6 +75,7 @@ class PlanningConfig:
     seed: int = 0
     oracle: bool = True  # simulate every candidate, not only the chosen and the random one
     cem_iterations: int = 0  # > 0: also plan by CEM, against random shooting at the same model calls
+    replan_every: int = 0  # > 0: also run each start in a closed loop, replanning every this many frames
 
     def __post_init__(self) -> None:
         if self.cem_iterations < 0 or self.cem_iterations == 1:
@@ -77,6 +86,9 @@ class PlanningConfig:
             raise ConfigError(f"candidates must be >= 2 (the chosen and a random one), got {self.candidates}")
         if not 1 <= self.steps <= FRAMES_PER_TRAJECTORY - 1:
             raise ConfigError(f"steps must be 1 .. {FRAMES_PER_TRAJECTORY - 1}, got {self.steps}")
+        if not 0 <= self.replan_every < self.steps:
+            raise ConfigError(f"replan_every must be 0 (open loop only) or 1 .. {self.steps - 1} frames, "
+                              f"got {self.replan_every}")  # fmt: skip
         if self.mode not in MODES:
             raise ConfigError(f"mode must be one of {', '.join(MODES)}, got {self.mode!r}")
 
@@ -87,10 +99,6 @@ class Experiment:
     ) -> None:
         self.bundle = load_bundle(bundle_path)
         self.task = TASKS[self.bundle.task_index]
-        if self.task.action != Action.PUSHING:
-            raise PlanningError(
-                f"{bundle_path}: task {self.task.index} is not a pushing task (the example plans pushes)"
-            )
         self.config = config
         self.out = Path(out)
         # The dataset's simulator settings unless told (tests use a coarse mesh); frames: the horizon.
@@ -98,8 +106,13 @@ class Experiment:
         difference = self.sim.mesh.spec.difference(self.bundle.spec)
         if difference:
             raise PlanningError(f"{bundle_path}: its keypoint spec is not the simulator's ({difference})")
+        try:
+            self.family = family_of(self.task, self.sim, self.bundle.spec)
+        except PlanningError as error:
+            raise PlanningError(f"{bundle_path}: {error}") from None
         self.planner = Planner(self.bundle, config.mode)
         self._warm = False
+        self._world: LiveWorld | None = None  # the closed loop's, made when first needed
 
     def _final_keypoints(self, trajectory: Any) -> np.ndarray:
         return episode_frames(self.task, trajectory, self.bundle.spec).keypoints
@@ -108,25 +121,26 @@ class Experiment:
         """Plan, execute and score start ``index``; its arrays go to ``starts/<index>.npz``."""
         c = self.config
         seed = c.seed * 100_000 + index
-        start: PushingStart = self.sim.pushing_start(self.task, seed)
-        frame = episode_frames(self.task, start.frame, self.bundle.spec)
+        family = self.family
+        scene = family.scene(seed)
+        frame = scene.frame
         rng = np.random.default_rng([seed, 1])
-        goal_push = self.sim.sample_pushes(start, rng, 1)[0]
-        goal = self._final_keypoints(self.sim.execute_push(start, goal_push))[-1]
-        pushes = self.sim.sample_pushes(start, rng, c.candidates)
+        goal_action = family.sample(scene, rng, 1)[0]
+        goal = self._final_keypoints(family.execute(scene, goal_action))[-1]
+        actions = family.sample(scene, rng, c.candidates)
         state = SceneState.at_rest(frame.keypoints[0], frame.grasped[0], frame.spheres[0], frame.sphere_radii[0])
-        trajectories = np.stack([p.positions(c.steps) for p in pushes])
+        trajectories = np.stack([p.positions(c.steps) for p in actions])
         if not self._warm:
-            self.planner.warm_up(state, trajectories, start.radius)
+            self.planner.warm_up(state, trajectories, scene.radius)
             self._warm = True
-        plan = self.planner.plan(state, trajectories, start.radius, c.steps, goal)
+        plan = self.planner.plan(state, trajectories, scene.radius, c.steps, goal)
         random_index = int(rng.integers(c.candidates))
         executed = range(c.candidates) if c.oracle else sorted({plan.best, random_index})
-        runs = {i: self._final_keypoints(self.sim.execute_push(start, pushes[i])) for i in executed}
+        runs = {i: self._final_keypoints(family.execute(scene, actions[i])) for i in executed}
         simulated = {"chosen": runs[plan.best], "random": runs[random_index]}
         chosen_sim = simulated["chosen"]
         cost = {name: float(shape_cost(kp[-1][None], goal)[0]) for name, kp in simulated.items()}
-        cost["no push"] = float(shape_cost(frame.keypoints[0][None], goal)[0])
+        cost["no push"] = float(shape_cost(frame.keypoints[0][None], goal)[0])  # doing nothing, any action's key
         prediction_error = float(np.linalg.norm(plan.keypoints[plan.best] - chosen_sim[1:], axis=-1).mean())
         np.savez_compressed(
             self.out / "starts" / f"{index:03d}.npz", start=frame.keypoints[0], goal=goal,
@@ -150,7 +164,7 @@ class Experiment:
                 "spearman": spearman(plan.costs, costs),
             }
         if c.cem_iterations:
-            oracle |= self._cem(start, state, pushes, goal, rng, cost, oracle.get("oracle_cost_m"))
+            oracle |= self._cem(scene, state, actions, goal, rng, cost, oracle.get("oracle_cost_m"))
         return {
             **oracle,
             "index": index,
@@ -164,41 +178,72 @@ class Experiment:
             "chosen_beats_no_push": cost["chosen"] < cost["no push"],
             "prediction_error_m": prediction_error,
             "planning_s": plan.seconds,
-            "goal_push": _push_record(goal_push),
-            "chosen_push": _push_record(pushes[plan.best]),
+            "action": family.noun,
+            "goal_push": family.record(goal_action),
+            "chosen_push": family.record(actions[plan.best]),
         }
+
+    def closed(self, row: dict[str, Any]) -> dict[str, Any]:
+        """Run open-loop start ``row`` in a closed loop (planning/closed_loop.py); arrays to
+        ``starts/<index>.closed.npz``."""
+        c, family, index = self.config, self.family, row["index"]
+        scene = family.scene(row["seed"])
+        rng = np.random.default_rng([row["seed"], 1])
+        family.sample(scene, rng, 1)  # the goal's action: the open loop's draws, so the same candidates follow
+        actions = family.sample(scene, rng, c.candidates)
+        goal = np.load(self.out / "starts" / f"{index:03d}.npz")["goal"]
+        if self._world is None:
+            self._world = LiveWorld(self.task, self.sim.settings, row["seed"])
+        else:
+            self._world.reset(row["seed"])
+        if not np.allclose(self._world.frame.keypoints, scene.frame.keypoints[0], atol=1e-5):
+            raise PlanningError(f"start {index}: the live world's scene of seed {row['seed']} is not the planned one")
+        rng = np.random.default_rng([row["seed"], 2])
+        try:
+            closed, keypoints, path = run_closed_loop(self._world, family, self.planner, scene,
+                                                      actions[row["chosen"]], goal, c.steps, c.replan_every,
+                                                      c.candidates, rng)  # fmt: skip
+        except PhysicsError as error:
+            return {"replan_every": c.replan_every, "failed": str(error)}
+        np.savez_compressed(self.out / "starts" / f"{index:03d}.closed.npz", keypoints=keypoints, path=path)
+        return closed
 
     def _cem(
         self,
-        start: PushingStart,
+        scene: StartScene,
         state: SceneState,
-        pushes: list[Push],
+        actions: list[Any],
         goal: np.ndarray,
         rng: np.random.Generator,
         cost: dict[str, float],
         best: float | None,
     ) -> dict[str, Any]:
         """CEM from the candidates, and random shooting at its model calls; both executed."""
-        c = self.config
+        c, family = self.config, self.family
         config = CemConfig(population=c.candidates, elites=max(1, c.candidates // 5), iterations=c.cem_iterations,
-                           seed=int(rng.integers(2**31)))  # fmt: skip
+                           min_std=family.min_std, seed=int(rng.integers(2**31)))  # fmt: skip
         started = time.perf_counter()
-        cem_push, result = plan_push_cem(self.planner, state, pushes, start.radius, c.steps, goal, config)
+        result = plan_cem(
+            self.planner, state, np.stack([family.parameters(p) for p in actions]),
+            lambda population: np.stack([family.of(scene, p).positions(c.steps) for p in population]),
+            scene.radius, c.steps, goal, config, family.project(scene),
+        )  # fmt: skip
+        cem_action = family.of(scene, result.best)
         cem_seconds = time.perf_counter() - started
-        more = pushes + self.sim.sample_pushes(start, rng, result.calls - len(pushes))
-        shot = self.planner.plan(state, np.stack([p.positions(c.steps) for p in more]), start.radius, c.steps, goal)
-        simulated = {name: self._simulated_cost(start, push, goal)
-                     for name, push in (("cem", cem_push), ("shooting", more[shot.best]))}  # fmt: skip
+        more = actions + family.sample(scene, rng, result.calls - len(actions))
+        shot = self.planner.plan(state, np.stack([p.positions(c.steps) for p in more]), scene.radius, c.steps, goal)
+        simulated = {name: self._simulated_cost(scene, push, goal)
+                     for name, push in (("cem", cem_action), ("shooting", more[shot.best]))}  # fmt: skip
         row = {
             "cem": {
                 "calls": result.calls, "predicted_cost_m": result.cost, "simulated_cost_m": simulated["cem"],
                 "best_per_iteration_m": result.best_per_iteration, "planning_s": cem_seconds,
-                "push": _push_record(cem_push),
+                "push": family.record(cem_action),
             },
             "shooting_equal_calls": {
                 "calls": len(more), "predicted_cost_m": float(shot.costs[shot.best]),
                 "simulated_cost_m": simulated["shooting"], "planning_s": shot.seconds,
-                "push": _push_record(more[shot.best]),
+                "push": family.record(more[shot.best]),
             },
             # A push the simulator could not run (nan) beats nothing.
             "cem_beats_shooting": bool(simulated["cem"] < simulated["shooting"]),
@@ -209,44 +254,86 @@ class Experiment:
             row["shooting_equal_calls"]["regret_m"] = simulated["shooting"] - best
         return row
 
-    def _simulated_cost(self, start: PushingStart, push: Push, goal: np.ndarray) -> float:
-        """The simulated final shape's cost of one push; nan when the simulator cannot run it."""
+    def _simulated_cost(self, scene: StartScene, action: Any, goal: np.ndarray) -> float:
+        """The simulated final shape's cost of one action; nan when the simulator cannot run it."""
         try:
-            final = self._final_keypoints(self.sim.execute_push(start, push))[-1]
+            final = self._final_keypoints(self.family.execute(scene, action))[-1]
         except PhysicsError:
             return float("nan")
         return float(shape_cost(final[None], goal)[0])
 
-    def run(self, progress: bool = True) -> dict[str, Any]:
+    def _path(self, index: int) -> Path:
+        return self.out / "starts" / f"{index:03d}.json"
+
+    def _done(self, index: int) -> bool:
+        """Start ``index`` planned (and run in a closed loop, when one is asked for)."""
+        path = self._path(index)
+        if not path.is_file():
+            return False
+        row = json.loads(path.read_text())
+        wanted = self.config.replan_every
+        return not wanted or "failed" in row or row.get("closed_loop", {}).get("replan_every") == wanted
+
+    def _work(self, index: int) -> None:
+        """Plan start ``index`` and, when asked, run it in a closed loop; each part written when done."""
+        path = self._path(index)
+        if not path.is_file():
+            started = time.perf_counter()
+            try:
+                row = self.one(index)
+            except PhysicsError as error:  # a failed simulation is a result too, not a crash
+                row = {"index": index, "failed": str(error)}
+            row["wall_s"], row["planned_by"] = time.perf_counter() - started, owner()
+            write_json(path, row)
+            if "failed" not in row:
+                plot_start(self.out, row)
+        row = json.loads(path.read_text())
+        if not self._done(index):
+            started = time.perf_counter()
+            row["closed_loop"] = self.closed(row)
+            row["closed_loop"]["wall_s"], row["closed_loop"]["planned_by"] = time.perf_counter() - started, owner()
+            write_json(path, row)
+            plot_start(self.out, row)
+
+    def run(self, progress: bool = True, success_m: float | None = None) -> dict[str, Any]:
+        """Plan every start not done yet, then report; ``success_m``: the report's success distance
+        (the action's default unless given; it changes the report, not the run)."""
         from tqdm import tqdm
 
+        if success_m is not None and not (math.isfinite(success_m) and success_m > 0):
+            raise ConfigError(f"the success distance must be > 0 m, got {success_m}")
         (self.out / "starts").mkdir(parents=True, exist_ok=True)
         settings = self.out / "config.json"
         saved = {"config": asdict(self.config), "bundle": str(self.bundle.path)}
-        if settings.is_file() and json.loads(settings.read_text())["config"] != saved["config"]:
+        if settings.is_file() and _open_loop(json.loads(settings.read_text())["config"]) != _open_loop(saved["config"]):
             raise ConfigError(f"{settings}: this folder holds a run with other settings; use another --out")
         write_json(settings, saved)
-        rows = []
-        for index in tqdm(range(self.config.starts), desc="starts", unit="start", disable=not progress):
-            path = self.out / "starts" / f"{index:03d}.json"
-            if not path.is_file():
-                started = time.perf_counter()
-                try:
-                    row = self.one(index)
-                except PhysicsError as error:  # a failed simulation is a result too, not a crash
-                    row = {"index": index, "failed": str(error)}
-                row["wall_s"] = time.perf_counter() - started
-                write_json(path, row)
-            rows.append(json.loads(path.read_text()))
-        results = summarize(rows, self.config, self.bundle.path)
+        # Starts are claimed (claims.py): several processes may share one folder, each start done once.
+        todo = [i for i in range(self.config.starts) if not self._done(i)]
+        with tqdm(total=self.config.starts, initial=self.config.starts - len(todo), desc="starts", unit="start",
+                  disable=not progress) as bar:  # fmt: skip
+            while todo:
+                for index in list(todo):
+                    with claimed(self._path(index).with_suffix(".claim")) as mine:
+                        if mine and not self._done(index):  # done by another since the last look
+                            self._work(index)
+                    if self._done(index):
+                        todo.remove(index)
+                        bar.update()
+                if todo:  # the rest is claimed by other processes: wait for them
+                    time.sleep(POLL_S)
+        rows = [json.loads(self._path(i).read_text()) for i in range(self.config.starts)]
+        success = self.family.success_m if success_m is None else success_m
+        results = summarize(rows, self.config, self.bundle.path, success)
         write_json(self.out / RESULTS, results)
         (self.out / REPORT).write_text(markdown(results))
         plot(self.out, [r for r in rows if "failed" not in r])
         return results
 
 
-def _push_record(push: Push) -> dict[str, Any]:
-    return {"origin": push.origin.tolist(), "direction": push.direction.tolist(), "speed": push.speed}
+def _open_loop(config: dict[str, Any]) -> dict[str, Any]:
+    """A saved config without the closed loop's settings: a closed loop is added to an open-loop folder."""
+    return {k: v for k, v in config.items() if k != "replan_every"}
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
@@ -273,9 +360,10 @@ def _about_median(rows: list[dict[str, Any]], key: str) -> np.ndarray:
     return np.concatenate([np.subtract(r[key], np.median(r[key])) for r in rows])
 
 
-def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) -> dict[str, Any]:
+def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path, success_m: float) -> dict[str, Any]:
     done = [r for r in rows if "failed" not in r]
     results: dict[str, Any] = {
+        "action": next((r["action"] for r in done if "action" in r), "push"),
         "config": asdict(config),
         "bundle": str(bundle),
         "starts": len(rows),
@@ -292,6 +380,11 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) 
         }
         results["mean_prediction_error_m"] = float(np.mean([r["prediction_error_m"] for r in done]))
         results["median_planning_s"] = float(np.median([r["planning_s"] for r in done]))
+        results["success_m"] = success_m
+        results["success"] = _successes(done, success_m)
+        closed = summarize_closed(done, success_m)
+        if closed:
+            results["closed_loop"] = closed
     searched = [r for r in done if "cem" in r]
     if searched:
         results["cem"] = {
@@ -324,17 +417,32 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path) 
     return results
 
 
+def _successes(done: list[dict[str, Any]], success_m: float) -> dict[str, int]:
+    """Starts whose simulated final shape lies within ``success_m`` of the goal, per planner."""
+    costs: dict[str, list[float]] = {
+        k: [r["simulated_cost_m"][k] for r in done] for k in ("chosen", "random", "no push")
+    }
+    if all("oracle_cost_m" in r for r in done):
+        costs["best candidate"] = [r["oracle_cost_m"] for r in done]
+    if all("cem" in r for r in done):
+        costs["cem"] = [r["cem"]["simulated_cost_m"] for r in done]
+        costs["shooting_equal_calls"] = [r["shooting_equal_calls"]["simulated_cost_m"] for r in done]
+    return {k: int(sum(c <= success_m for c in v)) for k, v in costs.items()}  # nan (a failed simulation) fails
+
+
 def markdown(results: dict[str, Any]) -> str:
     c = results["config"]
     done = [r for r in results["rows"] if "failed" not in r]
+    noun = results.get("action", "push")
+    plural = noun + ("es" if noun.endswith("sh") else "s")
     lines = [
-        "# Planning a push with the model, executed in MuJoCo",
+        f"# Planning {'an' if noun[0] in 'aeiou' else 'a'} {noun} with the model, executed in MuJoCo",
         "",
-        f"Bundle `{results['bundle']}`, mode {c['mode']}, {c['candidates']} candidate pushes x {c['steps']} steps "
+        f"Bundle `{results['bundle']}`, mode {c['mode']}, {c['candidates']} candidate {plural} x {c['steps']} steps "
         f"per start, {results['starts']} seeded start scenes (seed {c['seed']}). Cost: mean distance (mm) of the "
-        "bag's final keypoints to the goal shape (the shape a hidden push gives), in the simulator.",
+        f"bag's final keypoints to the goal shape (the shape a hidden {noun} gives), in the simulator.",
         "",
-        f"**The chosen push beats a random candidate on {results['chosen_beats_random']}/{len(done)} starts** "
+        f"**The chosen {noun} beats a random candidate on {results['chosen_beats_random']}/{len(done)} starts** "
         f"(on {results['random_is_chosen']} other(s) the random draw was the chosen candidate itself: a tie) "
         f"and doing nothing on {results['chosen_beats_no_push']}/{len(done)}; "
         f"median planning time {results['median_planning_s']:.2f} s "
@@ -343,14 +451,20 @@ def markdown(results: dict[str, Any]) -> str:
         else "No start finished.",
         "",
     ]
+    if done:
+        names = {"chosen": "chosen", "random": "random", "no push": "nothing", "best candidate": "best candidate",
+                 "cem": "CEM", "shooting_equal_calls": "shooting at CEM's calls"}  # fmt: skip
+        counts = ", ".join(f"{names[k]} {n}/{len(done)}" for k, n in results["success"].items())
+        lines += [f"Success (the simulated final shape within {results['success_m'] * 1000:g} mm of the goal): "
+                  f"{counts}.", ""]  # fmt: skip
     oracle = results.get("oracle")
     if oracle:
         lines += [
             f"With every candidate simulated ({oracle['starts']} starts): best candidate "
             f"{oracle['mean_oracle_cost_m'] * 1000:.1f} mm, median candidate "
             f"{oracle['mean_median_candidate_cost_m'] * 1000:.1f} mm on average; regret (simulated cost minus the "
-            f"best candidate's) of the chosen push {oracle['mean_regret_m'] * 1000:.1f} mm, of the random one "
-            f"{oracle['mean_random_regret_m'] * 1000:.1f} mm; the chosen push's median rank "
+            f"best candidate's) of the chosen {noun} {oracle['mean_regret_m'] * 1000:.1f} mm, of the random one "
+            f"{oracle['mean_random_regret_m'] * 1000:.1f} mm; the chosen {noun}'s median rank "
             f"{oracle['median_chosen_rank']:.0f} of {c['candidates']}. Spearman rank correlation of predicted "
             f"and simulated costs: {oracle['mean_spearman_per_start']:.2f} within a start (mean), "
             f"{oracle['spearman_all']:.2f} over all candidates (each start about its median).",
@@ -361,21 +475,24 @@ def markdown(results: dict[str, Any]) -> str:
         m = cem["mean_simulated_cost_m"]
         lines += [
             f"The cross-entropy method ({c['cem_iterations']} iterations of {c['candidates']}: {cem['calls']} "
-            f"predicted rollouts) against random shooting at the same {cem['calls']} rollouts: CEM's push is "
+            f"predicted rollouts) against random shooting at the same {cem['calls']} rollouts: CEM's {noun} is "
             f"better in the simulator on {cem['cem_beats_shooting']}/{cem['starts']} starts, better than the "
             f"random candidate on {cem['cem_beats_random']}/{cem['starts']}; mean simulated cost CEM "
             f"{m['cem'] * 1000:.1f} mm, shooting {m['shooting_equal_calls'] * 1000:.1f} mm; CEM's median planning "
             f"time {cem['median_planning_s']:.2f} s.",
             "",
         ]
+    if "closed_loop" in results:
+        lines += closed_lines(results["closed_loop"], noun, results["success_m"])
     lines += [
-        "| start | chosen (mm) | random (mm) | no push (mm) | best candidate (mm) | chosen's rank "
-        "| chosen beats random | predicted chosen (mm) | prediction error of chosen (mm) | Spearman | planning (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| start | chosen (mm) | random (mm) | nothing (mm) | best candidate (mm) | chosen's rank "
+        "| chosen beats random | predicted chosen (mm) | prediction error of chosen (mm) | Spearman | planning (s) "
+        "| closed loop (mm) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results["rows"]:
         if "failed" in r:
-            lines.append(f"| {r['index']} | failed: {r['failed']} | | | | | | | | | |")
+            lines.append(f"| {r['index']} | failed: {r['failed']} | | | | | | | | | | |")
             continue
         s = r["simulated_cost_m"]
         best = f"{r['oracle_cost_m'] * 1000:.1f}" if "oracle_cost_m" in r else ""
@@ -384,21 +501,88 @@ def markdown(results: dict[str, Any]) -> str:
         lines.append(f"| {r['index']} | {s['chosen'] * 1000:.1f} | {s['random'] * 1000:.1f} | "
                      f"{s['no push'] * 1000:.1f} | {best} | {rank} | {_verdict(r)} | "
                      f"{r['predicted_cost_chosen_m'] * 1000:.1f} | {r['prediction_error_m'] * 1000:.1f} | {rho} | "
-                     f"{r['planning_s']:.2f} |")  # fmt: skip
+                     f"{r['planning_s']:.2f} | {_closed_cell(r)} |")  # fmt: skip
     if done:
         m = results["mean_simulated_cost_m"]
         best = f"{oracle['mean_oracle_cost_m'] * 1000:.1f}" if oracle else ""
+        closed = results.get("closed_loop")
+        closed_mean = f"{closed['mean_simulated_cost_m']['closed loop'] * 1000:.1f}" if closed else ""
         lines += [f"| mean | {m['chosen'] * 1000:.1f} | {m['random'] * 1000:.1f} | {m['no push'] * 1000:.1f} | "
                   f"{best} | | {results['chosen_beats_random']}/{len(done)} | | "
-                  f"{results['mean_prediction_error_m'] * 1000:.1f} | | |"]  # fmt: skip
+                  f"{results['mean_prediction_error_m'] * 1000:.1f} | | | {closed_mean} |"]  # fmt: skip
     lines += ["", f"![plans]({FIGURE})", ""]
     return "\n".join(lines)
+
+
+def _closed_cell(row: dict[str, Any]) -> str:
+    closed = row.get("closed_loop")
+    if not closed:
+        return ""
+    return f"failed: {closed['failed']}" if "failed" in closed else f"{closed['simulated_cost_m'] * 1000:.1f}"
 
 
 def _verdict(row: dict[str, Any]) -> str:
     if row["chosen"] == row["random"]:
         return "tie (same candidate)"
     return "yes" if row["chosen_beats_random"] else "no"
+
+
+def _top_view(ax: Any, data: Any, row: dict[str, Any], closed: Any = None) -> None:
+    """One start from above: start, goal, the chosen plan's predicted and simulated final shapes, the paths."""
+    for key, style, label in (("start", dict(c="0.6", marker="o", s=12), "start"),
+                              ("goal", dict(c="tab:green", marker="*", s=60), "goal")):  # fmt: skip
+        ax.scatter(data[key][:, 0], data[key][:, 1], label=label, **style)
+    ax.scatter(*data["predicted"][-1][:, :2].T, c="tab:blue", marker="x", s=25, label="chosen: predicted")
+    ax.scatter(*data["simulated_chosen"][-1][:, :2].T, c="tab:orange", marker="+", s=40, label="chosen: simulated")
+    ax.scatter(*data["simulated_random"][-1][:, :2].T, c="tab:red", marker=".", s=20, label="random: simulated")
+    for path, color in ((data["chosen_path"], "tab:orange"), (data["random_path"], "tab:red")):
+        ax.annotate("", xy=path[-1, :2], xytext=path[0, :2], arrowprops=dict(arrowstyle="->", color=color))
+    s = row["simulated_cost_m"]
+    title = f"start {row['index']}: chosen {s['chosen'] * 1000:.1f} mm, random {s['random'] * 1000:.1f} mm"
+    if closed is not None:
+        ax.scatter(*closed["keypoints"][-1][:, :2].T, c="tab:purple", marker="1", s=40, label="closed loop: simulated")
+        ax.plot(*closed["path"][:, :2].T, c="tab:purple", lw=1)
+        title += f", closed loop {row['closed_loop']['simulated_cost_m'] * 1000:.1f} mm"
+    ax.set_title(title, fontsize=9)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+
+
+def plot_start(out: Path, row: dict[str, Any]) -> Path:
+    """``starts/<index>.png``: the start from above, and each candidate's predicted against simulated cost."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = np.load(out / "starts" / f"{row['index']:03d}.npz")
+    fig, axes = plt.subplots(1, 2, figsize=(9, 4.2))
+    closed_path = out / "starts" / f"{row['index']:03d}.closed.npz"
+    done = "simulated_cost_m" in row.get("closed_loop", {}) and closed_path.is_file()
+    closed = np.load(closed_path) if done else None
+    _top_view(axes[0], data, row, closed)
+    axes[0].legend(fontsize=7, loc="lower left")
+    ax = axes[1]
+    if "simulated_costs_m" in row:
+        predicted, simulated = np.array(row["predicted_costs_m"]) * 1000, np.array(row["simulated_costs_m"]) * 1000
+        ax.scatter(predicted, simulated, c="0.5", s=18, label="candidates")
+        for key, color, face in (("chosen", "tab:orange", "tab:orange"), ("random", "tab:red", "none")):
+            ax.scatter(predicted[row[key]], simulated[row[key]], s=60, marker="o", label=key, edgecolors=color,
+                       facecolors=face)  # fmt: skip
+        top = max(predicted.max(), simulated.max()) * 1.05
+        ax.plot([0, top], [0, top], c="0.8", lw=1)
+        ax.set_title(f"cost per candidate: Spearman {row['spearman']:.2f}", fontsize=9)
+        ax.legend(fontsize=7)
+    else:
+        ax.set_title("no oracle: only the chosen and the random candidate simulated", fontsize=9)
+    ax.set_xlabel("predicted distance to goal (mm)")
+    ax.set_ylabel("simulated distance to goal (mm)")
+    fig.tight_layout()
+    path = out / "starts" / f"{row['index']:03d}.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def plot(out: Path, rows: list[dict[str, Any]], panels: int = 4) -> None:
@@ -411,27 +595,17 @@ def plot(out: Path, rows: list[dict[str, Any]], panels: int = 4) -> None:
     shown = rows[:panels]
     fig, axes = plt.subplots(1, len(shown) + 1, figsize=(4 * (len(shown) + 1), 4), squeeze=False)
     for ax, row in zip(axes[0], shown, strict=False):
-        data = np.load(out / "starts" / f"{row['index']:03d}.npz")
-        for key, style, label in (("start", dict(c="0.6", marker="o", s=12), "start"),
-                                  ("goal", dict(c="tab:green", marker="*", s=60), "goal")):  # fmt: skip
-            ax.scatter(data[key][:, 0], data[key][:, 1], label=label, **style)
-        ax.scatter(*data["predicted"][-1][:, :2].T, c="tab:blue", marker="x", s=25, label="chosen: predicted")
-        ax.scatter(*data["simulated_chosen"][-1][:, :2].T, c="tab:orange", marker="+", s=40, label="chosen: simulated")
-        ax.scatter(*data["simulated_random"][-1][:, :2].T, c="tab:red", marker=".", s=20, label="random: simulated")
-        for path, color in ((data["chosen_path"], "tab:orange"), (data["random_path"], "tab:red")):
-            ax.annotate("", xy=path[-1, :2], xytext=path[0, :2], arrowprops=dict(arrowstyle="->", color=color))
-        s = row["simulated_cost_m"]
-        ax.set_title(f"start {row['index']}: chosen {s['chosen'] * 1000:.1f} mm, random {s['random'] * 1000:.1f} mm",
-                     fontsize=9)  # fmt: skip
-        ax.set_aspect("equal")
-        ax.set_xlabel("x (m)")
-        ax.set_ylabel("y (m)")
+        _top_view(ax, np.load(out / "starts" / f"{row['index']:03d}.npz"), row)
     axes[0][0].legend(fontsize=7, loc="lower left")
     ax = axes[0][-1]
     index = np.arange(len(rows))
-    for offset, key, color in ((-0.25, "chosen", "tab:orange"), (0.0, "random", "tab:red"),
-                               (0.25, "no push", "0.6")):  # fmt: skip
-        ax.bar(index + offset, [r["simulated_cost_m"][key] * 1000 for r in rows], 0.25, color=color, label=key)
+    for offset, key, color in ((-0.3, "chosen", "tab:orange"), (-0.1, "random", "tab:red"),
+                               (0.1, "no push", "0.6")):  # fmt: skip
+        ax.bar(index + offset, [r["simulated_cost_m"][key] * 1000 for r in rows], 0.2, color=color,
+               label="nothing" if key == "no push" else key)  # fmt: skip
+    if any("simulated_cost_m" in r.get("closed_loop", {}) for r in rows):
+        ax.bar(index + 0.3, [r.get("closed_loop", {}).get("simulated_cost_m", np.nan) * 1000 for r in rows], 0.2,
+               color="tab:purple", label="closed loop")  # fmt: skip
     ax.set_xlabel("start")
     ax.set_ylabel("simulated distance to goal (mm)")
     ax.set_title("cost in the simulator per start", fontsize=9)

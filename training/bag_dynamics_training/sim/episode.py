@@ -35,6 +35,7 @@ import numpy as np
 from bag_dynamics_training.errors import BagDynamicsError, ConfigError
 from bag_dynamics_training.hdf5_layout import MAX_GRASP, Trajectory
 from bag_dynamics_training.sim.bag_mesh import BagMesh, BagShape, build_bag
+from bag_dynamics_training.sim.openings import Opening, draw_opening, handle_line
 from bag_dynamics_training.sim.pushes import Push, aim_push
 from bag_dynamics_training.sim.world import MATERIALS, TABLE_CLEARANCE, BagWorld, PhysicsConfig, SceneSpec, SphereSpec
 from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, SPLITS, TIME_STEP, Action, Handle, Task
@@ -111,6 +112,16 @@ class PushingStart:
     frame: Trajectory
     radius: float  # the effector's
     outside: list[SphereSpec]  # the free spheres outside the bag
+
+
+@dataclass(frozen=True)
+class OpeningStart:
+    """An opening task's scene at rest, before the opening: ``frame`` holds frame 0 only."""
+
+    task: Task
+    seed: int
+    frame: Trajectory
+    base: np.ndarray  # (3,) the unit horizontal line from the right handle to the left one
 
 
 class Simulator:
@@ -269,6 +280,37 @@ class Simulator:
         trajectory.name, trajectory.seed = f"{task.stem()}_plan_{start.seed:05d}", start.seed
         return trajectory
 
+    def opening_start(self, task: Task, seed: int) -> OpeningStart:
+        """The rest scene of an opening task drawn from ``seed`` (frame 0 of every
+        :meth:`execute_opening` of the same seed) and the right-to-left handle line."""
+        if task.action != Action.OPENING:
+            raise ConfigError(f"task {task.index} is not an opening task")
+        world, _, _, record = self._start(task, self._planning_rng(task, seed))
+        record.frame(0, world)
+        return OpeningStart(task, seed, record.trajectory(task), self._handle_line(world))
+
+    def sample_openings(
+        self, start: OpeningStart, origin: np.ndarray, rng: np.random.Generator, n: int
+    ) -> list[Opening]:
+        """``n`` openings drawn as the dataset's, of the controlled handle at ``origin``."""
+        duration = (self.settings.frames - 1) * TIME_STEP
+        return [draw_opening(rng, origin, start.base, duration) for _ in range(n)]
+
+    def execute_opening(self, start: OpeningStart, opening: Opening) -> Trajectory:
+        """Simulate ``opening`` from the start scene; raises PhysicsError if the simulation fails."""
+        task = start.task
+        world, _, _, record = self._start(task, self._planning_rng(task, start.seed))
+        hand = opening.moved(world.hand("left"))  # the hand holds the handle's vertices at an offset
+        trajectory = self._record(task, world, lambda t: world.set_hand("left", hand.position(t)), record)
+        trajectory.name, trajectory.seed = f"{task.stem()}_plan_{start.seed:05d}", start.seed
+        return trajectory
+
+    @staticmethod
+    def _handle_line(world: BagWorld) -> np.ndarray:
+        # Hands hold their vertices at an offset: the handles' positions are the vertices'.
+        vertices = world.vertices
+        return handle_line(vertices[world.grasp_vertices("left")[5]], vertices[world.grasp_vertices("right")[5]])
+
     def planning_scene(self, task: Task, seed: int) -> tuple[BagWorld, float | None]:
         """The scene at rest of ``seed``'s planning stream, any action: the world and the pushing
         effector's radius (None for the handle actions); :meth:`pushing_start`'s scene for pushes."""
@@ -367,16 +409,8 @@ class Simulator:
 
             return circle
         if task.action == Action.OPENING:
-            # Hands hold their vertices at an offset: the handles' positions are the vertices'.
-            vertices = world.vertices
-            base = vertices[world.grasp_vertices("left")[5]] - vertices[world.grasp_vertices("right")[5]]
-            base[2] = 0.0
-            base /= max(np.linalg.norm(base), 1e-9)
-            deflection = rng.uniform(-0.3, 0.3)
-            c, s_ = math.cos(deflection), math.sin(deflection)
-            direction = np.array([c * base[0] - s_ * base[1], s_ * base[0] + c * base[1], 0.0])
-            distance = float(rng.uniform(0.04, 0.1))
-            return lambda t: world.set_hand("left", hand0 + direction * distance * t / duration)
+            opening = draw_opening(rng, hand0, self._handle_line(world), duration)
+            return lambda t: world.set_hand("left", opening.position(t))
         height = float(rng.uniform(0.15, 0.3))
         return lambda t: world.set_hand("left", hand0 + np.array([0.0, 0.0, height * t / duration]))
 

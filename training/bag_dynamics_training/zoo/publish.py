@@ -12,6 +12,7 @@ import shutil
 from pathlib import Path
 
 from bag_dynamics_training.atomic import staged, write_text
+from bag_dynamics_training.model.ablation import copy_outputs
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
 from bag_dynamics_training.model.config import BUNDLE_MODULES
 from bag_dynamics_training.zoo.config import ZooConfig
@@ -46,6 +47,9 @@ def publish(folder: TaskFolder, root: Path) -> Path:
     budget = folder.root / BUDGET_FILE
     if budget.is_file():
         shutil.copy2(budget, models / BUDGET_FILE)
+    if folder.chosen_config.is_file():  # an ablating zoo: the table its PPMs' recipe was chosen from
+        with staged(models / ABLATION_DIR) as staging:
+            copy_outputs(folder.ablation, staging)
     readme = models / "README.md"
     if not readme.is_file() or readme.read_text().startswith(README_MARK):  # never over a README written by hand
         write_text(readme, task_readme(folder))
@@ -53,6 +57,7 @@ def publish(folder: TaskFolder, root: Path) -> Path:
 
 
 README_MARK = "<!-- written by bagdyn zoo; edits are overwritten when the task is published again -->"
+ABLATION_DIR = "zoo_ablation"  # under models/task<N>/: the zoo's own ablation (not the variants' training runs)
 
 
 def task_readme(folder: TaskFolder) -> str:
@@ -98,6 +103,11 @@ def task_readme(folder: TaskFolder) -> str:
         "figure, per episode), `test_bag/` its test split.",
         "",
     ]
+    if (folder.ablation / "ablation.json").is_file() and folder.chosen_config.is_file():
+        ablation = json.loads((folder.ablation / "ablation.json").read_text())
+        variants = ", ".join(r["variant"] for r in ablation["rows"])
+        lines += [f"PPMs: the variant `{ablation['chosen']}`, chosen on the {ablation.get('scored_on', 'test')} "
+                  f"split among {variants} (`{ABLATION_DIR}/ablation.md`).", ""]  # fmt: skip
     report = (folder.report / REPORT_FILE).read_text()
     if "## What the numbers say" in report:
         said = report.split("## What the numbers say", 1)[1].split("\n## ", 1)[0].strip()

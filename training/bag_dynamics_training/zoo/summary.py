@@ -207,7 +207,18 @@ def _recipe(root: Path, indices: list[int]) -> str:
             "models and budget of `bagdyn zoo` (`training/configs/`, `bagdyn zoo --help`)")  # fmt: skip
     if not stale:
         return text + "."
-    return text + f"; not trained with them (yet): task{'s' if len(stale) > 1 else ''} {', '.join(map(str, stale))}."
+    from bag_dynamics_training.zoo.publish import ABLATION_DIR, models_dir
+
+    # A zoo run with --ablate trains its PPMs with the variant the task's validation split chose.
+    chosen = [i for i in stale if (models_dir(root, i) / ABLATION_DIR / "ablation.json").is_file()]
+    other = [i for i in stale if i not in chosen]
+    parts = []
+    if chosen:
+        parts.append(f"PPMs of the variant their own ablation chose (`models/task<N>/{ABLATION_DIR}/`): "
+                     f"task{'s' if len(chosen) > 1 else ''} {', '.join(map(str, chosen))}")  # fmt: skip
+    if other:
+        parts.append(f"not trained with them (yet): task{'s' if len(other) > 1 else ''} {', '.join(map(str, other))}")
+    return text + "; " + "; ".join(parts) + "."
 
 
 def markdown(root: Path, all_results: dict[int, dict]) -> str:

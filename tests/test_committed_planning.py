@@ -1,0 +1,49 @@
+"""The committed planning reports (models/task<N>/planning*/) say what their results say: each report is
+what ``bagdyn plan`` writes from its results.json, and every count its README quotes is one the report
+holds, every millimetre figure one of the report's or results' (a README written by hand cannot drift from
+the run behind it)."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+from bag_dynamics_training.planning.experiment import markdown
+from support import ROOT
+
+FOLDERS = sorted(p.parent for p in (ROOT / "models").glob("task*/planning*/results.json"))
+# "4/6" counts and "39.6 mm" figures; the README's own command line and paths are left out.
+COUNTS = re.compile(r"\b\d+/\d+\b")
+MILLIMETRES = re.compile(r"\b(\d+\.\d) mm\b")
+
+
+def _millimetres(value: object) -> set[str]:
+    """Every number of a results tree as the reports print millimetres (metres x 1000, one decimal)."""
+    if isinstance(value, dict):
+        return set().union(*map(_millimetres, value.values())) if value else set()
+    if isinstance(value, list):
+        return set().union(*map(_millimetres, value)) if value else set()
+    if isinstance(value, float):
+        return {f"{value * 1000:.1f}", f"{value:.1f}"}
+    return set()
+
+
+def test_there_are_planning_reports_for_a_pushing_and_a_handle_task():
+    tasks = {p.parent.name for p in FOLDERS}
+    assert {"task1", "task7"} <= tasks, tasks
+
+
+@pytest.mark.parametrize("folder", FOLDERS, ids=lambda p: f"{p.parent.name}/{p.name}")
+def test_a_planning_report_is_its_results_and_its_readme_quotes_only_them(folder):
+    results = json.loads((folder / "results.json").read_text())
+    report = (folder / "report.md").read_text()
+    assert report == markdown(results), f"{folder}/report.md is not what bagdyn plan writes from results.json"
+    assert len(list((folder / "starts").glob("*.json"))) == results["starts"]
+    readme = (folder / "README.md").read_text()
+    prose = "\n".join(line for line in readme.splitlines() if not line.startswith(("bagdyn", "Made by")))
+    missing = sorted(q for q in set(COUNTS.findall(prose)) if q not in report)
+    assert not missing, f"{folder}/README.md quotes counts its report does not hold: {missing}"
+    known = _millimetres(results) | set(re.findall(r"\d+\.\d", report))
+    missing = sorted(q for q in set(MILLIMETRES.findall(prose)) if q not in known)
+    assert not missing, f"{folder}/README.md quotes millimetres neither its report nor results hold: {missing}"

@@ -1,0 +1,167 @@
+# Copyright 2026 bag_dynamics maintainers
+# SPDX-License-Identifier: Apache-2.0
+"""What the planning example plans, per action of a task: pushes of the sphere effector, or openings
+of the bag by its left handle.
+
+An :class:`ActionFamily` draws a seeded start scene at rest, samples candidates the way the dataset
+draws its actions, simulates one, and maps candidates to and from the parameter vectors the
+cross-entropy method searches (with the projection that keeps them feasible).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from bag_dynamics_training.bags.convert import EpisodeFrames, episode_frames
+from bag_dynamics_training.hdf5_layout import Trajectory
+from bag_dynamics_training.keypoints import KeypointSpec
+from bag_dynamics_training.planning.cem import feasible_pushes, push_of, push_parameters
+from bag_dynamics_training.planning.planner import PlanningError
+from bag_dynamics_training.sim.episode import Simulator
+from bag_dynamics_training.sim.openings import DEFLECTION_RANGE, DISTANCE_RANGE, Opening
+from bag_dynamics_training.sim.pushes import continue_push
+from bag_dynamics_training.tasks import TIME_STEP, Action, Task
+
+
+@dataclass(frozen=True)
+class StartScene:
+    """A seeded start at rest: the simulator's start, what the bag shows of frame 0, the action's radius."""
+
+    start: Any  # PushingStart or OpeningStart
+    frame: EpisodeFrames  # frame 0 only
+    radius: float  # the controlled object's (the effector's, or the grasp's)
+
+
+class ActionFamily(Protocol):
+    noun: str  # "push", "opening": what the reports call one candidate
+    min_std: tuple[float, ...]  # CEM's floor of the spread per parameter
+    success_m: float  # the reports' default success: the final shape within this distance of the goal
+
+    def scene(self, seed: int) -> StartScene: ...
+    def sample(self, scene: StartScene, rng: np.random.Generator, n: int) -> list[Any]: ...
+    def execute(self, scene: StartScene, action: Any) -> Trajectory: ...
+    def parameters(self, action: Any) -> np.ndarray: ...
+    def of(self, scene: StartScene, parameters: np.ndarray) -> Any: ...
+    def project(self, scene: StartScene) -> Callable[[np.ndarray], np.ndarray]: ...
+    def record(self, action: Any) -> dict[str, Any]: ...
+    def continuations(
+        self, action: Any, elapsed: float, here: np.ndarray, rng: np.random.Generator, n: int, remaining: int
+    ) -> list[Any]: ...
+
+
+class Pushes:
+    """Pushes of the sphere effector (x, y, heading, speed), aimed as the dataset's."""
+
+    noun = "push"
+    min_std = (0.005, 0.005, 0.02, 0.005)
+    success_m = 0.02  # pushed shapes: a push's goal lies 25-40 mm from the start (task 1)
+
+    def __init__(self, sim: Simulator, task: Task, spec: KeypointSpec) -> None:
+        self.sim, self.task, self.spec = sim, task, spec
+
+    def scene(self, seed: int) -> StartScene:
+        start = self.sim.pushing_start(self.task, seed)
+        return StartScene(start, episode_frames(self.task, start.frame, self.spec), start.radius)
+
+    def sample(self, scene: StartScene, rng: np.random.Generator, n: int) -> list[Any]:
+        return self.sim.sample_pushes(scene.start, rng, n)
+
+    def execute(self, scene: StartScene, action: Any) -> Trajectory:
+        return self.sim.execute_push(scene.start, action)
+
+    def parameters(self, action: Any) -> np.ndarray:
+        return push_parameters(action)
+
+    def of(self, scene: StartScene, parameters: np.ndarray) -> Any:
+        return push_of(parameters, scene.radius + 0.002)  # the effector's height, as aim_push sets it
+
+    def project(self, scene: StartScene) -> Callable[[np.ndarray], np.ndarray]:
+        return feasible_pushes(scene.frame.keypoints[0], scene.radius)
+
+    def record(self, action: Any) -> dict[str, Any]:
+        return {"origin": action.origin.tolist(), "direction": action.direction.tolist(), "speed": action.speed}
+
+    def continuations(
+        self, action: Any, elapsed: float, here: np.ndarray, rng: np.random.Generator, n: int, remaining: int
+    ) -> list[Any]:
+        """``n`` pushes from where ``action`` has brought the effector after ``elapsed`` s, itself first
+        (the effector is placed exactly where it is commanded: ``here`` is not needed)."""
+        return continue_push(rng, action, elapsed, n)
+
+
+TURN = 0.1  # rad: how far a replan may turn an opening (its range is 0.6 wide)
+
+
+class Openings:
+    """Openings by the left handle (deflection from the handle line, distance), drawn as the dataset's."""
+
+    noun = "opening"
+    min_std = (0.01, 0.002)
+    success_m = 0.005  # an opening's goal lies 10-30 mm from the start (task 7)
+
+    def __init__(self, sim: Simulator, task: Task, spec: KeypointSpec) -> None:
+        self.sim, self.task, self.spec = sim, task, spec
+        self.duration = (sim.settings.frames - 1) * TIME_STEP
+
+    def scene(self, seed: int) -> StartScene:
+        start = self.sim.opening_start(self.task, seed)
+        frame = episode_frames(self.task, start.frame, self.spec)
+        return StartScene(start, frame, frame.controlled_radius)
+
+    def sample(self, scene: StartScene, rng: np.random.Generator, n: int) -> list[Any]:
+        return self.sim.sample_openings(scene.start, scene.frame.controlled[0], rng, n)
+
+    def execute(self, scene: StartScene, action: Any) -> Trajectory:
+        return self.sim.execute_opening(scene.start, action)
+
+    def parameters(self, action: Any) -> np.ndarray:
+        return np.array([action.deflection, action.distance])
+
+    def of(self, scene: StartScene, parameters: np.ndarray) -> Any:
+        deflection, distance = (float(v) for v in parameters)
+        origin = np.asarray(scene.frame.controlled[0], np.float64)
+        return Opening(origin, scene.start.base, deflection, distance, self.duration)
+
+    def project(self, scene: StartScene) -> Callable[[np.ndarray], np.ndarray]:
+        def clip(population: np.ndarray) -> np.ndarray:  # the dataset's ranges: what the model has seen
+            population = population.copy()
+            population[:, 0] = np.clip(population[:, 0], *DEFLECTION_RANGE)
+            population[:, 1] = np.clip(population[:, 1], *DISTANCE_RANGE)
+            return population
+
+        return clip
+
+    def record(self, action: Any) -> dict[str, Any]:
+        return {**action.record(), "deflection_deg": math.degrees(action.deflection)}
+
+    def continuations(
+        self, action: Any, elapsed: float, here: np.ndarray, rng: np.random.Generator, n: int, remaining: int
+    ) -> list[Any]:
+        """``n`` openings from the handle seen at ``here`` over the ``remaining`` steps: ``action``'s rest
+        first (its direction and speed), then deflections within ``TURN`` of its own at speeds around its own,
+        inside the dataset's ranges (a speed: a distance over the whole episode)."""
+        duration = remaining * TIME_STEP
+        speeds = (DISTANCE_RANGE[0] / self.duration, DISTANCE_RANGE[1] / self.duration)
+        speed = action.distance / action.duration
+
+        def opening(deflection: float, speed: float) -> Opening:
+            return Opening(np.asarray(here, np.float64), action.base, deflection, speed * duration, duration)
+
+        options = [opening(action.deflection, speed)]
+        for _ in range(n - 1):
+            deflection = float(np.clip(action.deflection + rng.uniform(-TURN, TURN), *DEFLECTION_RANGE))
+            options.append(opening(deflection, float(np.clip(speed * rng.uniform(0.5, 1.5), *speeds))))
+        return options
+
+
+def family_of(task: Task, sim: Simulator, spec: KeypointSpec) -> ActionFamily:
+    if task.action == Action.PUSHING:
+        return Pushes(sim, task, spec)
+    if task.action == Action.OPENING:
+        return Openings(sim, task, spec)
+    raise PlanningError(f"task {task.index} ({task.action.name.lower()}): the example plans pushes and openings")
