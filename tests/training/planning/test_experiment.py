@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.planning.closed_loop import run_closed_loop
-from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, spearman
+from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, beats, spearman
 from bag_dynamics_training.planning.planner import PlanningError, shape_cost
-from bag_dynamics_training.sim.episode import Simulator
+from bag_dynamics_training.sim.episode import PhysicsError, Simulator
 from bag_dynamics_training.sim.live import LiveWorld
 from bag_dynamics_training.tasks import TASKS
 from support import FAST_SIM as FAST
@@ -218,6 +218,45 @@ def test_processes_share_a_folder_start_by_start(tmp_path, monkeypatch):
     assert [r["index"] for r in rows] == [0, 1, 2] and {r["planned_by"] for r in rows} == {
         f"{socket.gethostname()} {os.getpid()}"
     }
+
+
+@pytest.mark.slow
+def test_a_candidate_the_simulator_cannot_run_fails_alone_not_its_start(tmp_path):
+    bundle = tiny_bundle(tmp_path / "bundle")
+    config = PlanningConfig(starts=1, candidates=3, steps=3, seed=4)
+    experiment = Experiment(bundle, config, tmp_path / "plan", FAST)
+    execute, calls = experiment.family.execute, []
+
+    def fails_on_the_first_candidate(scene, action):
+        calls.append(action)
+        if len(calls) == 2:  # the goal first, then candidate 0: a sphere thrown out, as on task 1's start 12
+            raise PhysicsError("a sphere left the scene")
+        return execute(scene, action)
+
+    experiment.family.execute = fails_on_the_first_candidate
+    results = experiment.run(progress=False)
+    assert not results["failed"] and results["failed_candidates"] == 1
+    row = results["rows"][0]
+    assert row["failed_candidates"] == {"0": "a sphere left the scene"}
+    costs = np.array(row["simulated_costs_m"])
+    assert np.isnan(costs[0]) and np.isfinite(costs[1:]).all()
+    # The oracle and the ranks over the candidates that ran; the failed one ranks last.
+    assert row["oracle_cost_m"] == costs[1:].min() and row["oracle_index"] in (1, 2)
+    assert row["median_candidate_cost_m"] == pytest.approx(float(np.median(costs[1:])))
+    assert row["chosen_rank"] == (3 if row["chosen"] == 0 else 1 + int((costs[1:] < costs[row["chosen"]]).sum()))
+    sim = row["simulated_cost_m"]
+    assert row["chosen_beats_random"] == beats(sim["chosen"], sim["random"])
+    assert results["simulation_failed"] == {"chosen": int(row["chosen"] == 0), "random": int(row["random"] == 0)}
+    report = (tmp_path / "plan" / "report.md").read_text()
+    assert "The simulator could not run 1 of the candidates" in report
+    if row["chosen"] == 0:
+        assert "| 0 | failed |" in report
+
+
+def test_a_failed_simulation_beats_nothing_and_loses_to_any_that_ran():
+    nan = float("nan")
+    assert beats(0.01, 0.02) and not beats(0.02, 0.01) and not beats(0.01, 0.01)
+    assert beats(0.05, nan) and not beats(nan, 0.05) and not beats(nan, nan)
 
 
 def test_refuses_a_task_it_cannot_plan_and_a_foreign_mesh(tmp_path):

@@ -136,7 +136,10 @@ class Experiment:
         plan = self.planner.plan(state, trajectories, scene.radius, c.steps, goal)
         random_index = int(rng.integers(c.candidates))
         executed = range(c.candidates) if c.oracle else sorted({plan.best, random_index})
-        runs = {i: self._final_keypoints(family.execute(scene, actions[i])) for i in executed}
+        # A candidate the simulator cannot run (a sphere thrown out, the bag through the table) is that
+        # candidate's failure, not the start's: its keypoints are nan, its cost nan, and it beats nothing.
+        failures: dict[int, str] = {}
+        runs = {i: self._run(scene, actions[i], i, failures) for i in executed}
         simulated = {"chosen": runs[plan.best], "random": runs[random_index]}
         chosen_sim = simulated["chosen"]
         cost = {name: float(shape_cost(kp[-1][None], goal)[0]) for name, kp in simulated.items()}
@@ -150,18 +153,22 @@ class Experiment:
         oracle: dict[str, Any] = {}
         if c.oracle:
             costs = np.array([float(shape_cost(runs[i][-1][None], goal)[0]) for i in range(c.candidates)])
-            best = float(costs.min())
+            ran = np.isfinite(costs)
+            if not ran.any():
+                raise PhysicsError(f"no candidate could be simulated (the first: {next(iter(failures.values()))})")
+            best = float(costs[ran].min())
+            ranked = np.where(ran, costs, np.inf)  # a failed candidate ranks below every one that ran
             oracle = {
                 "simulated_costs_m": costs.tolist(),
                 "predicted_costs_m": plan.costs.tolist(),
-                "oracle_index": int(costs.argmin()),
+                "oracle_index": int(np.argmin(ranked)),
                 "oracle_cost_m": best,
-                "median_candidate_cost_m": float(np.median(costs)),
+                "median_candidate_cost_m": float(np.median(costs[ran])),
                 # 1: the chosen push is the best candidate in the simulator; ties take the better rank.
-                "chosen_rank": int((costs < costs[plan.best]).sum()) + 1,
+                "chosen_rank": int((ranked < ranked[plan.best]).sum()) + 1,
                 "regret_m": cost["chosen"] - best,
                 "random_regret_m": cost["random"] - best,
-                "spearman": spearman(plan.costs, costs),
+                "spearman": spearman(plan.costs[ran], costs[ran]),
             }
         if c.cem_iterations:
             oracle |= self._cem(scene, state, actions, goal, rng, cost, oracle.get("oracle_cost_m"))
@@ -174,8 +181,9 @@ class Experiment:
             "predicted_cost_chosen_m": float(plan.costs[plan.best]),
             "predicted_cost_random_m": float(plan.costs[random_index]),
             "simulated_cost_m": cost,
-            "chosen_beats_random": cost["chosen"] < cost["random"],
-            "chosen_beats_no_push": cost["chosen"] < cost["no push"],
+            "chosen_beats_random": beats(cost["chosen"], cost["random"]),
+            "chosen_beats_no_push": beats(cost["chosen"], cost["no push"]),
+            "failed_candidates": {str(i): why for i, why in failures.items()},
             "prediction_error_m": prediction_error,
             "planning_s": plan.seconds,
             "action": family.noun,
@@ -253,6 +261,15 @@ class Experiment:
             row["cem"]["regret_m"] = simulated["cem"] - best
             row["shooting_equal_calls"]["regret_m"] = simulated["shooting"] - best
         return row
+
+    def _run(self, scene: StartScene, action: Any, index: int, failures: dict[int, str]) -> np.ndarray:
+        """Candidate ``index``'s simulated keypoints (frames, K, 3); all nan, and its reason in
+        ``failures``, when the simulator cannot run it."""
+        try:
+            return self._final_keypoints(self.family.execute(scene, action))
+        except PhysicsError as error:
+            failures[index] = str(error)
+            return np.full((self.config.steps + 1, self.bundle.spec.num_keypoints, 3), np.nan, np.float32)
 
     def _simulated_cost(self, scene: StartScene, action: Any, goal: np.ndarray) -> float:
         """The simulated final shape's cost of one action; nan when the simulator cannot run it."""
@@ -336,6 +353,11 @@ def _open_loop(config: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in config.items() if k != "replan_every"}
 
 
+def beats(cost: float, other: float) -> bool:
+    """``cost`` is lower than ``other``; a simulation that failed (nan) beats nothing and loses to any that ran."""
+    return bool(math.isfinite(cost) and (cost < other or math.isnan(other)))
+
+
 def spearman(a: np.ndarray, b: np.ndarray) -> float:
     """Spearman's rank correlation of two samples (ties take their mean rank); nan when either is constant."""
 
@@ -356,8 +378,14 @@ def spearman(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _about_median(rows: list[dict[str, Any]], key: str) -> np.ndarray:
-    """Every start's costs minus that start's median, concatenated: costs comparable across starts."""
-    return np.concatenate([np.subtract(r[key], np.median(r[key])) for r in rows])
+    """Every start's costs of the candidates that ran minus their median, concatenated: costs
+    comparable across starts."""
+    chunks = []
+    for r in rows:
+        ran = np.isfinite(r["simulated_costs_m"])
+        values = np.asarray(r[key], np.float64)[ran]
+        chunks.append(values - np.median(values))
+    return np.concatenate(chunks)
 
 
 def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path, success_m: float) -> dict[str, Any]:
@@ -375,10 +403,15 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path, 
         "rows": rows,
     }
     if done:
+        # Means over the starts whose push ran; the pushes the simulator could not run are counted.
         results["mean_simulated_cost_m"] = {
-            k: float(np.mean([r["simulated_cost_m"][k] for r in done])) for k in ("chosen", "random", "no push")
+            k: _nanmean([r["simulated_cost_m"][k] for r in done]) for k in ("chosen", "random", "no push")
         }
-        results["mean_prediction_error_m"] = float(np.mean([r["prediction_error_m"] for r in done]))
+        results["simulation_failed"] = {
+            k: int(sum(math.isnan(r["simulated_cost_m"][k]) for r in done)) for k in ("chosen", "random")
+        }
+        results["failed_candidates"] = int(sum(len(r.get("failed_candidates", {})) for r in done))
+        results["mean_prediction_error_m"] = _nanmean([r["prediction_error_m"] for r in done])
         results["median_planning_s"] = float(np.median([r["planning_s"] for r in done]))
         results["success_m"] = success_m
         results["success"] = _successes(done, success_m)
@@ -405,8 +438,8 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path, 
             "starts": len(judged),
             "mean_oracle_cost_m": float(np.mean([r["oracle_cost_m"] for r in judged])),
             "mean_median_candidate_cost_m": float(np.mean([r["median_candidate_cost_m"] for r in judged])),
-            "mean_regret_m": float(np.mean([r["regret_m"] for r in judged])),
-            "mean_random_regret_m": float(np.mean([r["random_regret_m"] for r in judged])),
+            "mean_regret_m": _nanmean([r["regret_m"] for r in judged]),
+            "mean_random_regret_m": _nanmean([r["random_regret_m"] for r in judged]),
             "median_chosen_rank": float(np.median([r["chosen_rank"] for r in judged])),
             "mean_spearman_per_start": float(np.nanmean([r["spearman"] for r in judged])),
             # Over all candidates of all starts, each start's costs taken relative to its own median.
@@ -415,6 +448,12 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path, 
             ),
         }
     return results
+
+
+def _nanmean(values: list[float]) -> float:
+    """The mean of the finite values; nan when there is none."""
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
 
 
 def _successes(done: list[dict[str, Any]], success_m: float) -> dict[str, int]:
@@ -451,6 +490,12 @@ def markdown(results: dict[str, Any]) -> str:
         else "No start finished.",
         "",
     ]
+    if results.get("failed_candidates"):
+        failed = results["simulation_failed"]
+        lines += [f"The simulator could not run {results['failed_candidates']} of the candidates (a sphere thrown "
+                  f"out of the scene, the bag through the table): each counts as a failure of that {noun}, which "
+                  f"beats nothing and loses to any that ran, and the means leave it out; the chosen {noun} failed "
+                  f"on {failed['chosen']} start(s), the random one on {failed['random']}.", ""]  # fmt: skip
     if done:
         names = {"chosen": "chosen", "random": "random", "no push": "nothing", "best candidate": "best candidate",
                  "cem": "CEM", "shooting_equal_calls": "shooting at CEM's calls"}  # fmt: skip
@@ -498,9 +543,9 @@ def markdown(results: dict[str, Any]) -> str:
         best = f"{r['oracle_cost_m'] * 1000:.1f}" if "oracle_cost_m" in r else ""
         rank = f"{r['chosen_rank']}" if "chosen_rank" in r else ""
         rho = f"{r['spearman']:.2f}" if "spearman" in r else ""
-        lines.append(f"| {r['index']} | {s['chosen'] * 1000:.1f} | {s['random'] * 1000:.1f} | "
-                     f"{s['no push'] * 1000:.1f} | {best} | {rank} | {_verdict(r)} | "
-                     f"{r['predicted_cost_chosen_m'] * 1000:.1f} | {r['prediction_error_m'] * 1000:.1f} | {rho} | "
+        lines.append(f"| {r['index']} | {_mm(s['chosen'])} | {_mm(s['random'])} | "
+                     f"{_mm(s['no push'])} | {best} | {rank} | {_verdict(r)} | "
+                     f"{_mm(r['predicted_cost_chosen_m'])} | {_mm(r['prediction_error_m'])} | {rho} | "
                      f"{r['planning_s']:.2f} | {_closed_cell(r)} |")  # fmt: skip
     if done:
         m = results["mean_simulated_cost_m"]
@@ -512,6 +557,11 @@ def markdown(results: dict[str, Any]) -> str:
                   f"{results['mean_prediction_error_m'] * 1000:.1f} | | | {closed_mean} |"]  # fmt: skip
     lines += ["", f"![plans]({FIGURE})", ""]
     return "\n".join(lines)
+
+
+def _mm(metres: float) -> str:
+    """A cost cell in mm; "failed" where the simulator could not run the push."""
+    return "failed" if math.isnan(metres) else f"{metres * 1000:.1f}"
 
 
 def _closed_cell(row: dict[str, Any]) -> str:
@@ -570,7 +620,7 @@ def plot_start(out: Path, row: dict[str, Any]) -> Path:
         for key, color, face in (("chosen", "tab:orange", "tab:orange"), ("random", "tab:red", "none")):
             ax.scatter(predicted[row[key]], simulated[row[key]], s=60, marker="o", label=key, edgecolors=color,
                        facecolors=face)  # fmt: skip
-        top = max(predicted.max(), simulated.max()) * 1.05
+        top = np.nanmax(np.concatenate([predicted, simulated])) * 1.05  # nan: a candidate that failed
         ax.plot([0, top], [0, top], c="0.8", lw=1)
         ax.set_title(f"cost per candidate: Spearman {row['spearman']:.2f}", fontsize=9)
         ax.legend(fontsize=7)
@@ -592,7 +642,8 @@ def plot(out: Path, rows: list[dict[str, Any]], panels: int = 4) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    shown = rows[:panels]
+    # The first starts whose arrays are here: a committed folder keeps its per-start arrays out of git.
+    shown = [r for r in rows if (out / "starts" / f"{r['index']:03d}.npz").is_file()][:panels]
     fig, axes = plt.subplots(1, len(shown) + 1, figsize=(4 * (len(shown) + 1), 4), squeeze=False)
     for ax, row in zip(axes[0], shown, strict=False):
         _top_view(ax, np.load(out / "starts" / f"{row['index']:03d}.npz"), row)

@@ -17,6 +17,8 @@ import numpy as np
 from bag_dynamics_training.sim.bag_mesh import BagShape
 from bag_dynamics_training.tasks import TIME_STEP
 
+CLEARANCE = 0.01  # m: the least gap between a push's starting effector and a sphere it is not aimed through
+
 
 @dataclass(frozen=True)
 class Push:
@@ -70,12 +72,18 @@ def aim_push(
                 break
         heading = start - centre
     else:
-        position, r = spheres[int(rng.integers(len(spheres)))]
-        outward = position / max(np.linalg.norm(position), 1e-9)
-        turn = rng.uniform(-0.3, 0.3)
-        c, s_ = math.cos(turn), math.sin(turn)
-        outward = np.array([c * outward[0] - s_ * outward[1], s_ * outward[0] + c * outward[1]])
-        start = position + outward * (r + radius + rng.uniform(0.02, 0.06))
+        # Behind a sphere, clear of the others: an effector placed inside a sphere throws it out of the scene.
+        for _ in range(100):
+            chosen = int(rng.integers(len(spheres)))
+            position, r = spheres[chosen]
+            outward = position / max(np.linalg.norm(position), 1e-9)
+            turn = rng.uniform(-0.3, 0.3)
+            c, s_ = math.cos(turn), math.sin(turn)
+            outward = np.array([c * outward[0] - s_ * outward[1], s_ * outward[0] + c * outward[1]])
+            start = position + outward * (r + radius + rng.uniform(0.02, 0.06))
+            others = spheres[:chosen] + spheres[chosen + 1 :]
+            if all(np.linalg.norm(start - p) > radius + q + CLEARANCE for p, q in others):
+                break
         heading = start - (centre if towards_bag else position)
     angle = math.atan2(-heading[1], -heading[0]) + rng.uniform(-0.1, 0.1)
     direction = np.array([math.cos(angle), math.sin(angle), 0.0])
