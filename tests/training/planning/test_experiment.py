@@ -79,6 +79,14 @@ def test_plans_executes_and_reports_then_resumes(tmp_path):
         Experiment(bundle, config, out, FAST).run(progress=False, success_m=-1.0)
     with pytest.raises(ConfigError, match="this folder holds a run with other settings"):
         Experiment(bundle, PlanningConfig(starts=1, candidates=4, steps=3, seed=4), out, FAST).run(progress=False)
+    # The model is known by its content: the same path holding another predictor is refused.
+    digest = json.loads((out / "config.json").read_text())["predictor_sha256"]
+    assert results["predictor_sha256"] == digest and f"(predictor sha256 {digest[:12]}...)" in report
+    saved = json.loads((out / "config.json").read_text())
+    (out / "config.json").write_text(json.dumps({**saved, "predictor_sha256": "0" * 64}))  # made by another model
+    with pytest.raises(ConfigError, match="planned with another model \\(predictor sha256 000000000000"):
+        Experiment(bundle, config, out, FAST).run(progress=False)
+    (out / "config.json").write_text(json.dumps(saved))
     # Deterministic per seed: a fresh folder gives the same start, goal and choice.
     other = Experiment(bundle, config, tmp_path / "again", FAST).run(progress=False)
     assert other["rows"][0]["chosen"] == row["chosen"] and other["rows"][0]["simulated_cost_m"] == sim

@@ -49,7 +49,7 @@ from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.bags.convert import episode_frames
 from bag_dynamics_training.claims import claimed, owner
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.model.bundle import load_bundle
+from bag_dynamics_training.model.bundle import PREDICTOR_FILE, load_bundle
 from bag_dynamics_training.model.predictor import MODES
 from bag_dynamics_training.planning.actions import StartScene, family_of
 from bag_dynamics_training.planning.cem import CemConfig, plan_cem
@@ -321,9 +321,17 @@ class Experiment:
             raise ConfigError(f"the success distance must be > 0 m, got {success_m}")
         (self.out / "starts").mkdir(parents=True, exist_ok=True)
         settings = self.out / "config.json"
-        saved = {"config": asdict(self.config), "bundle": str(self.bundle.path)}
-        if settings.is_file() and _open_loop(json.loads(settings.read_text())["config"]) != _open_loop(saved["config"]):
-            raise ConfigError(f"{settings}: this folder holds a run with other settings; use another --out")
+        # The model by content, not path: a bundle retrained in place must not extend another's report.
+        digest = self.bundle.manifest["files"][PREDICTOR_FILE]
+        saved = {"config": asdict(self.config), "bundle": str(self.bundle.path), "predictor_sha256": digest}
+        if settings.is_file():
+            before = json.loads(settings.read_text())
+            if _open_loop(before["config"]) != _open_loop(saved["config"]):
+                raise ConfigError(f"{settings}: this folder holds a run with other settings; use another --out")
+            if before.get("predictor_sha256", digest) != digest:  # folders made before the digest: by path only
+                raise ConfigError(f"{settings}: this folder's starts were planned with another model (predictor "
+                                  f"sha256 {before['predictor_sha256'][:12]}..., {self.bundle.path}'s is "
+                                  f"{digest[:12]}...); use another --out")  # fmt: skip
         write_json(settings, saved)
         # Starts are claimed (claims.py): several processes may share one folder, each start done once.
         todo = [i for i in range(self.config.starts) if not self._done(i)]
@@ -342,6 +350,7 @@ class Experiment:
         rows = [json.loads(self._path(i).read_text()) for i in range(self.config.starts)]
         success = self.family.success_m if success_m is None else success_m
         results = summarize(rows, self.config, self.bundle.path, success)
+        results["predictor_sha256"] = digest
         write_json(self.out / RESULTS, results)
         (self.out / REPORT).write_text(markdown(results))
         plot(self.out, [r for r in rows if "failed" not in r])
@@ -477,9 +486,10 @@ def markdown(results: dict[str, Any]) -> str:
     lines = [
         f"# Planning {'an' if noun[0] in 'aeiou' else 'a'} {noun} with the model, executed in MuJoCo",
         "",
-        f"Bundle `{results['bundle']}`, mode {c['mode']}, {c['candidates']} candidate {plural} x {c['steps']} steps "
-        f"per start, {results['starts']} seeded start scenes (seed {c['seed']}). Cost: mean distance (mm) of the "
-        f"bag's final keypoints to the goal shape (the shape a hidden {noun} gives), in the simulator.",
+        f"Bundle `{results['bundle']}`{_digest(results)}, mode {c['mode']}, {c['candidates']} candidate {plural} "
+        f"x {c['steps']} steps per start, {results['starts']} seeded start scenes (seed {c['seed']}). Cost: mean "
+        f"distance (mm) of the bag's final keypoints to the goal shape (the shape a hidden {noun} gives), in the "
+        "simulator.",
         "",
         f"**The chosen {noun} beats a random candidate on {results['chosen_beats_random']}/{len(done)} starts** "
         f"(on {results['random_is_chosen']} other(s) the random draw was the chosen candidate itself: a tie) "
@@ -557,6 +567,11 @@ def markdown(results: dict[str, Any]) -> str:
                   f"{results['mean_prediction_error_m'] * 1000:.1f} | | | {closed_mean} |"]  # fmt: skip
     lines += ["", f"![plans]({FIGURE})", ""]
     return "\n".join(lines)
+
+
+def _digest(results: dict[str, Any]) -> str:
+    digest = results.get("predictor_sha256")
+    return f" (predictor sha256 {digest[:12]}...)" if digest else ""
 
 
 def _mm(metres: float) -> str:
