@@ -47,3 +47,28 @@ def test_a_planning_report_is_its_results_and_its_readme_quotes_only_them(folder
     known = _millimetres(results) | set(re.findall(r"\d+\.\d", report))
     missing = sorted(q for q in set(MILLIMETRES.findall(prose)) if q not in known)
     assert not missing, f"{folder}/README.md quotes millimetres neither its report nor results hold: {missing}"
+
+
+BAGS = sorted((ROOT / "models").glob("task*/planning*/starts/*_bag"))
+
+
+@pytest.mark.parametrize("bag", BAGS, ids=lambda p: f"{p.parents[2].name}/{p.parents[1].name}/{p.name}")
+def test_a_committed_start_bag_plays_its_starts_simulation(bag):
+    """A committed ``starts/<i>_bag`` opens and holds the start's frames; its chosen plan's last simulated
+    frame is the one the start's cost was scored on."""
+    import numpy as np
+    from bag_dynamics_training.clouds import unpack_keypoints
+    from rosbags.highlevel import AnyReader
+
+    folder = bag.parents[1]
+    config = json.loads((folder / "results.json").read_text())["config"]
+    row = json.loads((folder / "starts" / f"{bag.name[:3]}.json").read_text())
+    with AnyReader([bag]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        last = {}
+        for connection, _, raw in reader.messages():
+            if connection.topic in ("/planning/goal", "/planning/chosen/simulated"):
+                last[connection.topic] = unpack_keypoints(reader.deserialize(raw, connection.msgtype)).positions
+    assert counts["/planning/chosen/simulated"] == counts["/planning/chosen/predicted"] == config["steps"] + 1
+    cost = float(np.linalg.norm(last["/planning/chosen/simulated"] - last["/planning/goal"], axis=1).mean())
+    assert cost == pytest.approx(row["simulated_cost_m"]["chosen"], rel=1e-5)

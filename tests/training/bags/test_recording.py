@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from bag_dynamics_training.bags import schema
-from bag_dynamics_training.bags.convert import _Messages
+from bag_dynamics_training.bags.convert import BagMessages
 from bag_dynamics_training.bags.read import read_bag
 from bag_dynamics_training.bags.recording import import_recording
 from bag_dynamics_training.cli import main
@@ -31,7 +31,7 @@ def _state(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def record(path, spans=((0.0, 2.0), (5.0, 6.5)), controlled=0, rate=30.0, seed=0):
     """A rosbag2 recording like `ros2 bag record` of a robot's topics would hold."""
     rng = np.random.default_rng(seed)
-    messages = _Messages()
+    messages = BagMessages()
     store = messages.store
     pushing = task(1)
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:

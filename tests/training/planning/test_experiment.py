@@ -59,6 +59,7 @@ def test_plans_executes_and_reports_then_resumes(tmp_path):
     assert "Spearman rank correlation of predicted and simulated costs" in report
     assert "3 candidate pushes x 3 steps per start" in report
     assert (out / "starts" / "000.png").stat().st_size > 10_000  # a figure per start
+    assert (out / "starts" / "000_bag" / "000_bag.mcap").stat().st_size > 1_000  # and a bag (planning/bag.py)
     # Success: the simulated final shape within the push's default 20 mm of the goal, per planner.
     assert results["success_m"] == 0.02 and "within 20 mm of the goal" in report
     assert results["success"] == {
@@ -163,6 +164,12 @@ def test_a_closed_loop_is_added_to_an_open_loop_run_and_replans_from_the_simulat
     report = (out / "report.md").read_text()
     assert "Closed loop (replanning every 2 frames from the simulated state" in report
     assert f"| {closed['simulated_cost_m'] * 1000:.1f} |" in report.splitlines()[-4]  # the start's row
+    # The start's bag for Foxglove is rewritten with the closed loop beside the open loop's plans.
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([out / "starts" / "000_bag"]) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+    assert counts["/planning/closed_loop/simulated"] == counts["/planning/chosen/simulated"] == 5
     # Deterministic per seed; without --replan-every the folder still opens, the closed loop kept.
     again = Experiment(bundle, config, tmp_path / "again", FAST).run(progress=False)
     assert again["rows"][0]["closed_loop"]["simulated_cost_m"] == closed["simulated_cost_m"]

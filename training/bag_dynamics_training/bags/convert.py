@@ -139,7 +139,7 @@ def convert_folder(
     return done
 
 
-def _latched() -> Qos:
+def latched_qos() -> Qos:
     never = QosTime(sec=0, nsec=0)
     return Qos(
         history=QosHistory.KEEP_LAST,
@@ -154,7 +154,7 @@ def _latched() -> Qos:
     )
 
 
-class _Messages:
+class BagMessages:
     """Builds rosbags message objects from this project's data."""
 
     def __init__(self) -> None:
@@ -277,7 +277,7 @@ def write_dataset_bag(
     include_mesh: bool = False,
 ) -> None:
     """A dataset bag at ``path`` from episodes (record, frames, mesh (F, V, 3) or None)."""
-    messages = _Messages()
+    messages = BagMessages()
     store = messages.store
     with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         custom = {
@@ -299,7 +299,7 @@ def write_dataset_bag(
                 topic,
                 msgtype,
                 typestore=store,
-                offered_qos_profiles=[_latched()] if topic == schema.TF_STATIC_TOPIC else [],
+                offered_qos_profiles=[latched_qos()] if topic == schema.TF_STATIC_TOPIC else [],
             )
             for topic, msgtype in topics.items()
         }

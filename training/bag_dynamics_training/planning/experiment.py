@@ -52,6 +52,7 @@ from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import PREDICTOR_FILE, load_bundle
 from bag_dynamics_training.model.predictor import MODES
 from bag_dynamics_training.planning.actions import StartScene, family_of
+from bag_dynamics_training.planning.bag import write_start_bag
 from bag_dynamics_training.planning.cem import CemConfig, plan_cem
 from bag_dynamics_training.planning.closed_loop import closed_lines, run_closed_loop, summarize_closed
 from bag_dynamics_training.planning.planner import Planner, PlanningError, shape_cost
@@ -149,6 +150,7 @@ class Experiment:
             self.out / "starts" / f"{index:03d}.npz", start=frame.keypoints[0], goal=goal,
             predicted=plan.keypoints[plan.best], simulated_chosen=chosen_sim, simulated_random=simulated["random"],
             chosen_path=trajectories[plan.best], random_path=trajectories[random_index],
+            controlled_radius=scene.radius,
         )  # fmt: skip
         oracle: dict[str, Any] = {}
         if c.oracle:
@@ -304,6 +306,7 @@ class Experiment:
             write_json(path, row)
             if "failed" not in row:
                 plot_start(self.out, row)
+                self.write_bag(row)
         row = json.loads(path.read_text())
         if not self._done(index):
             started = time.perf_counter()
@@ -311,6 +314,25 @@ class Experiment:
             row["closed_loop"]["wall_s"], row["closed_loop"]["planned_by"] = time.perf_counter() - started, owner()
             write_json(path, row)
             plot_start(self.out, row)
+            self.write_bag(row)
+
+    def write_bag(self, row: dict[str, Any]) -> Path:
+        """``starts/<index>_bag/``: the start as an MCAP bag for Foxglove (planning/bag.py), from its arrays."""
+        starts = self.out / "starts"
+        data = np.load(starts / f"{row['index']:03d}.npz")
+        closed_path = starts / f"{row['index']:03d}.closed.npz"
+        closed = None
+        if "simulated_cost_m" in row.get("closed_loop", {}):
+            if not closed_path.is_file():
+                raise PlanningError(f"{closed_path}: start {row['index']} ran in a closed loop; its arrays are gone")
+            closed = np.load(closed_path)
+        return write_start_bag(
+            starts / f"{row['index']:03d}_bag",
+            data,
+            closed,
+            float(data["controlled_radius"]),
+            json.dumps({"index": row["index"], "seed": row["seed"], "task": self.task.index}),
+        )
 
     def run(self, progress: bool = True, success_m: float | None = None) -> dict[str, Any]:
         """Plan every start not done yet, then report; ``success_m``: the report's success distance
