@@ -180,6 +180,17 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _rescore(args: argparse.Namespace) -> int:
+    import torch
+
+    from bag_dynamics_training.planning.rescore import Rescoring
+
+    torch.set_num_threads(args.threads)
+    Rescoring(args.run, args.bundle, args.mode).run(args.out, progress=not args.quiet)
+    print((Path(args.out) / "rescore.md").read_text())
+    return 0
+
+
 def _zoo(args: argparse.Namespace) -> int:
     from bag_dynamics_training.model.config import load_train_config
     from bag_dynamics_training.sim.bag_mesh import BagShape
@@ -449,6 +460,17 @@ def build_parser() -> argparse.ArgumentParser:
                            "pushes, 5 for openings; changes the report only)")  # fmt: skip
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(handler=_plan)
+
+    rescore = commands.add_parser(
+        "rescore", help="another bundle or mode choosing among a finished oracle plan run's candidates, no simulation"
+    )
+    rescore.add_argument("--run", type=Path, required=True, help="a bagdyn plan folder run with the oracle")
+    rescore.add_argument("--bundle", type=Path, required=True, help="the bundle that chooses (the run's task)")
+    rescore.add_argument("--mode", default="mixed-horizon", help="rollout mode (default mixed-horizon)")
+    rescore.add_argument("--out", type=Path, required=True, help="folder for rescore.md and rescore.json")
+    rescore.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    rescore.add_argument("--quiet", action="store_true", help="no progress bar")
+    rescore.set_defaults(handler=_rescore)
 
     benchmark = commands.add_parser("benchmark", help="print speed figures")
     benchmark.add_argument("what", choices=["reader", "model", "simulator"], help="what to time")
