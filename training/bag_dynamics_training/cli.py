@@ -196,7 +196,8 @@ def _zoo(args: argparse.Namespace) -> int:
     from bag_dynamics_training.sim.bag_mesh import BagShape
     from bag_dynamics_training.sim.episode import SimSettings
     from bag_dynamics_training.zoo.config import ZooConfig, parse_tasks
-    from bag_dynamics_training.zoo.engine import Zoo, ZooInterruptedError
+    from bag_dynamics_training.zoo.engine import Zoo
+    from bag_dynamics_training.zoo.errors import ZooInterruptedError
 
     # Only what was given: the defaults live in ZooConfig and the config files.
     given = {name: getattr(args, name) for name in ("seed", "ppm_epochs", "apm_epochs", "batches", "steps", "device")

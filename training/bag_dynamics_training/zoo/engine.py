@@ -31,11 +31,11 @@ from typing import Any
 from tqdm import tqdm
 
 from bag_dynamics_training.atomic import write_json
-from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.model.config import BUNDLE_MODULES
 from bag_dynamics_training.model.train import SUMMARY_FILE
 from bag_dynamics_training.zoo import stages
 from bag_dynamics_training.zoo.config import ZooConfig
+from bag_dynamics_training.zoo.errors import ZooInterruptedError
 from bag_dynamics_training.zoo.executors import Executor, check_engine, make_executor
 from bag_dynamics_training.zoo.publish import BUDGET_FILE, publish, published_with
 from bag_dynamics_training.zoo.stages import TaskFolder
@@ -59,14 +59,6 @@ def terminate_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
-
-
-class ZooError(BagDynamicsError):
-    """A zoo could not run (Ray would not start, or a task failed)."""
-
-
-class ZooInterruptedError(ZooError):
-    """The zoo was stopped (Ctrl-C); finished stages are kept."""
 
 
 @dataclass

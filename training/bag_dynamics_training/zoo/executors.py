@@ -19,6 +19,7 @@ from multiprocessing.connection import Connection, wait
 from typing import Any, Protocol
 
 from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.zoo.errors import ZooError
 
 RETRIES = 3  # a stage whose worker died is run again this often (then the stage fails)
 ENGINES = ("ray", "local")
@@ -45,8 +46,6 @@ class RayExecutor:
 
     def __init__(self, address: str | None = None, cpus: int | None = None) -> None:
         import ray
-
-        from bag_dynamics_training.zoo.engine import ZooError
 
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
         try:
