@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import itertools
 import re
+import threading
 import time
 
 import numpy as np
@@ -113,6 +114,83 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
         assert np.linalg.norm(final - goal, axis=1).mean() * 1000 == pytest.approx(cost, abs=0.051)
 
 
+@pytest.fixture(scope="module")
+def opening(tmp_path_factory):
+    """Task 7's start scene, a goal shape (where an opening of the left handle takes the bag) and a bundle."""
+    from bag_dynamics_predictor.planner_actions import OpeningChoices, Seen
+    from bag_dynamics_training.clouds import Spheres
+    from bag_dynamics_training.sim.openings import Opening
+
+    folder = tmp_path_factory.mktemp("closed_loop_opening")
+    world = LiveWorld(task(7), SimSettings(shape=BagShape(spacing=SPACING)), SEED)
+    f = world.frame
+    base = OpeningChoices.handle_line(Seen(f.keypoints, f.grasped, Spheres(f.spheres, f.sphere_radii), f.controlled))
+    for target in Opening(f.controlled.astype(np.float64), base, 0.1, 0.06, 2.0).positions(20)[1:]:
+        world.step(target)
+    np.save(folder / "goal.npy", world.frame.keypoints)
+    return {"goal": folder / "goal.npy", "bundle": mesh_bundle(folder / "bundle", world.spec, 7)}
+
+
+def test_an_opening_is_planned_from_where_the_world_says_the_handle_is(opening, processes, ros_domain,
+                                                                       rclpy_context):  # fmt: skip
+    import rclpy
+    from bag_dynamics_msgs.msg import Action
+    from geometry_msgs.msg import PointStamped
+    from rclpy.executors import SingleThreadedExecutor
+
+    world = _start(processes, "bag_world", "task:=7", f"spacing:={SPACING}", f"seed:={SEED}")
+    wait_for_line(world, "publishing", timeout=90)
+    predictor = _start(processes, "predictor_node", f"bundle_path:={opening['bundle']}", "use_sim_time:=true",
+                       "max_steps:=20", "max_input_age:=5.0")  # fmt: skip
+    wait_for_line(predictor, "loaded bundle", timeout=90)
+    node = rclpy.create_node("opening_observer", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    actions: list = []
+    handle: dict = {}  # stamp -> where the world showed the handle
+    node.create_subscription(Action, f"{NAMESPACE}/action", actions.append, 10)
+    node.create_subscription(PointStamped, f"{NAMESPACE}/controlled",
+                             lambda m: handle.update({(m.header.stamp.sec, m.header.stamp.nanosec):
+                                                      np.array([m.point.x, m.point.y, m.point.z])}), 50)  # fmt: skip
+    spinning = threading.Thread(target=executor.spin, daemon=True)  # the handle's frames, while the planner plans
+    spinning.start()
+    planner = _start(processes, "planner_node", f"goal_path:={opening['goal']}", "task:=7", "candidates:=4",
+                     "cem_iterations:=2", f"horizon:={HORIZON}", f"replan_every:={REPLAN}",
+                     "use_sim_time:=true")  # fmt: skip
+    try:
+        lines = wait_for_line(planner, "decision 2 (", timeout=120)
+        deadline = time.monotonic() + 10
+        while len(actions) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        executor.shutdown()
+        spinning.join(timeout=10)
+        node.destroy_node()
+    assert any("planning 4 openings x 10 steps" in line for line in lines), lines
+    assert len(actions) >= 2, f"the planner published {len(actions)} actions"
+    first, second = actions[0], actions[1]
+    assert first.controlled_object == second.controlled_object == Action.CONTROLLED_LEFT_HANDLE
+    # Each decision starts where the world showed the handle with the decision's clouds.
+    checked = 0
+    for action in actions:
+        stamp = (action.header.stamp.sec, action.header.stamp.nanosec)
+        if stamp in handle:  # the observer may miss the first frames while DDS matches
+            start = [action.positions[0].x, action.positions[0].y, action.positions[0].z]
+            np.testing.assert_allclose(start, handle[stamp], atol=1e-6)
+            checked += 1
+    assert checked, "no decision's frame reached the observer"
+    # The world executed the first opening: the second starts on its line, at least a step along it.
+    along = np.array([[p.x, p.y, p.z] for p in first.positions])
+    start = np.array([second.positions[0].x, second.positions[0].y, second.positions[0].z])
+    step = np.linalg.norm(along[1] - along[0])
+    direction = (along[-1] - along[0]) / np.linalg.norm(along[-1] - along[0])
+    progress = float(np.dot(start - along[0], direction))
+    off_line = np.linalg.norm(start - along[0] - progress * direction)
+    assert progress >= step and off_line < 0.25 * progress, (progress, off_line, step)
+    # At the dataset's speeds: 4-10 cm over a 6 s episode.
+    assert 0.04 / 60 - 1e-9 <= step <= 0.1 / 60 + 1e-9
+
+
 class DroppedError(Exception):
     """The test server's way to leave a call unanswered, as DDS does when it loses one."""
 
@@ -159,6 +237,8 @@ def test_the_planner_asks_again_when_a_call_is_never_answered(scene, processes, 
     ("flat.npy", (), "holds shape (4,), expected (K, 3)"),
     ("flat.npy", ("cem_iterations:=3", "candidates:=2"), "CEM (> 1) needs candidates >= 3"),
     ("flat.npy", ("call_timeout:=0.0",), "call_timeout must be > 0 s, got 0.0"),
+    ("flat.npy", ("task:=3",), "task 3 (circle): the planner plans pushes and openings"),
+    ("flat.npy", ("task:=21",), "task must be one of 1..20, got 21"),
 ])  # fmt: skip
 def test_the_planner_refuses_a_goal_or_settings_it_cannot_use(goal, extra, message, tmp_path, processes, ros_domain):
     np.save(tmp_path / "flat.npy", np.zeros(4, np.float32))

@@ -108,6 +108,8 @@ def test_closed_loop_launch_starts_the_world_the_predictor_and_the_planner_on_on
         assert (installed / executable).is_file(), executable
     for executable in ("predictor_node", "planner_node"):  # both on the world's /clock
         assert "'use_sim_time': True" in ast.unparse(nodes[executable]["parameters"]), executable
+    for executable in nodes:  # one task: the world's scene, the bundle it loads, what the planner plans
+        assert "'task': value('task', int)" in ast.unparse(nodes[executable]["parameters"]), executable
     # Every parameter the launch file sets is one its node declares.
     sources = {name: (PACKAGE / "bag_dynamics_predictor" / f"{name}.py").read_text() for name in
                ("bag_world", "planner_node", "parameters")}  # fmt: skip

@@ -20,10 +20,10 @@ import numpy as np
 from bag_dynamics_training.bags.convert import EpisodeFrames, episode_frames
 from bag_dynamics_training.hdf5_layout import Trajectory
 from bag_dynamics_training.keypoints import KeypointSpec
-from bag_dynamics_training.planning.cem import feasible_pushes, push_of, push_parameters
+from bag_dynamics_training.planning.cem import PUSH_MIN_STD, feasible_pushes, push_of, push_parameters
 from bag_dynamics_training.planning.planner import PlanningError
 from bag_dynamics_training.sim.episode import Simulator
-from bag_dynamics_training.sim.openings import DEFLECTION_RANGE, DISTANCE_RANGE, Opening
+from bag_dynamics_training.sim.openings import OPENING_MIN_STD, Opening, clip_openings, continue_opening
 from bag_dynamics_training.sim.pushes import continue_push
 from bag_dynamics_training.tasks import TIME_STEP, Action, Task
 
@@ -58,7 +58,7 @@ class Pushes:
     """Pushes of the sphere effector (x, y, heading, speed), aimed as the dataset's."""
 
     noun = "push"
-    min_std = (0.005, 0.005, 0.02, 0.005)
+    min_std = PUSH_MIN_STD
     success_m = 0.02  # pushed shapes: a push's goal lies 25-40 mm from the start (task 1)
 
     def __init__(self, sim: Simulator, task: Task, spec: KeypointSpec) -> None:
@@ -94,14 +94,11 @@ class Pushes:
         return continue_push(rng, action, elapsed, n)
 
 
-TURN = 0.1  # rad: how far a replan may turn an opening (its range is 0.6 wide)
-
-
 class Openings:
     """Openings by the left handle (deflection from the handle line, distance), drawn as the dataset's."""
 
     noun = "opening"
-    min_std = (0.01, 0.002)
+    min_std = OPENING_MIN_STD
     success_m = 0.005  # an opening's goal lies 10-30 mm from the start (task 7)
 
     def __init__(self, sim: Simulator, task: Task, spec: KeypointSpec) -> None:
@@ -128,13 +125,7 @@ class Openings:
         return Opening(origin, scene.start.base, deflection, distance, self.duration)
 
     def project(self, scene: StartScene) -> Callable[[np.ndarray], np.ndarray]:
-        def clip(population: np.ndarray) -> np.ndarray:  # the dataset's ranges: what the model has seen
-            population = population.copy()
-            population[:, 0] = np.clip(population[:, 0], *DEFLECTION_RANGE)
-            population[:, 1] = np.clip(population[:, 1], *DISTANCE_RANGE)
-            return population
-
-        return clip
+        return clip_openings
 
     def record(self, action: Any) -> dict[str, Any]:
         return {**action.record(), "deflection_deg": math.degrees(action.deflection)}
@@ -142,21 +133,8 @@ class Openings:
     def continuations(
         self, action: Any, elapsed: float, here: np.ndarray, rng: np.random.Generator, n: int, remaining: int
     ) -> list[Any]:
-        """``n`` openings from the handle seen at ``here`` over the ``remaining`` steps: ``action``'s rest
-        first (its direction and speed), then deflections within ``TURN`` of its own at speeds around its own,
-        inside the dataset's ranges (a speed: a distance over the whole episode)."""
-        duration = remaining * TIME_STEP
-        speeds = (DISTANCE_RANGE[0] / self.duration, DISTANCE_RANGE[1] / self.duration)
-        speed = action.distance / action.duration
-
-        def opening(deflection: float, speed: float) -> Opening:
-            return Opening(np.asarray(here, np.float64), action.base, deflection, speed * duration, duration)
-
-        options = [opening(action.deflection, speed)]
-        for _ in range(n - 1):
-            deflection = float(np.clip(action.deflection + rng.uniform(-TURN, TURN), *DEFLECTION_RANGE))
-            options.append(opening(deflection, float(np.clip(speed * rng.uniform(0.5, 1.5), *speeds))))
-        return options
+        """``n`` openings from the handle seen at ``here`` over the ``remaining`` steps (sim/openings.py)."""
+        return continue_opening(rng, action, here, n, remaining, self.duration)
 
 
 def family_of(task: Task, sim: Simulator, spec: KeypointSpec) -> ActionFamily:

@@ -28,6 +28,7 @@ from bag_dynamics_training.sim.pushes import Push, bag_footprint
 # A push as parameters: start x, start y (m), heading (rad), speed (m/s).
 PUSH_PARAMETERS = ("x", "y", "heading", "speed")
 SPEED_RANGE = (0.02, 0.2)  # m/s, the range continue_push keeps to
+PUSH_MIN_STD = (0.005, 0.005, 0.02, 0.005)  # CEM's floor of a push's spread per parameter
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,7 @@ class CemConfig:
     elites: int = 6
     iterations: int = 3
     # Floors of the sampling spread per parameter, so that the search never collapses to one point.
-    min_std: tuple[float, ...] = (0.005, 0.005, 0.02, 0.005)
+    min_std: tuple[float, ...] = PUSH_MIN_STD
     seed: int = 0
 
     def __post_init__(self) -> None:

@@ -20,6 +20,7 @@ from bag_dynamics_training.tasks import TIME_STEP
 
 DEFLECTION_RANGE = (-0.3, 0.3)  # rad, from the right-to-left handle line
 DISTANCE_RANGE = (0.04, 0.1)  # m over the episode
+OPENING_MIN_STD = (0.01, 0.002)  # CEM's floor of an opening's spread: rad, m
 
 
 @dataclass(frozen=True)
@@ -70,3 +71,34 @@ def draw_opening(rng: np.random.Generator, origin: np.ndarray, base: np.ndarray,
     deflection = float(rng.uniform(*DEFLECTION_RANGE))
     distance = float(rng.uniform(*DISTANCE_RANGE))
     return Opening(np.asarray(origin, np.float64), np.asarray(base, np.float64), deflection, distance, duration)
+
+
+TURN = 0.1  # rad: how far a replan may turn an opening (its range is 0.6 wide)
+
+
+def clip_openings(population: np.ndarray) -> np.ndarray:
+    """(deflection, distance) rows clipped to the dataset's ranges: what the model has seen."""
+    population = np.array(population, dtype=np.float64)
+    population[:, 0] = np.clip(population[:, 0], *DEFLECTION_RANGE)
+    population[:, 1] = np.clip(population[:, 1], *DISTANCE_RANGE)
+    return population
+
+
+def continue_opening(
+    rng: np.random.Generator, opening: Opening, here: np.ndarray, n: int, remaining: int, episode_s: float
+) -> list[Opening]:
+    """``n`` openings from the handle seen at ``here`` over the ``remaining`` steps: ``opening``'s rest
+    first (its direction and speed), then deflections within ``TURN`` of its own at speeds around its
+    own, inside the dataset's ranges (a speed: a distance of ``DISTANCE_RANGE`` over ``episode_s``)."""
+    duration = remaining * TIME_STEP
+    speeds = (DISTANCE_RANGE[0] / episode_s, DISTANCE_RANGE[1] / episode_s)
+    speed = opening.distance / opening.duration
+
+    def moved(deflection: float, speed: float) -> Opening:
+        return Opening(np.asarray(here, np.float64), opening.base, deflection, speed * duration, duration)
+
+    options = [moved(opening.deflection, speed)]
+    for _ in range(n - 1):
+        deflection = float(np.clip(opening.deflection + rng.uniform(-TURN, TURN), *DEFLECTION_RANGE))
+        options.append(moved(deflection, float(np.clip(speed * rng.uniform(0.5, 1.5), *speeds))))
+    return options

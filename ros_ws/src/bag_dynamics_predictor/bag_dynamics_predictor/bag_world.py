@@ -6,7 +6,10 @@ The simulated bag world as a ROS 2 node: a planner's loop without a robot.
 It runs one task's MuJoCo scene (``bag_dynamics_training.sim.live``) and
 publishes what the predictor node subscribes to, every frame of the dataset's
 time step (0.1 s of simulated time): the keypoint and sphere clouds, stamped
-with the simulated time, which it also publishes on ``/clock`` (start the
+with the simulated time, and where the controlled object is (``controlled``,
+PointStamped: the effector, or the left handle as the dataset takes it, what a
+robot reports of its gripper), with the same stamp; that time it also
+publishes on ``/clock`` (start the
 other nodes with ``use_sim_time``). It takes the same ``Action`` messages the
 predictor does and executes them: the controlled object moves to
 ``positions[1]``, ``positions[2]``, ... one per frame; a new action replaces
@@ -31,6 +34,7 @@ from bag_dynamics_training.sim.episode import PhysicsError, SimSettings
 from bag_dynamics_training.sim.live import LiveWorld
 from bag_dynamics_training.tasks import TASKS, TIME_STEP, Controlled
 from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Point, PointStamped
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -75,6 +79,7 @@ class BagWorldNode(Node):
         self.failures = 0
         self.keypoints_pub = self.create_publisher(PointCloud2, "keypoints", 10)
         self.spheres_pub = self.create_publisher(PointCloud2, "spheres", 10)
+        self.controlled_pub = self.create_publisher(PointStamped, "controlled", 10)
         self.clock_pub = self.create_publisher(Clock, "/clock", 10)
         self.create_subscription(Action, "action", self.on_action, 10)
         self.create_service(ResetWorld, "reset_world", self.on_reset)
@@ -92,6 +97,8 @@ class BagWorldNode(Node):
         frame = self.world.frame
         self.keypoints_pub.publish(keypoints_to_cloud(frame.keypoints, frame.grasped, header))
         self.spheres_pub.publish(spheres_to_cloud(frame.spheres, frame.sphere_radii, header))
+        x, y, z = (float(v) for v in frame.controlled)  # float32 into float64 fields: convert first
+        self.controlled_pub.publish(PointStamped(header=header, point=Point(x=x, y=y, z=z)))
 
     def on_tick(self) -> None:
         """Advance one frame towards the next commanded position and publish it."""

@@ -1,17 +1,21 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
 """
-A receding-horizon push planner over ROS 2: the predictor node's ``predict_rollouts`` in a loop.
+A receding-horizon planner over ROS 2: the predictor node's ``predict_rollouts`` in a loop.
 
 It watches the keypoint and sphere clouds (``bag_world``'s, or a robot's
 perception), and every ``replan_every`` frames asks the predictor node for
 ``candidates`` rollouts of ``horizon`` steps, chooses the candidate whose
 predicted final keypoints lie nearest the goal shape (mean distance, the
 planning example's cost) and publishes it as the ``action`` the world or the
-robot executes. The first decision samples pushes aimed as the dataset's are
-from the spheres it sees; later ones continue the chosen push from where it
-has brought the effector, the push itself among them, so a replan never
-predicts worse than going on. With ``cem_iterations`` > 1 each decision
+robot executes. What it plans follows the ``task`` (planner_actions.py): for
+a pushing task, pushes of the sphere effector; for an opening task, openings
+by the left handle, whose position it takes from ``controlled``
+(PointStamped, stamped as the clouds: ``bag_world`` publishes it, a robot its
+gripper's). The first decision samples actions as the dataset draws them
+(pushes aimed from the spheres it sees); later ones continue the chosen action
+from where it has brought the controlled object, the action itself among
+them, so a replan never predicts worse than going on. With ``cem_iterations`` > 1 each decision
 refines those candidates by the cross-entropy method
 (:class:`~bag_dynamics_training.planning.cem.CemSearch`: one
 ``predict_rollouts`` call per iteration, the elites' Gaussian refitted in
@@ -29,34 +33,28 @@ import time
 import numpy as np
 from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollouts
-from bag_dynamics_training.planning.cem import (
-    CemConfig,
-    CemSearch,
-    feasible_pushes,
-    push_of,
-    push_parameters,
-    pushes_from,
-)
-from bag_dynamics_training.sim.pushes import Push, aim_push, bag_footprint, continue_push
-from bag_dynamics_training.tasks import TIME_STEP
-from geometry_msgs.msg import PoseArray
+from bag_dynamics_training.planning.cem import CemConfig, CemSearch
+from bag_dynamics_training.tasks import TASKS, TIME_STEP
+from geometry_msgs.msg import PointStamped, PoseArray
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.task import Future
 from sensor_msgs.msg import PointCloud2
 
 from bag_dynamics_predictor.node_main import run
+from bag_dynamics_predictor.planner_actions import Seen, choices_for
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
 from bag_dynamics_predictor.requests import action_message
 from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points
 
 
 class PlannerNode(Node):
-    """Choose and publish pushes towards a goal shape, replanning from what it sees."""
+    """Choose and publish actions towards a goal shape, replanning from what it sees."""
 
     def __init__(self) -> None:
-        super().__init__("push_planner")
+        super().__init__("planner")
         goal_path = self.declare_parameter("goal_path", "").value  # .npy (K, 3): the goal keypoint shape
+        task = self.declare_parameter("task", 1).value  # what to plan: a pushing task's pushes, an opening's openings
         self.candidates = self.declare_parameter("candidates", 16).value
         self.horizon = self.declare_parameter("horizon", 30).value  # steps of 0.1 s each candidate is predicted
         self.replan_every = self.declare_parameter("replan_every", 10).value  # frames between decisions
@@ -69,6 +67,12 @@ class PlannerNode(Node):
         if self.candidates < 1 or self.horizon < 1 or self.replan_every < 1 or not self.radius > 0:
             raise ParameterException("candidates, horizon, replan_every and effector_radius must be > 0",
                                      ["candidates", "horizon", "replan_every", "effector_radius"])  # fmt: skip
+        if task not in TASKS:
+            raise ParameterException(f"task must be one of 1..{len(TASKS)}, got {task}", ["task"])
+        try:
+            self.choices = choices_for(task, self.radius)
+        except ValueError as error:
+            raise ParameterException(str(error), ["task"]) from error
         if not self.call_timeout > 0:
             raise ParameterException(f"call_timeout must be > 0 s, got {self.call_timeout}", ["call_timeout"])
         if self.cem_iterations < 1 or (self.cem_iterations > 1 and self.candidates < 3):
@@ -84,7 +88,8 @@ class PlannerNode(Node):
                                      ["goal_path"])  # fmt: skip
         self.keypoints: list[PointCloud2] = []  # the last two, for the motion history
         self.spheres: list[PointCloud2] = []
-        self.push: Push | None = None  # the push being executed
+        self.controlled: PointStamped | None = None  # the latest reported position of the controlled object
+        self.current: object | None = None  # the action being executed (a Push or an Opening)
         self.since = 0  # frames since it started
         self.pending: Future | None = None
         self.asked = 0.0  # time.monotonic() of the pending call
@@ -92,12 +97,14 @@ class PlannerNode(Node):
         self.decisions = 0
         self.create_subscription(PointCloud2, "keypoints", self.on_keypoints, 10)
         self.create_subscription(PointCloud2, "spheres", self.on_spheres, 10)
+        if self.choices.needs_controlled:
+            self.create_subscription(PointStamped, "controlled", self.on_controlled, 10)
         self.actions = self.create_publisher(Action, "action", 10)
         self.planned_pub = self.create_publisher(PoseArray, "planned_keypoints", 10)
         self.goal_pub = self.create_publisher(PoseArray, "goal_keypoints", 10)
         self.best_seen: tuple[float, PoseArray | None] = (np.inf, None)  # this decision's cheapest prediction
         self.client = self.create_client(PredictRollouts, "predict_rollouts")
-        self.get_logger().info(f"planning {self.candidates} pushes x {self.horizon} steps every "
+        self.get_logger().info(f"planning {self.candidates} {self.choices.plural} x {self.horizon} steps every "
                                f"{self.replan_every} frames towards {goal_path}")  # fmt: skip
 
     @staticmethod
@@ -115,11 +122,19 @@ class PlannerNode(Node):
         self._keep(self.spheres, cloud)
         self.maybe_plan()
 
+    def on_controlled(self, point: PointStamped) -> None:
+        self.controlled = point
+        self.maybe_plan()
+
     def maybe_plan(self) -> None:
-        """Plan when a frame's two clouds are in, none is pending and the push is due for a replan."""
+        """Plan when a frame is in (clouds, and where needed the controlled object) and a replan is due."""
         if not (self.keypoints and self.spheres) or self.keypoints[-1].header.stamp != self.spheres[-1].header.stamp:
             return
-        due = self.push is None or self.since >= self.replan_every
+        if self.choices.needs_controlled and (
+            self.controlled is None or self.controlled.header.stamp != self.keypoints[-1].header.stamp
+        ):
+            return
+        due = self.current is None or self.since >= self.replan_every
         if self.pending is not None and time.monotonic() - self.asked > self.call_timeout:
             self.client.remove_pending_request(self.pending)
             self.pending, self.unanswered = None, self.unanswered + 1
@@ -131,49 +146,48 @@ class PlannerNode(Node):
     def plan(self) -> None:
         """Start a decision from the current clouds: its candidates, then :meth:`ask`."""
         keypoints, spheres = self.keypoints[-1], self.spheres[-1]
-        if self.push is None:
-            bag = cloud_to_keypoints(keypoints).positions
-            outside = self.outside_spheres(bag, spheres)
-            duration = self.horizon * TIME_STEP
-            pushes = [aim_push(self.rng, outside, self.radius, duration) for _ in range(self.candidates)]
-            project = feasible_pushes(bag, self.radius)
-        else:
-            pushes = continue_push(self.rng, self.push, self.since * TIME_STEP, self.candidates)
-            project = pushes_from(pushes[0].origin[:2])
-        self.height = float(pushes[0].origin[2])
-        config = CemConfig(population=len(pushes), elites=max(1, min(len(pushes) - 1, len(pushes) // 5)),
-                           iterations=self.cem_iterations, seed=int(self.rng.integers(2**31)))  # fmt: skip
-        first = np.stack([push_parameters(p) for p in pushes])
-        self.search = CemSearch(first, config, project) if len(pushes) > 1 else None
+        bag = cloud_to_keypoints(keypoints)
+        at = self.controlled
+        seen = Seen(bag.positions, bag.grasped, cloud_to_spheres(spheres),
+                    None if at is None else np.array([at.point.x, at.point.y, at.point.z]))  # fmt: skip
+        try:
+            if self.current is None:
+                actions, project = self.choices.first(self.rng, seen, self.candidates, self.horizon)
+            else:
+                actions, project = self.choices.continued(self.rng, self.current, self.since, seen, self.candidates,
+                                                          self.horizon)  # fmt: skip
+        except ValueError as error:  # a frame it cannot plan from (an opening without both handles seen)
+            self.get_logger().warning(f"no plan from the clouds of {keypoints.header.stamp.sec} s: {error}",
+                                      throttle_duration_sec=5.0)  # fmt: skip
+            return
+        self.like = actions[0]  # what CEM's parameters are turned back into actions like
+        config = CemConfig(population=len(actions), elites=max(1, min(len(actions) - 1, len(actions) // 5)),
+                           iterations=self.cem_iterations, min_std=self.choices.min_std,
+                           seed=int(self.rng.integers(2**31)))  # fmt: skip
+        first = np.stack([self.choices.parameters(a) for a in actions])
+        self.search = CemSearch(first, config, project) if len(actions) > 1 else None
         # The previous frame, or this one again for a scene at rest.
         previous = (self.keypoints[-2] if len(self.keypoints) > 1 else keypoints,
                     self.spheres[-2] if len(self.spheres) > 1 else spheres)  # fmt: skip
         self.clouds = (keypoints, spheres, *previous)
         self.best_seen = (np.inf, None)
-        self.ask(pushes)
+        self.ask(actions)
 
-    def ask(self, pushes: list[Push]) -> None:
+    def ask(self, actions: list) -> None:
         """Ask the predictor for every candidate's rollout; :meth:`on_rollouts` scores them."""
         keypoints, spheres, previous_keypoints, previous_spheres = self.clouds
         request = PredictRollouts.Request(steps=self.horizon, mode=PredictRollouts.Request.MODE_NODE_DEFAULT)
         request.keypoints, request.spheres = keypoints, spheres
         request.previous_keypoints, request.previous_spheres = previous_keypoints, previous_spheres
-        request.actions = [self.action(p, keypoints) for p in pushes]
+        request.actions = [self.action(a, keypoints) for a in actions]
         self.pending, self.asked = self.client.call_async(request), time.monotonic()
-        self.pending.add_done_callback(lambda future: self.on_rollouts(future, pushes))
+        self.pending.add_done_callback(lambda future: self.on_rollouts(future, actions))
 
-    def action(self, push: Push, cloud: PointCloud2) -> Action:
-        return action_message(push.positions(self.horizon), Action.CONTROLLED_SPHERE_EFFECTOR, self.radius, TIME_STEP,
-                              cloud.header)  # fmt: skip
+    def action(self, action: object, cloud: PointCloud2) -> Action:
+        return action_message(action.positions(self.horizon), self.choices.controlled_object, self.choices.radius,
+                              TIME_STEP, cloud.header)  # fmt: skip
 
-    def outside_spheres(self, keypoints: np.ndarray, spheres: PointCloud2) -> list[tuple[np.ndarray, float]]:
-        """Return the spheres outside the bag's footprint (the one inside it cannot be pushed at)."""
-        centre, reach = bag_footprint(keypoints)
-        seen = cloud_to_spheres(spheres)
-        return [(p[:2], float(r)) for p, r in zip(seen.positions, seen.radii, strict=True)
-                if np.linalg.norm(p[:2] - centre) > reach]  # fmt: skip
-
-    def on_rollouts(self, future: Future, pushes: list[Push]) -> None:
+    def on_rollouts(self, future: Future, actions: list) -> None:
         """Score the candidates; ask for the next CEM population, or publish the best push seen."""
         self.pending = None
         response = future.result()
@@ -189,15 +203,15 @@ class PlannerNode(Node):
         if costs[cheapest] < self.best_seen[0]:
             self.best_seen = (float(costs[cheapest]), response.rollouts[cheapest].keypoints[-1])
         if self.search is None:  # one candidate: nothing to search
-            best, cost, calls = pushes[0], float(costs[0]), 1
+            best, cost, calls = actions[0], float(costs[0]), 1
         else:
             self.search.tell(costs)
             if not self.search.done:
-                self.ask([push_of(p, self.height) for p in self.search.population])
+                self.ask([self.choices.of(p, self.like) for p in self.search.population])
                 return
             result = self.search.result
-            best, cost, calls = push_of(result.best, self.height), result.cost, result.calls
-        self.push, self.since = best, 0
+            best, cost, calls = self.choices.of(result.best, self.like), result.cost, result.calls
+        self.current, self.since = best, 0
         header = self.clouds[0].header
         self.actions.publish(self.action(best, self.clouds[0]))
         if self.best_seen[1] is not None:
@@ -212,7 +226,7 @@ class PlannerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the planner until SIGINT or shutdown."""
-    run(PlannerNode, "push_planner", args)
+    run(PlannerNode, "planner", args)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
 # Copyright 2026 bag_dynamics maintainers
 # SPDX-License-Identifier: Apache-2.0
 r"""
-Launch a closed loop without a robot: bag_world, predictor_node and the push planner.
+Launch a closed loop without a robot: bag_world, predictor_node and the planner.
 
     ros2 launch bag_dynamics_predictor closed_loop.launch.py goal_path:=/path/to/goal.npy
     ros2 launch bag_dynamics_predictor closed_loop.launch.py goal_path:=goal.npy task:=1 seed:=3 \
@@ -10,8 +10,10 @@ Launch a closed loop without a robot: bag_world, predictor_node and the push pla
 All three share ``namespace`` (default ``bag_dynamics``): the world publishes
 the clouds the predictor and the planner subscribe to and executes the
 actions the planner publishes; the predictor and the planner run on the
-world's simulated clock (``use_sim_time``). ``goal_path``: a ``.npy`` file of
-the goal keypoint shape (K, 3) in the world frame.
+world's simulated clock (``use_sim_time``), and all three on one ``task``: a
+pushing task's pushes or an opening task's openings (7, 8, 17, 18) are
+planned. ``goal_path``: a ``.npy`` file of the goal keypoint shape (K, 3) in
+the world frame.
 """
 
 from launch import LaunchDescription
@@ -32,10 +34,10 @@ def generate_launch_description() -> LaunchDescription:
 
     arguments = [
         argument("namespace", "bag_dynamics", "namespace of every name"),
-        argument("task", "1", "task of the world and of the installed bundle (a pushing task: 1, 2, 11, 12)"),
+        argument("task", "1", "task of the world, the installed bundle and the planner (pushing or opening)"),
         argument("seed", "0", "the world's start scene"),
         argument("goal_path", "", "a .npy file of the goal keypoint shape (K, 3)"),
-        argument("candidates", "16", "candidate pushes per decision"),
+        argument("candidates", "16", "candidate actions per decision"),
         argument("horizon", "30", "steps each candidate is predicted"),
         argument("replan_every", "10", "frames between decisions"),
     ]
@@ -46,7 +48,7 @@ def generate_launch_description() -> LaunchDescription:
                      namespace=namespace, output="screen",
                      parameters=[{"task": value("task", int), "use_sim_time": True}])  # fmt: skip
     planner = Node(package=PACKAGE, executable="planner_node", namespace=namespace, output="screen",
-                   parameters=[{"goal_path": LaunchConfiguration("goal_path"),
+                   parameters=[{"goal_path": LaunchConfiguration("goal_path"), "task": value("task", int),
                                 "candidates": value("candidates", int), "horizon": value("horizon", int),
                                 "replan_every": value("replan_every", int), "use_sim_time": True}])  # fmt: skip
     return LaunchDescription([*arguments, world, predictor, planner])
