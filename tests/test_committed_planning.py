@@ -72,3 +72,20 @@ def test_a_committed_start_bag_plays_its_starts_simulation(bag):
     assert counts["/planning/chosen/simulated"] == counts["/planning/chosen/predicted"] == config["steps"] + 1
     cost = float(np.linalg.norm(last["/planning/chosen/simulated"] - last["/planning/goal"], axis=1).mean())
     assert cost == pytest.approx(row["simulated_cost_m"]["chosen"], rel=1e-5)
+
+
+RESCORES = sorted((ROOT / "models").glob("task*/planning*/rescore/**/rescore.json"))
+
+
+@pytest.mark.parametrize("path", RESCORES, ids=lambda p: str(p.parent.relative_to(ROOT / "models")))
+def test_a_committed_rescoring_report_is_its_results(path):
+    """Each ``rescore.md`` is what ``bagdyn rescore`` writes from its ``rescore.json``, whose rows score
+    the run's own simulated costs."""
+    from bag_dynamics_training.planning.rescore import markdown as rescore_markdown
+
+    results = json.loads(path.read_text())
+    assert (path.parent / "rescore.md").read_text() == rescore_markdown(results)
+    run = ROOT / results["folder"]
+    for row in results["rows"]:
+        simulated = json.loads((run / "starts" / f"{row['index']:03d}.json").read_text())["simulated_costs_m"]
+        assert row["simulated_cost_m"]["chosen"] == simulated[row["chosen"]]
