@@ -50,20 +50,27 @@ def _start(processes, executable: str, *params: str):
     return processes.start(args)
 
 
-def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, processes, ros_domain, rclpy_context):
+def _world_predictor_and_observer(processes, rclpy_context, task_index: int, bundle):
+    """Start bag_world and the predictor node on the world's clock; return an observer node and its executor."""
     import rclpy
-    from bag_dynamics_msgs.msg import Action
-    from geometry_msgs.msg import PoseArray
     from rclpy.executors import SingleThreadedExecutor
 
-    world = _start(processes, "bag_world", "task:=1", f"spacing:={SPACING}", f"seed:={SEED}")
+    world = _start(processes, "bag_world", f"task:={task_index}", f"spacing:={SPACING}", f"seed:={SEED}")
     wait_for_line(world, "publishing", timeout=90)
-    predictor = _start(processes, "predictor_node", f"bundle_path:={scene['bundle']}", "use_sim_time:=true",
+    predictor = _start(processes, "predictor_node", f"bundle_path:={bundle}", "use_sim_time:=true",
                        "max_steps:=20", "max_input_age:=5.0")  # fmt: skip
     wait_for_line(predictor, "loaded bundle", timeout=90)
-    node = rclpy.create_node("closed_loop_observer", context=rclpy_context)
+    node = rclpy.create_node(f"closed_loop_observer_{task_index}", context=rclpy_context)
     executor = SingleThreadedExecutor(context=rclpy_context)
     executor.add_node(node)
+    return node, executor
+
+
+def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, processes, ros_domain, rclpy_context):
+    from bag_dynamics_msgs.msg import Action
+    from geometry_msgs.msg import PoseArray
+
+    node, executor = _world_predictor_and_observer(processes, rclpy_context, 1, scene["bundle"])
     actions: list = []
     node.create_subscription(Action, f"{NAMESPACE}/action", actions.append, 10)
     planned: list = []
@@ -133,19 +140,10 @@ def opening(tmp_path_factory):
 
 def test_an_opening_is_planned_from_where_the_world_says_the_handle_is(opening, processes, ros_domain,
                                                                        rclpy_context):  # fmt: skip
-    import rclpy
     from bag_dynamics_msgs.msg import Action
     from geometry_msgs.msg import PointStamped
-    from rclpy.executors import SingleThreadedExecutor
 
-    world = _start(processes, "bag_world", "task:=7", f"spacing:={SPACING}", f"seed:={SEED}")
-    wait_for_line(world, "publishing", timeout=90)
-    predictor = _start(processes, "predictor_node", f"bundle_path:={opening['bundle']}", "use_sim_time:=true",
-                       "max_steps:=20", "max_input_age:=5.0")  # fmt: skip
-    wait_for_line(predictor, "loaded bundle", timeout=90)
-    node = rclpy.create_node("opening_observer", context=rclpy_context)
-    executor = SingleThreadedExecutor(context=rclpy_context)
-    executor.add_node(node)
+    node, executor = _world_predictor_and_observer(processes, rclpy_context, 7, opening["bundle"])
     actions: list = []
     handle: dict = {}  # stamp -> where the world showed the handle
     node.create_subscription(Action, f"{NAMESPACE}/action", actions.append, 10)
