@@ -187,7 +187,7 @@ def test_a_closed_loop_that_keeps_its_first_push_is_the_open_loop(tmp_path):
     family = experiment.family
     scene = family.scene(7)
     push = family.sample(scene, np.random.default_rng(0), 1)[0]
-    simulated = experiment._final_keypoints(family.execute(scene, push))
+    simulated = experiment.keypoints_of(family.execute(scene, push))
     world = LiveWorld(TASKS[1], experiment.sim.settings, 7)
     row, keypoints, path = run_closed_loop(world, family, experiment.planner, scene, push, simulated[-1], steps, 2, 1,
                                            np.random.default_rng(0))  # fmt: skip

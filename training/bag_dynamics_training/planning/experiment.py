@@ -115,7 +115,8 @@ class Experiment:
         self._warm = False
         self._world: LiveWorld | None = None  # the closed loop's, made when first needed
 
-    def _final_keypoints(self, trajectory: Any) -> np.ndarray:
+    def keypoints_of(self, trajectory: Any) -> np.ndarray:
+        """The bag's keypoints (frames, K, 3) of a simulated trajectory, as the bundle's spec picks them."""
         return episode_frames(self.task, trajectory, self.bundle.spec).keypoints
 
     def one(self, index: int) -> dict[str, Any]:
@@ -127,7 +128,7 @@ class Experiment:
         frame = scene.frame
         rng = np.random.default_rng([seed, 1])
         goal_action = family.sample(scene, rng, 1)[0]
-        goal = self._final_keypoints(family.execute(scene, goal_action))[-1]
+        goal = self.keypoints_of(family.execute(scene, goal_action))[-1]
         actions = family.sample(scene, rng, c.candidates)
         state = SceneState.at_rest(frame.keypoints[0], frame.grasped[0], frame.spheres[0], frame.sphere_radii[0])
         trajectories = np.stack([p.positions(c.steps) for p in actions])
@@ -268,7 +269,7 @@ class Experiment:
         """Candidate ``index``'s simulated keypoints (frames, K, 3); all nan, and its reason in
         ``failures``, when the simulator cannot run it."""
         try:
-            return self._final_keypoints(self.family.execute(scene, action))
+            return self.keypoints_of(self.family.execute(scene, action))
         except PhysicsError as error:
             failures[index] = str(error)
             return np.full((self.config.steps + 1, self.bundle.spec.num_keypoints, 3), np.nan, np.float32)
@@ -276,7 +277,7 @@ class Experiment:
     def _simulated_cost(self, scene: StartScene, action: Any, goal: np.ndarray) -> float:
         """The simulated final shape's cost of one action; nan when the simulator cannot run it."""
         try:
-            final = self._final_keypoints(self.family.execute(scene, action))[-1]
+            final = self.keypoints_of(self.family.execute(scene, action))[-1]
         except PhysicsError:
             return float("nan")
         return float(shape_cost(final[None], goal)[0])

@@ -79,7 +79,7 @@ class Rescoring:
             scene = family.scene(row["seed"])
             rng = np.random.default_rng([row["seed"], 1])  # the run's draws: the goal's action first
             goal_action = family.sample(scene, rng, 1)[0]
-            goals[row["index"]] = self.experiment._final_keypoints(family.execute(scene, goal_action))[-1]
+            goals[row["index"]] = self.experiment.keypoints_of(family.execute(scene, goal_action))[-1]
         if missing:
             with staged(path) as tmp, tmp.open("wb") as f:
                 np.savez_compressed(f, **{str(k): v for k, v in sorted(goals.items())})

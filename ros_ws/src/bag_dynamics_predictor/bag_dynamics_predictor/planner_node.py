@@ -90,6 +90,7 @@ class PlannerNode(Node):
         self.spheres: list[PointCloud2] = []
         self.controlled: PointStamped | None = None  # the latest reported position of the controlled object
         self.current: object | None = None  # the action being executed (a Push or an Opening)
+        self.like: object | None = None  # the decision's first candidate, which CEM's samples are made like
         self.since = 0  # frames since it started
         self.pending: Future | None = None
         self.asked = 0.0  # time.monotonic() of the pending call
@@ -160,7 +161,7 @@ class PlannerNode(Node):
             self.get_logger().warning(f"no plan from the clouds of {keypoints.header.stamp.sec} s: {error}",
                                       throttle_duration_sec=5.0)  # fmt: skip
             return
-        self.like = actions[0]  # what CEM's parameters are turned back into actions like
+        self.like = actions[0]
         config = CemConfig(population=len(actions), elites=max(1, min(len(actions) - 1, len(actions) // 5)),
                            iterations=self.cem_iterations, min_std=self.choices.min_std,
                            seed=int(self.rng.integers(2**31)))  # fmt: skip
