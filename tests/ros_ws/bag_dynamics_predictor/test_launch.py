@@ -68,6 +68,11 @@ def test_rviz_config_and_foxglove_layout_show_the_nodes_topics():
     # The node's live topic and the replay bag's two marker topics.
     assert {"/bag_dynamics/rollout_markers", "/truth/markers", "/predicted/markers"} <= set(topics)
     assert {"/bag_dynamics/keypoints", "/bag_dynamics/planned_keypoints", "/bag_dynamics/goal_keypoints"} <= set(topics)
+    # And a planning start's bag (bagdyn plan's starts/<i>_bag): every cloud it may hold.
+    from bag_dynamics_training.bags import schema
+    from bag_dynamics_training.planning.bag import topics as planning_topics
+
+    assert {t for t in planning_topics() if t != schema.TF_STATIC_TOPIC} <= set(topics)
     for name in ("predictor.rviz", "foxglove_layout.json"):
         assert (INSTALLED / "viz" / name).is_file(), name
 
