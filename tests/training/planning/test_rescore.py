@@ -68,6 +68,12 @@ def test_a_run_it_cannot_rescore_is_refused(run, tmp_path):
     (changed / "starts" / "001.json").write_text(json.dumps(row))
     with pytest.raises(PlanningError, match="start 1: the redrawn candidate .* is not the run's"):
         Rescoring(changed, bundle, "mixed-horizon", FAST).run(tmp_path / "x", progress=False)
+    row = json.loads((out / "starts" / "001.json").read_text())
+    row["goal_push"]["speed"] += 0.01  # a goal simulated again (no goals.npz) has its draw checked too
+    (changed / "starts" / "001.json").write_text(json.dumps(row))
+    (changed / GOALS).unlink()
+    with pytest.raises(PlanningError, match="start 1: the redrawn goal action is not the run's"):
+        Rescoring(changed, bundle, "mixed-horizon", FAST).run(tmp_path / "x", progress=False)
     (changed / "starts" / "001.json").unlink()
     with pytest.raises(ConfigError, match="start 1 of the run is not done"):
         Rescoring(changed, bundle, "mixed-horizon", FAST).run(tmp_path / "x", progress=False)

@@ -79,6 +79,9 @@ class Rescoring:
             scene = family.scene(row["seed"])
             rng = np.random.default_rng([row["seed"], 1])  # the run's draws: the goal's action first
             goal_action = family.sample(scene, rng, 1)[0]
+            if not _same_record(family.record(goal_action), row["goal_push"]):
+                raise PlanningError(f"start {row['index']}: the redrawn goal action is not the run's "
+                                    "(sampling changed since the run): its goal would be another shape")  # fmt: skip
             goals[row["index"]] = self.experiment.keypoints_of(family.execute(scene, goal_action))[-1]
         if missing:
             with staged(path) as tmp, tmp.open("wb") as f:
