@@ -180,6 +180,18 @@ def _plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _goal(args: argparse.Namespace) -> int:
+    from bag_dynamics_training.planning.goal import make_goal, write_goal
+    from bag_dynamics_training.sim.bag_mesh import BagShape
+    from bag_dynamics_training.sim.episode import SimSettings
+
+    settings = SimSettings(shape=BagShape(spacing=args.spacing)) if args.spacing else None
+    keypoints, action = make_goal(args.task, args.seed, args.steps, settings)
+    write_goal(args.out, keypoints)
+    print(f"{args.out}: the bag's {len(keypoints)} keypoints after {action} from seed {args.seed}'s scene")
+    return 0
+
+
 def _rescore(args: argparse.Namespace) -> int:
     import torch
 
@@ -461,6 +473,15 @@ def build_parser() -> argparse.ArgumentParser:
                            "pushes, 5 for openings; changes the report only)")  # fmt: skip
     plan.add_argument("--quiet", action="store_true", help="no progress bar")
     plan.set_defaults(handler=_plan)
+
+    goal = commands.add_parser("goal", help="a goal shape for the planner node: a hidden action from a seed's scene")
+    goal.add_argument("--task", type=int, required=True, help="a pushing or opening task")
+    goal.add_argument("--seed", type=int, required=True, help="the start scene (bag_world's seed parameter)")
+    goal.add_argument("--out", type=Path, required=True, help="the .npy the planner node's goal_path names")
+    goal.add_argument("--steps", type=int, default=60, help="frames the hidden action runs (default 60)")
+    goal.add_argument("--spacing", type=float, default=None,
+                      help="mesh resolution in metres, as bag_world's spacing (default: the dataset's)")  # fmt: skip
+    goal.set_defaults(handler=_goal)
 
     rescore = commands.add_parser(
         "rescore", help="another bundle or mode choosing among a finished oracle plan run's candidates, no simulation"
