@@ -1,5 +1,5 @@
 """A closed loop over real DDS: bag_world (real MuJoCo, coarse mesh), the
-predictor node (a small untrained bundle of that mesh) and the push planner,
+predictor node (a small untrained bundle of that mesh) and the planner (pushes, and openings),
 all on the world's simulated clock; the planner decides, the world executes,
 the planner replans from what the world shows."""
 
