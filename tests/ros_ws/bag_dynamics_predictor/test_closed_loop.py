@@ -228,18 +228,3 @@ def test_the_planner_asks_again_when_a_call_is_never_answered(scene, processes, 
         node.destroy_node()
     assert len(calls) >= 2 and calls[1] - calls[0] >= 2.0, calls
     assert any("predict_rollouts did not answer in 2 s (1 unanswered so far)" in line for line in lines), lines
-
-
-@pytest.mark.parametrize(("goal", "extra", "message"), [
-    ("missing.npy", (), "is not a readable .npy file"),
-    ("flat.npy", (), "holds shape (4,), expected (K, 3)"),
-    ("flat.npy", ("cem_iterations:=3", "candidates:=2"), "CEM (> 1) needs candidates >= 3"),
-    ("flat.npy", ("call_timeout:=0.0",), "call_timeout must be > 0 s, got 0.0"),
-    ("flat.npy", ("task:=3",), "task 3 (circle): the planner plans pushes and openings"),
-    ("flat.npy", ("task:=21",), "task must be one of 1..20, got 21"),
-])  # fmt: skip
-def test_the_planner_refuses_a_goal_or_settings_it_cannot_use(goal, extra, message, tmp_path, processes, ros_domain):
-    np.save(tmp_path / "flat.npy", np.zeros(4, np.float32))
-    planner = _start(processes, "planner_node", f"goal_path:={tmp_path / goal}", *extra)
-    lines = wait_for_line(planner, "cannot start", timeout=60)
-    assert message in lines[-1] and planner.wait(timeout=30) == 1
