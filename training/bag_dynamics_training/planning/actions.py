@@ -22,6 +22,7 @@ from bag_dynamics_training.hdf5_layout import Trajectory
 from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.planning.cem import PUSH_MIN_STD, feasible_pushes, push_of, push_parameters
 from bag_dynamics_training.planning.planner import PlanningError
+from bag_dynamics_training.scene import SceneState
 from bag_dynamics_training.sim.episode import Simulator
 from bag_dynamics_training.sim.openings import OPENING_MIN_STD, Opening, clip_openings, continue_opening
 from bag_dynamics_training.sim.pushes import continue_push
@@ -35,6 +36,12 @@ class StartScene:
     start: Any  # PushingStart or OpeningStart
     frame: EpisodeFrames  # frame 0 only
     radius: float  # the controlled object's (the effector's, or the grasp's)
+
+    @property
+    def state(self) -> SceneState:
+        """The scene at rest as the model takes it (the previous frame is the current one)."""
+        f = self.frame
+        return SceneState.at_rest(f.keypoints[0], f.grasped[0], f.spheres[0], f.sphere_radii[0])
 
 
 class ActionFamily(Protocol):
@@ -135,6 +142,26 @@ class Openings:
     ) -> list[Any]:
         """``n`` openings from the handle seen at ``here`` over the ``remaining`` steps (sim/openings.py)."""
         return continue_opening(rng, action, here, n, remaining, self.duration)
+
+
+@dataclass(frozen=True)
+class StartDraws:
+    """What a planning start draws from its seed: the scene, the hidden action that makes its goal, the
+    candidates, and the seed's stream after them (the random candidate's pick, CEM's seed)."""
+
+    scene: StartScene
+    goal_action: Any
+    candidates: list[Any]
+    rng: np.random.Generator
+
+
+def draw_start(family: ActionFamily, seed: int, candidates: int) -> StartDraws:
+    """Draw start ``seed``: the planning example, its closed loop, rescoring and ``bagdyn goal`` all draw
+    here, so the same seed gives them the same scene, goal action and candidates."""
+    scene = family.scene(seed)
+    rng = np.random.default_rng([seed, 1])
+    goal_action = family.sample(scene, rng, 1)[0]
+    return StartDraws(scene, goal_action, family.sample(scene, rng, candidates), rng)
 
 
 def family_of(task: Task, sim: Simulator, spec: KeypointSpec) -> ActionFamily:

@@ -51,7 +51,7 @@ from bag_dynamics_training.claims import claimed, owner
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import PREDICTOR_FILE, load_bundle
 from bag_dynamics_training.model.predictor import MODES
-from bag_dynamics_training.planning.actions import StartScene, family_of
+from bag_dynamics_training.planning.actions import StartScene, draw_start, family_of
 from bag_dynamics_training.planning.bag import write_start_bag
 from bag_dynamics_training.planning.cem import CemConfig, plan_cem
 from bag_dynamics_training.planning.closed_loop import closed_lines, run_closed_loop, summarize_closed
@@ -124,13 +124,10 @@ class Experiment:
         c = self.config
         seed = c.seed * 100_000 + index
         family = self.family
-        scene = family.scene(seed)
-        frame = scene.frame
-        rng = np.random.default_rng([seed, 1])
-        goal_action = family.sample(scene, rng, 1)[0]
+        drawn = draw_start(family, seed, c.candidates)
+        scene, goal_action, actions, rng = drawn.scene, drawn.goal_action, drawn.candidates, drawn.rng
+        frame, state = scene.frame, scene.state
         goal = self.keypoints_of(family.execute(scene, goal_action))[-1]
-        actions = family.sample(scene, rng, c.candidates)
-        state = SceneState.at_rest(frame.keypoints[0], frame.grasped[0], frame.spheres[0], frame.sphere_radii[0])
         trajectories = np.stack([p.positions(c.steps) for p in actions])
         if not self._warm:
             self.planner.warm_up(state, trajectories, scene.radius)
@@ -160,18 +157,17 @@ class Experiment:
             if not ran.any():
                 raise PhysicsError(f"no candidate could be simulated (the first: {next(iter(failures.values()))})")
             best = float(costs[ran].min())
-            ranked = np.where(ran, costs, np.inf)  # a failed candidate ranks below every one that ran
+            rank, rho = ranked_choice(plan.costs, costs, plan.best)
             oracle = {
                 "simulated_costs_m": costs.tolist(),
                 "predicted_costs_m": plan.costs.tolist(),
-                "oracle_index": int(np.argmin(ranked)),
+                "oracle_index": int(np.argmin(np.where(ran, costs, np.inf))),
                 "oracle_cost_m": best,
                 "median_candidate_cost_m": float(np.median(costs[ran])),
-                # 1: the chosen push is the best candidate in the simulator; ties take the better rank.
-                "chosen_rank": int((ranked < ranked[plan.best]).sum()) + 1,
+                "chosen_rank": rank,
                 "regret_m": cost["chosen"] - best,
                 "random_regret_m": cost["random"] - best,
-                "spearman": spearman(plan.costs[ran], costs[ran]),
+                "spearman": rho,
             }
         if c.cem_iterations:
             oracle |= self._cem(scene, state, actions, goal, rng, cost, oracle.get("oracle_cost_m"))
@@ -198,10 +194,8 @@ class Experiment:
         """Run open-loop start ``row`` in a closed loop (planning/closed_loop.py); arrays to
         ``starts/<index>.closed.npz``."""
         c, family, index = self.config, self.family, row["index"]
-        scene = family.scene(row["seed"])
-        rng = np.random.default_rng([row["seed"], 1])
-        family.sample(scene, rng, 1)  # the goal's action: the open loop's draws, so the same candidates follow
-        actions = family.sample(scene, rng, c.candidates)
+        drawn = draw_start(family, row["seed"], c.candidates)  # the open loop's scene and candidates
+        scene, actions = drawn.scene, drawn.candidates
         goal = np.load(self.out / "starts" / f"{index:03d}.npz")["goal"]
         if self._world is None:
             self._world = LiveWorld(self.task, self.sim.settings, row["seed"])
@@ -388,6 +382,16 @@ def _open_loop(config: dict[str, Any]) -> dict[str, Any]:
 def beats(cost: float, other: float) -> bool:
     """``cost`` is lower than ``other``; a simulation that failed (nan) beats nothing and loses to any that ran."""
     return bool(math.isfinite(cost) and (cost < other or math.isnan(other)))
+
+
+def ranked_choice(predicted: np.ndarray, simulated: np.ndarray, chosen: int) -> tuple[int, float]:
+    """The chosen candidate's rank by simulated cost (1: the best; ties take the better rank; a candidate
+    that failed, nan, ranks below every one that ran) and the Spearman correlation of predicted and
+    simulated costs over the candidates that ran."""
+    simulated = np.asarray(simulated, np.float64)
+    ran = np.isfinite(simulated)
+    ranked = np.where(ran, simulated, np.inf)
+    return int((ranked < ranked[chosen]).sum()) + 1, spearman(np.asarray(predicted)[ran], simulated[ran])
 
 
 def spearman(a: np.ndarray, b: np.ndarray) -> float:

@@ -18,7 +18,7 @@ import numpy as np
 from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.bags.convert import episode_frames
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.planning.actions import family_of
+from bag_dynamics_training.planning.actions import draw_start, family_of
 from bag_dynamics_training.sim.episode import SimSettings, Simulator
 from bag_dynamics_training.tasks import FRAMES_PER_TRAJECTORY, TASKS
 
@@ -33,10 +33,9 @@ def make_goal(task_index: int, seed: int, steps: int = FRAMES_PER_TRAJECTORY - 1
     task = TASKS[task_index]
     sim = Simulator(dataclasses.replace(settings or SimSettings(), frames=steps + 1))
     family = family_of(task, sim, sim.mesh.spec)
-    scene = family.scene(seed)
-    action = family.sample(scene, np.random.default_rng([seed, 1]), 1)[0]  # the planning example's goal draw
-    keypoints = episode_frames(task, family.execute(scene, action), sim.mesh.spec).keypoints[-1]
-    return keypoints, family.record(action)
+    drawn = draw_start(family, seed, 0)  # the planning example's goal draw, without its candidates
+    keypoints = episode_frames(task, family.execute(drawn.scene, drawn.goal_action), sim.mesh.spec).keypoints[-1]
+    return keypoints, family.record(drawn.goal_action)
 
 
 def write_goal(path: Path | str, keypoints: np.ndarray) -> Path:

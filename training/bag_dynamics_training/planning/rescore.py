@@ -25,9 +25,9 @@ import numpy as np
 
 from bag_dynamics_training.atomic import staged, write_json, write_text
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, beats, spearman
+from bag_dynamics_training.planning.actions import draw_start
+from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, beats, ranked_choice
 from bag_dynamics_training.planning.planner import PlanningError
-from bag_dynamics_training.scene import SceneState
 from bag_dynamics_training.sim.episode import SimSettings
 
 GOALS = "goals.npz"
@@ -69,41 +69,34 @@ class Rescoring:
             rows.append(json.loads(path.read_text()))
         return rows
 
-    def goals(self, rows: list[dict[str, Any]]) -> dict[int, np.ndarray]:
-        """Every scored start's goal keypoints: from ``goals.npz``, or simulated (and added to it)."""
+    def goals(self) -> dict[int, np.ndarray]:
+        """The goal keypoints simulated so far, per start index (``goals.npz``)."""
         path = self.folder / GOALS
-        goals = {int(k): v for k, v in np.load(path).items()} if path.is_file() else {}
-        family = self.experiment.family
-        missing = [r for r in rows if "failed" not in r and r["index"] not in goals]
-        for row in missing:
-            scene = family.scene(row["seed"])
-            rng = np.random.default_rng([row["seed"], 1])  # the run's draws: the goal's action first
-            goal_action = family.sample(scene, rng, 1)[0]
-            if not _same_record(family.record(goal_action), row["goal_push"]):
-                raise PlanningError(f"start {row['index']}: the redrawn goal action is not the run's "
-                                    "(sampling changed since the run): its goal would be another shape")  # fmt: skip
-            goals[row["index"]] = self.experiment.keypoints_of(family.execute(scene, goal_action))[-1]
-        if missing:
-            with staged(path) as tmp, tmp.open("wb") as f:
-                np.savez_compressed(f, **{str(k): v for k, v in sorted(goals.items())})
-        return goals
+        return {int(k): v for k, v in np.load(path).items()} if path.is_file() else {}
 
-    def one(self, row: dict[str, Any], goal: np.ndarray) -> dict[str, Any]:
+    def _save_goals(self, goals: dict[int, np.ndarray]) -> None:
+        with staged(self.folder / GOALS) as tmp, tmp.open("wb") as f:
+            np.savez_compressed(f, **{str(k): v for k, v in sorted(goals.items())})
+
+    def one(self, row: dict[str, Any], goals: dict[int, np.ndarray]) -> dict[str, Any]:
+        """Re-plan start ``row``; its goal is simulated (and kept in ``goals.npz``) if it is not there."""
         c, family = self.config, self.experiment.family
-        scene = family.scene(row["seed"])
-        rng = np.random.default_rng([row["seed"], 1])
-        family.sample(scene, rng, 1)  # the goal's action
-        actions = family.sample(scene, rng, c.candidates)
-        if not _same_record(family.record(actions[row["chosen"]]), row["chosen_push"]):
+        drawn = draw_start(family, row["seed"], c.candidates)
+        if not _same_record(family.record(drawn.candidates[row["chosen"]]), row["chosen_push"]):
             raise PlanningError(f"start {row['index']}: the redrawn candidate {row['chosen']} is not the run's "
                                 "(sampling changed since the run): rescoring would score other actions")  # fmt: skip
-        frame = scene.frame
-        state = SceneState.at_rest(frame.keypoints[0], frame.grasped[0], frame.spheres[0], frame.sphere_radii[0])
-        trajectories = np.stack([a.positions(c.steps) for a in actions])
-        plan = self.experiment.planner.plan(state, trajectories, scene.radius, c.steps, goal)
+        if row["index"] not in goals:
+            if not _same_record(family.record(drawn.goal_action), row["goal_push"]):
+                raise PlanningError(f"start {row['index']}: the redrawn goal action is not the run's "
+                                    "(sampling changed since the run): its goal would be another shape")  # fmt: skip
+            simulated = family.execute(drawn.scene, drawn.goal_action)
+            goals[row["index"]] = self.experiment.keypoints_of(simulated)[-1]
+            self._save_goals(goals)  # kept at once: a killed rescoring does not simulate it again
+        scene = drawn.scene
+        trajectories = np.stack([a.positions(c.steps) for a in drawn.candidates])
+        plan = self.experiment.planner.plan(scene.state, trajectories, scene.radius, c.steps, goals[row["index"]])
         costs = np.asarray(row["simulated_costs_m"], np.float64)
-        ran = np.isfinite(costs)
-        ranked = np.where(ran, costs, np.inf)
+        rank, rho = ranked_choice(plan.costs, costs, plan.best)
         chosen, random = float(costs[plan.best]), float(costs[row["random"]])
         return {
             "index": row["index"],
@@ -119,20 +112,19 @@ class Rescoring:
             "chosen_beats_random": beats(chosen, random),
             "regret_m": chosen - row["oracle_cost_m"],
             "random_regret_m": random - row["oracle_cost_m"],
-            "chosen_rank": int((ranked < ranked[plan.best]).sum()) + 1,
-            "spearman": spearman(plan.costs[ran], costs[ran]),
+            "chosen_rank": rank,
+            "spearman": rho,
             "planning_s": plan.seconds,
         }
 
     def run(self, out: Path | str, progress: bool = True) -> dict[str, Any]:
         from tqdm import tqdm
 
-        rows = self.rows()
-        goals = self.goals(rows)
-        scored = [r for r in rows if "failed" not in r]
+        scored = [r for r in self.rows() if "failed" not in r]
         if not scored:
             raise PlanningError(f"{self.folder}: no start of the run was scored")
-        done = [self.one(r, goals[r["index"]]) for r in tqdm(scored, desc="starts", unit="start", disable=not progress)]
+        goals = self.goals()
+        done = [self.one(r, goals) for r in tqdm(scored, desc="starts", unit="start", disable=not progress)]
         results = {
             "folder": str(self.folder),
             "run_bundle": self.run_bundle,
