@@ -16,6 +16,10 @@ fi
 
 log() { printf '[setup] %s\n' "$*"; }
 UV_VERSION=0.13.15  # the installer (not a dependency of the project)
+# Bytecode is compiled at install time: this machine sets PYTHONDONTWRITEBYTECODE, so without .pyc
+# files every process compiles torch's sources again (import torch: 5.3 s of CPU against 1.5 s
+# measured here, a node start 8.9 s against 1.9 s). Part of the stamp: a venv without them is redone.
+BYTECODE=compiled
 
 # The ros-jazzy-* wheels exist for CPython 3.11 and 3.12 (Ubuntu 24.04's, apt Jazzy's interpreter).
 "$PYTHON" - <<'PY' || { echo "[setup] the ros-jazzy-* wheels need CPython 3.11 or 3.12 (set BAG_DYNAMICS_PYTHON)" >&2; exit 1; }
@@ -25,7 +29,7 @@ PY
 
 hash_files() { cat "$@" | sha256sum | cut -d' ' -f1; }
 
-venv_stamp="$( { "$PYTHON" --version; echo "uv $UV_VERSION"; hash_files "$ROOT/requirements.txt" "$ROOT/constraints.txt" \
+venv_stamp="$( { "$PYTHON" --version; echo "uv $UV_VERSION $BYTECODE"; hash_files "$ROOT/requirements.txt" "$ROOT/constraints.txt" \
     "$ROOT/training/pyproject.toml" "$ROOT/scripts/fix_ros_wheel_cmake.py"; } | sha256sum | cut -d' ' -f1)"
 if [[ -x "$VENV/bin/python" && "$(cat "$VENV/.setup-stamp" 2>/dev/null)" == "$venv_stamp" ]]; then
   log "virtual environment up to date"
@@ -48,7 +52,7 @@ else
     for links in ${PIP_FIND_LINKS:-} $("$VENV/bin/pip" config get global.find-links 2>/dev/null || true); do
       find_links+=(--find-links "$links")
     done
-    "$VENV/bin/uv" pip install --quiet --python "$VENV/bin/python" "${find_links[@]}" \
+    "$VENV/bin/uv" pip install --quiet --compile-bytecode --python "$VENV/bin/python" "${find_links[@]}" \
       -r "$ROOT/requirements.txt" -c "$ROOT/constraints.txt" || { echo "[setup] uv pip install failed" >&2; exit 1; }
   else
     # The index mirrors here list names they do not hold; pip warns per name.
@@ -92,3 +96,9 @@ else
   [[ $clean == 1 ]] && echo "$ws_stamp" > "$ws/install/.clean-build"
   log "ros_ws built in $((SECONDS - start)) s"
 fi
+
+# Our own sources (the editable training package, the workspace's install) change between runs;
+# compileall rewrites only what changed (about a second when nothing did). Files it cannot compile
+# are none of ours, and Python compiles them on import as before.
+"$VENV/bin/python" -m compileall -q -j 0 "$ROOT/training/bag_dynamics_training" "$ws/install" >/dev/null \
+  || log "some files were not compiled to bytecode (they compile on import instead)"
