@@ -6,6 +6,7 @@ from __future__ import annotations
 import importlib.util
 import math
 import os
+import signal
 
 import numpy as np
 import pytest
@@ -302,6 +303,17 @@ def test_task_parameter_selects_an_installed_bundle(processes, ros_domain):
     process = start_node(processes, f"task:={chosen}")
     lines = wait_for_line(process, "loaded bundle", timeout=60)
     assert f"bundles/task{chosen}: task {chosen} (" in lines[-1]
+
+
+@pytest.mark.dds
+def test_ctrl_c_while_the_node_starts_ends_it_quietly(processes, ros_domain, bundle):
+    # "loaded bundle" comes before the node activates and spins: a SIGINT then used to end the process
+    # with a KeyboardInterrupt traceback from inside the activation (killed by the signal, status -2).
+    process = start_node(processes, f"bundle_path:={bundle}")
+    wait_for_line(process, "loaded bundle", timeout=60)
+    os.killpg(process.pid, signal.SIGINT)
+    output, _ = process.communicate(timeout=30)
+    assert process.returncode == 0 and "Traceback" not in output, output
 
 
 @pytest.mark.dds

@@ -28,6 +28,9 @@ def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None)
         rclpy.logging.get_logger(name).fatal(f"cannot start: {error}")
         rclpy.try_shutdown()
         sys.exit(1)
+    except KeyboardInterrupt:  # Ctrl-C while starting (a scene settling, a bundle loading): a quiet end
+        rclpy.try_shutdown()
+        return
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -270,6 +270,7 @@ def main(args: list[str] | None = None) -> None:
     # answer their callers ("cancelled: ...") while the executor still spins; rclpy's default handler
     # would shut the context down under them (a 64 x 120 call used to run on for 24 s, unanswered).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    node: PredictorNode | None = None
     try:
         node = PredictorNode()
         threads = node.get_parameter("torch_threads").value
@@ -282,6 +283,11 @@ def main(args: list[str] | None = None) -> None:
         rclpy.logging.get_logger("bag_dynamics_predictor").fatal(f"cannot start: {error}")
         rclpy.try_shutdown()
         sys.exit(1)
+    except KeyboardInterrupt:  # Ctrl-C while loading or warming up: nothing is in flight to answer
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+        return
 
     executor = MultiThreadedExecutor(num_threads=node.workers + 3)  # services, intake, topic, transitions
     executor.add_node(node)
