@@ -9,10 +9,12 @@ source "$ROOT/scripts/env.sh"
 cd "$ROOT"
 # One torch thread per test process and child (tests/conftest.py says why).
 export OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
-# One pytest worker per core (TEST_WORKERS=0: none); tests that start busy processes of their own
-# run one at a time on one worker (the "serial" group, tests/conftest.py).
+# One pytest worker per core and one more (TEST_WORKERS=0: none): a third of the DDS tests' time is
+# waiting (throttles, ages, timeouts), which the extra worker fills; measured on this 2-core machine,
+# the same tree: 443 s with 3 workers, 483 s with 2. Tests that start busy processes of their own run
+# one at a time on one worker (the "serial" group, tests/conftest.py).
 # (Not nproc: it answers OMP_NUM_THREADS, just set to 1.)
-workers="${TEST_WORKERS:-$(python -c 'import os; print(len(os.sched_getaffinity(0)))')}"
+workers="${TEST_WORKERS:-$(python -c 'import os; print(len(os.sched_getaffinity(0)) + 1)')}"
 if [[ $workers == 0 ]]; then
   exec python -m pytest "$@"
 fi

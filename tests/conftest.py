@@ -28,11 +28,11 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Under pytest-xdist (scripts/test.sh runs one worker per core) the tests marked ``serial``
+    """Under pytest-xdist (scripts/test.sh runs one worker per core and one more) the tests marked ``serial``
     (several busy processes of their own, or an answer they time: Ray, the main job, lifecycle
     changes and signals under load, concurrent clients, the closed loop) run one at a time on one
     worker: two of them at once would put four busy processes on two cores and stretch every stop
-    and answer they wait for. The other tests, DDS ones included, share both workers."""
+    and answer they wait for. The other tests, DDS ones included, share the other workers."""
     for item in items:
         if item.get_closest_marker("serial"):
             item.add_marker(pytest.mark.xdist_group("serial"))

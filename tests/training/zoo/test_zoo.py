@@ -27,6 +27,7 @@ from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.model.config import BUNDLE_MODULES, load_train_config
 from bag_dynamics_training.zoo.config import ZooConfig, parse_tasks
+from bag_dynamics_training.zoo.engine import Zoo
 from bag_dynamics_training.zoo.publish import README_MARK, bundle_dir, models_dir, publish
 from bag_dynamics_training.zoo.stages import TaskFolder
 from support import FAST_SIM, ROOT
@@ -62,11 +63,11 @@ from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.engine import Zoo
 from support import FAST_SIM
 tiny = load_train_config(Path({tiny!r}))
-config = ZooConfig(counts=(2, 1, 1), ppm=tiny, apm=tiny, ppm_epochs={ppm_epochs}, apm_epochs=2, batches=2, steps=5,
+config = ZooConfig(counts=(2, 1, 1), ppm=tiny, apm=tiny, ppm_epochs=2, apm_epochs=2, batches=2, steps=5,
                    sim=FAST_SIM)
 publish = Path({publish!r}) if {publish!r} else None
 result = Zoo(config, {out!r}, {tasks!r}, publish_root=publish).run(engine={engine!r}, address={address!r},
-                                                                    cpus=2, progress=False, retrain={retrain})
+                                                                    cpus=2, progress=False)
 print("RESULT", result.done, result.failed, result.skipped, flush=True)
 sys.exit(1 if result.failed else 0)
 """
@@ -76,14 +77,12 @@ def _command(
     out: Path,
     tiny: Path,
     publish: Path | None = None,
-    ppm_epochs: int = 2,
-    retrain: bool = False,
     engine: str = "ray",
     address: str | None = None,
 ) -> list[str]:
     script = RUN.format(
         tests=str(ROOT / "tests"), tiny=str(tiny), out=str(out), tasks=list(TASKS), publish=str(publish or ""),
-        ppm_epochs=ppm_epochs, retrain=retrain, engine=engine, address=address,
+        engine=engine, address=address,
     )  # fmt: skip
     return [sys.executable, "-c", script]
 
@@ -221,32 +220,38 @@ def test_a_zoo_resumed_after_a_killed_worker_and_an_interrupted_run_equals_a_str
     assert "two-stage is better on" in summary
     assert (repo / "models" / "zoo_long_horizon_per_action.png").stat().st_size > 0
 
-    # Run again: every task is published with these settings, so none is made again.
-    output = _run(_command(resumed, tiny, repo, address=ray_cluster))
-    assert f"RESULT [] {{}} {list(TASKS)}" in output
+    # What follows needs no cluster: the local engine, in this process (a launch costs a Python start-up and
+    # a Ray connection each). Run again: every task is published with these settings, so none is made again.
+    tiny_config = load_train_config(tiny)  # the zoo RUN makes
+    config = ZooConfig(counts=(2, 1, 1), ppm=tiny_config, apm=tiny_config, ppm_epochs=2, apm_epochs=2, batches=2,
+                       steps=5, sim=FAST_SIM)  # fmt: skip
+    again = Zoo(config, resumed, list(TASKS), publish_root=repo).run(engine="local", cpus=2, progress=False)
+    assert (again.done, again.failed, again.skipped) == ([], {}, list(TASKS))
     # Publishing again replaces the zoo's own files, never a README written by hand.
     (models_dir(repo, TASKS[0]) / "README.md").write_text("# by hand\n")
     publish(TaskFolder.of(resumed, TASKS[0]), repo)
     assert (models_dir(repo, TASKS[0]) / "README.md").read_text() == "# by hand\n"
 
-    # Other training settings with --retrain: every task is trained again on its data, kept aside, published again.
-    simulated = {i: len(_pids(TaskFolder.of(resumed, i).log("simulate"))) for i in TASKS}
-    before = {i: json.loads((TaskFolder.of(resumed, i).root / "budget.json").read_text()) for i in TASKS}
-    output = _run(_command(resumed, tiny, repo, ppm_epochs=3, retrain=True, address=ray_cluster))
-    assert f"RESULT {list(TASKS)} {{}} []" in output
-    for index in TASKS:
-        folder = TaskFolder.of(resumed, index)
-        assert len(_pids(folder.log("simulate"))) == simulated[index]  # the data was not made again
-        (previous,) = (folder.root / "previous").iterdir()
-        assert json.loads((previous / "runs" / "ppm_h1" / "summary.json").read_text())["epochs"] == 2
-        assert json.loads((folder.run("ppm", 1) / "summary.json").read_text())["epochs"] == 3
-        budget = json.loads((folder.root / "budget.json").read_text())
-        assert budget["seconds"]["simulate"] == before[index]["seconds"]["simulate"]
-        assert budget["epochs"] == {"apm_h1": 2, "ppm_h1": 3, "apm_h5": 2, "ppm_h5": 3}
-        manifest = json.loads((bundle_dir(repo, index) / "manifest.json").read_text())
-        assert manifest["modules"]["ppm_h5"]["config"]["max_epochs"] == 3
-    output = _run(_command(resumed, tiny, repo, ppm_epochs=3, address=ray_cluster))
-    assert f"RESULT [] {{}} {list(TASKS)}" in output
+    # Other training settings with --retrain: the task is trained again on its data, kept aside, published again
+    # (one task: each does the same).
+    index = TASKS[1]
+    folder = TaskFolder.of(resumed, index)
+    simulated = len(_pids(folder.log("simulate")))
+    before = json.loads((folder.root / "budget.json").read_text())
+    longer = dataclasses.replace(config, ppm_epochs=3)
+    result = Zoo(longer, resumed, [index], publish_root=repo).run(engine="local", cpus=2, progress=False, retrain=True)
+    assert (result.done, result.failed, result.skipped) == ([index], {}, [])
+    assert len(_pids(folder.log("simulate"))) == simulated  # the data was not made again
+    (previous,) = (folder.root / "previous").iterdir()
+    assert json.loads((previous / "runs" / "ppm_h1" / "summary.json").read_text())["epochs"] == 2
+    assert json.loads((folder.run("ppm", 1) / "summary.json").read_text())["epochs"] == 3
+    budget = json.loads((folder.root / "budget.json").read_text())
+    assert budget["seconds"]["simulate"] == before["seconds"]["simulate"]
+    assert budget["epochs"] == {"apm_h1": 2, "ppm_h1": 3, "apm_h5": 2, "ppm_h5": 3}
+    manifest = json.loads((bundle_dir(repo, index) / "manifest.json").read_text())
+    assert manifest["modules"]["ppm_h5"]["config"]["max_epochs"] == 3
+    again = Zoo(longer, resumed, [index], publish_root=repo).run(engine="local", cpus=2, progress=False)
+    assert (again.done, again.failed, again.skipped) == ([], {}, [index])
 
 
 SIGTERM_CHILD = """
@@ -287,11 +292,9 @@ def test_tasks_parse_as_ranges_and_lists():
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_an_ablating_zoo_trains_its_ppms_with_the_variant_its_validation_split_chose(tmp_path):
-    from bag_dynamics_training.zoo.engine import Zoo
-
     tiny = tmp_path / "tiny.json"
     tiny.write_text(json.dumps(TINY_MODEL))
-    tiny_config = load_train_config(tiny)
+    tiny_config = load_train_config(tiny)  # the zoo RUN makes
     config = ZooConfig(counts=(2, 1, 1), ppm=tiny_config, apm=tiny_config, ppm_epochs=2, apm_epochs=2, batches=2,
                        steps=5, sim=FAST_SIM, ablate=("base", "half-latent"))  # fmt: skip
     out, repo = tmp_path / "zoo", tmp_path / "repo"
