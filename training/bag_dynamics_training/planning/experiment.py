@@ -270,10 +270,7 @@ class Experiment:
 
     def _simulated_cost(self, scene: StartScene, action: Any, goal: np.ndarray) -> float:
         """The simulated final shape's cost of one action; nan when the simulator cannot run it."""
-        try:
-            final = self.keypoints_of(self.family.execute(scene, action))[-1]
-        except PhysicsError:
-            return float("nan")
+        final = self._run(scene, action, -1, {})[-1]  # nan keypoints give a nan cost
         return float(shape_cost(final[None], goal)[0])
 
     def _path(self, index: int) -> Path:
