@@ -11,7 +11,6 @@ managed node: transitions and signals cancel predictions in flight, which answer
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -27,7 +26,6 @@ from bag_dynamics_training.model.predictor import MODES
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import qos_profile_sensor_data
@@ -43,6 +41,7 @@ from bag_dynamics_predictor.frames import Tf2Frames
 from bag_dynamics_predictor.installed import installed_bundle
 from bag_dynamics_predictor.lost_messages import LostMessages
 from bag_dynamics_predictor.markers import edges, rollout_markers
+from bag_dynamics_predictor.node_main import starting
 from bag_dynamics_predictor.parameters import AUTO, check_change, declare_parameters, limits_of
 from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, Clouds, RequestError, RolloutAdapter
 from bag_dynamics_predictor.services import PredictionServices
@@ -270,24 +269,13 @@ def main(args: list[str] | None = None) -> None:
     # answer their callers ("cancelled: ...") while the executor still spins; rclpy's default handler
     # would shut the context down under them (a 64 x 120 call used to run on for 24 s, unanswered).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    node: PredictorNode | None = None
-    try:
+    with starting("bag_dynamics_predictor"):  # a bad parameter or bundle: one line, status 1
         node = PredictorNode()
         threads = node.get_parameter("torch_threads").value
         if threads:  # process-wide, so here and not in the node
             torch.set_num_threads(threads)
         if node.autostart:
             node.start()
-    except (BagDynamicsError, ParameterException) as error:
-        # A parameter out of its range or of the wrong type is refused like a bad bundle, in one line.
-        rclpy.logging.get_logger("bag_dynamics_predictor").fatal(f"cannot start: {error}")
-        rclpy.try_shutdown()
-        sys.exit(1)
-    except KeyboardInterrupt:  # Ctrl-C while loading or warming up: nothing is in flight to answer
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-        return
 
     executor = MultiThreadedExecutor(num_threads=node.workers + 3)  # services, intake, topic, transitions
     executor.add_node(node)
