@@ -149,3 +149,14 @@ def test_positions_synced_once_per_frame_record_what_syncing_every_substep_recor
     np.testing.assert_array_equal(once.cloth, every.cloth)
     np.testing.assert_array_equal(once.rigid, every.rigid)
     np.testing.assert_array_equal(once.cloth_velocity, every.cloth_velocity)
+
+
+def test_simulators_of_equal_settings_share_their_rest_states_and_nobody_can_change_them():
+    import dataclasses
+
+    first = Simulator(FAST).rest_state(task(1), FAST.inside_radii[0])
+    assert Simulator(FAST).rest_state(task(1), FAST.inside_radii[0]) is first  # not settled again
+    with pytest.raises(ValueError, match="read-only"):
+        first.bag_qpos[0] = 1.0
+    other = Simulator(dataclasses.replace(FAST, settle_s=FAST.settle_s + 0.1))
+    assert other.rest_state(task(1), FAST.inside_radii[0]) is not first  # other settings, other states

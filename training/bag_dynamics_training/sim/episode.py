@@ -124,14 +124,26 @@ class OpeningStart:
     base: np.ndarray  # (3,) the unit horizontal line from the right handle to the left one
 
 
+# Settled and rest states per settings: a deterministic function of them, computed once per process.
+_STATES: dict[SimSettings, tuple[dict[str, tuple[np.ndarray, ...]], dict[tuple, RestState]]] = {}
+
+
+def _read_only(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Cached states are shared: nobody may change them in place."""
+    for array in arrays:
+        array.flags.writeable = False
+    return arrays
+
+
 class Simulator:
     """Runs trajectories of one mesh; settled bag states are computed once."""
 
     def __init__(self, settings: SimSettings | None = None) -> None:
         self.settings = settings or SimSettings()
         self.mesh: BagMesh = build_bag(self.settings.shape)
-        self._settled: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        self._rest: dict[tuple[str, float | None, bool, bool], RestState] = {}
+        # Shared by every Simulator of equal settings in the process (a planning run, its closed loop,
+        # rescoring, a goal each made one and settled the bag again: about 11 s at the default settings).
+        self._settled, self._rest = _STATES.setdefault(self.settings, ({}, {}))
 
     def settled(self, stiffness: str) -> tuple[np.ndarray, np.ndarray]:
         """The standing bag, both handles held, after ``settle_s``: whether it
@@ -142,7 +154,7 @@ class Simulator:
             world.step(round(self.settings.settle_s / world.model.opt.timestep))
             if world.unstable():
                 raise PhysicsError(f"the {stiffness} bag is unstable while settling")
-            self._settled[stiffness] = world.bag_state()
+            self._settled[stiffness] = _read_only(*world.bag_state())
         return self._settled[stiffness]
 
     def rest_state(self, task: Task, inside_radius: float | None) -> RestState:
@@ -168,7 +180,7 @@ class Simulator:
             # cap of max_rest_s failed every trajectory that drew such a radius.
             self._until_rest(world, 0.0, cap=REST_STATE_CAP_FACTOR * self.settings.max_rest_s)
             qpos, qvel = world.sphere_state(0) if spheres else (np.zeros(0), np.zeros(0))
-            self._rest[key] = RestState(*world.bag_state(), qpos, qvel)
+            self._rest[key] = RestState(*_read_only(*world.bag_state(), qpos, qvel))
         return self._rest[key]
 
     def trajectory(self, task: Task, split: str, index: int, seed: int) -> tuple[Trajectory, int]:
