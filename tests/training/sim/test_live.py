@@ -1,7 +1,5 @@
 """The frame-by-frame world against the simulator's own trajectories (real MuJoCo, coarse mesh)."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 from bag_dynamics_training.bags.convert import episode_frames
@@ -51,17 +49,14 @@ def test_a_seed_is_one_scene():
     )
 
 
-def test_a_world_on_a_shared_simulator_is_the_same_scene_without_settling_again():
+def test_worlds_of_equal_settings_share_the_settled_scene_and_step_alike():
     own = LiveWorld(task(3), FAST, seed=5)
-    rest = dict(own.sim._rest)
-    shared = LiveWorld(task(3), seed=5, simulator=own.sim)
-    assert shared.sim is own.sim and own.sim._rest.keys() == rest.keys()  # reused, not computed again
-    for world in (own, shared):
+    other = LiveWorld(task(3), FAST, seed=5)
+    assert other.sim._rest is own.sim._rest  # the rest state was reused, not computed again
+    for world in (own, other):
         for _ in range(3):
             world.step(world.frame.controlled + np.float32(0.005))
-    np.testing.assert_array_equal(shared.frame.keypoints, own.frame.keypoints)
-    with pytest.raises(ConfigError, match="settings differ from the shared simulator's"):
-        LiveWorld(task(3), dataclasses.replace(FAST, frames=FAST.frames + 1), simulator=own.sim)
+    np.testing.assert_array_equal(other.frame.keypoints, own.frame.keypoints)
 
 
 def test_commands_that_do_not_fit_the_task_are_refused():

@@ -198,7 +198,7 @@ class Experiment:
         scene, actions = drawn.scene, drawn.candidates
         goal = np.load(self.out / "starts" / f"{index:03d}.npz")["goal"]
         if self._world is None:
-            self._world = LiveWorld(self.task, seed=row["seed"], simulator=self.sim)  # its rest states
+            self._world = LiveWorld(self.task, self.sim.settings, row["seed"])
         else:
             self._world.reset(row["seed"])
         if not np.allclose(self._world.frame.keypoints, scene.frame.keypoints[0], atol=1e-5):

@@ -52,15 +52,9 @@ class LiveFrame:
 class LiveWorld:
     """A task's scene that advances one frame per :meth:`step`."""
 
-    def __init__(
-        self, task: Task, settings: SimSettings | None = None, seed: int = 0, simulator: Simulator | None = None
-    ) -> None:
-        """``simulator``: one to share (its settled and rest states are computed once, about 11 s at the
-        default settings); otherwise one of ``settings``."""
-        if simulator is not None and settings is not None and settings != simulator.settings:
-            raise ConfigError("LiveWorld: settings differ from the shared simulator's; give one of them")
+    def __init__(self, task: Task, settings: SimSettings | None = None, seed: int = 0) -> None:
         self.task = task
-        self.sim = simulator or Simulator(settings)
+        self.sim = Simulator(settings)  # its settled and rest states are shared with equal settings' (episode.py)
         self.spec: KeypointSpec = self.sim.mesh.spec
         self.pushing = task.action == Action.PUSHING
         self.reset(seed)
