@@ -137,8 +137,9 @@ class Experiment:
         executed = range(c.candidates) if c.oracle else sorted({plan.best, random_index})
         # A candidate the simulator cannot run (a sphere thrown out, the bag through the table) is that
         # candidate's failure, not the start's: its keypoints are nan, its cost nan, and it beats nothing.
-        failures: dict[int, str] = {}
-        runs = {i: self._run(scene, actions[i], i, failures) for i in executed}
+        outcomes = {i: self._run(scene, actions[i]) for i in executed}
+        runs = {i: keypoints for i, (keypoints, _) in outcomes.items()}
+        failures = {i: reason for i, (_, reason) in outcomes.items() if reason is not None}
         simulated = {"chosen": runs[plan.best], "random": runs[random_index]}
         chosen_sim = simulated["chosen"]
         cost = {name: float(shape_cost(kp[-1][None], goal)[0]) for name, kp in simulated.items()}
@@ -259,18 +260,18 @@ class Experiment:
             row["shooting_equal_calls"]["regret_m"] = simulated["shooting"] - best
         return row
 
-    def _run(self, scene: StartScene, action: Any, index: int, failures: dict[int, str]) -> np.ndarray:
-        """Candidate ``index``'s simulated keypoints (frames, K, 3); all nan, and its reason in
-        ``failures``, when the simulator cannot run it."""
+    def _run(self, scene: StartScene, action: Any) -> tuple[np.ndarray, str | None]:
+        """An action's simulated keypoints (frames, K, 3) and None; all nan and the simulator's reason
+        when it cannot run it."""
         try:
-            return self.keypoints_of(self.family.execute(scene, action))
+            return self.keypoints_of(self.family.execute(scene, action)), None
         except PhysicsError as error:
-            failures[index] = str(error)
-            return np.full((self.config.steps + 1, self.bundle.spec.num_keypoints, 3), np.nan, np.float32)
+            nan = np.full((self.config.steps + 1, self.bundle.spec.num_keypoints, 3), np.nan, np.float32)
+            return nan, str(error)
 
     def _simulated_cost(self, scene: StartScene, action: Any, goal: np.ndarray) -> float:
         """The simulated final shape's cost of one action; nan when the simulator cannot run it."""
-        final = self._run(scene, action, -1, {})[-1]  # nan keypoints give a nan cost
+        final = self._run(scene, action)[0][-1]  # nan keypoints give a nan cost
         return float(shape_cost(final[None], goal)[0])
 
     def _path(self, index: int) -> Path:
