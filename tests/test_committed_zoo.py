@@ -16,7 +16,8 @@ MODELS = ROOT / "models"
 
 
 def _size(path) -> int:
-    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    # What is committed: not the decoded-episode caches (.gitignored) that reading a test bag leaves beside it.
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file() and not p.match("*.episodes-*.npz"))
 
 
 def test_every_bundle_is_one_file_of_at_most_4_mb_with_its_report_test_bag_and_summary_row():

@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from bag_dynamics_training.errors import BagDynamicsError, ConfigError
+from bag_dynamics_training.memory import keep_freed_memory
 from bag_dynamics_training.model.config import CONFIG_DIR, DEVICES
 from bag_dynamics_training.zoo.executors import ENGINES
 
@@ -523,6 +524,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    # For the whole process, at its entry point: model passes reuse freed pages (memory.py).
+    keep_freed_memory()
     try:
         return args.handler(args)
     except BagDynamicsError as error:

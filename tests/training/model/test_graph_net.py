@@ -42,3 +42,52 @@ def test_sparse_net_scripts_and_matches_eager():
         for a, e in zip(scripted(nodes, edges, globals_, mask, receivers, senders),
                         net(nodes, edges, globals_, mask, receivers, senders), strict=True):  # fmt: skip
             torch.testing.assert_close(a, e)
+
+
+def test_layer_norm_inference_on_many_rows_equals_the_native_kernel():
+    from bag_dynamics_training.model.graph_net import GEMM_NORM_ROWS, LayerNorm
+
+    torch.manual_seed(2)
+    norm = LayerNorm(32)
+    with torch.no_grad():
+        norm.weight.uniform_(0.5, 2.0)
+        norm.bias.uniform_(-1.0, 1.0)
+    norm.eval()
+    scripted = torch.jit.script(norm)
+    for rows in (GEMM_NORM_ROWS - 1, GEMM_NORM_ROWS, 3 * GEMM_NORM_ROWS):
+        x = 3.0 * torch.randn(rows, 32) + 5.0  # an offset mean, as after a ReLU
+        with torch.inference_mode():
+            expected = torch.nn.functional.layer_norm(x, (32,), norm.weight, norm.bias)
+            torch.testing.assert_close(norm(x), expected, atol=1e-5, rtol=1e-5)
+            torch.testing.assert_close(scripted(x), expected, atol=1e-5, rtol=1e-5)
+    # Training keeps the native kernel (and its gradient).
+    x = torch.randn(2 * GEMM_NORM_ROWS, 32, requires_grad=True)
+    norm.train()(x).sum().backward()
+    assert x.grad is not None
+
+
+def test_node_model_applies_its_global_part_per_scene_as_the_concatenation_would():
+    from bag_dynamics_training.model.graph_net import MLP, NodeMLP
+
+    torch.manual_seed(3)
+    split = NodeMLP(7 + 4, 4, (16, 8), True).eval()
+    plain = MLP(7 + 4, (16, 8), True).eval()
+    plain.load_state_dict(split.state_dict())  # the same parameters, key for key
+    x, globals_ = torch.randn(3, 5, 7), torch.randn(3, 4)
+    with torch.no_grad():
+        expected = plain(torch.cat([x, globals_.unsqueeze(1).expand(-1, 5, -1)], dim=-1))
+        torch.testing.assert_close(split(x, globals_), expected, atol=1e-6, rtol=1e-6)
+
+
+def test_inference_decodes_the_last_step_alone_and_equals_training_s_last_output():
+    torch.manual_seed(4)
+    config = dataclasses.replace(SMALL, processing_steps=3)
+    net = SparseEncodeProcessDecode(6, 5, 4, 3, config).eval()
+    nodes, globals_ = torch.randn(2, 4, 6), torch.randn(2, 4)
+    receivers, senders = torch.tensor([0, 1, 1, 4, 5, 7]), torch.tensor([1, 0, 2, 5, 4, 6])
+    edges, mask = torch.randn(6, 5), torch.ones(2, 4, dtype=torch.bool)
+    with torch.no_grad():
+        every = net(nodes, edges, globals_, mask, receivers, senders)
+        last = net(nodes, edges, globals_, mask, receivers, senders, True)
+    assert len(every) == 3 and len(last) == 1
+    torch.testing.assert_close(last[0], every[-1])

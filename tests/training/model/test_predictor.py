@@ -89,7 +89,7 @@ class FixedActivity(torch.nn.Module):
         super().__init__()
         self.keypoints, self.spheres = keypoints, spheres
 
-    def forward(self, scene: SceneTensors) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, scene: SceneTensors, graph: tuple | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         b = scene.keypoints.shape[0]
         return self.keypoints.expand(b, -1), self.spheres.expand(b, -1)
 
@@ -179,6 +179,7 @@ def test_rollouts_carry_their_own_history_forward():
     predictor, _ = _predictor(config=SMALL_HISTORY)
     predictor.ppm1, predictor.ppm5 = DampedPosition(0.5), DampedPosition(1.5)
     predictor.apm1 = predictor.apm5 = FixedActivity(torch.ones(1, 4), torch.ones(1, 1))
+    predictor.shared_graph_h1 = predictor.shared_graph_h5 = False  # the stand-ins build no graph
     scene = make_scene(1, 1)
     x0, p0 = scene.keypoints, scene.previous_keypoints
     v0 = x0 - p0
@@ -198,3 +199,33 @@ def test_rollouts_carry_their_own_history_forward():
     x7 = x6 + 0.5 * (x6 - x5)
     for t, expected in enumerate([*chain[:4], x5, x6, x7]):
         torch.testing.assert_close(mixed[:, t], expected)
+
+
+def test_two_stage_builds_one_graph_for_an_apm_and_ppm_of_the_same_graph_settings():
+    """The shared graph is the one each module would build: the same rollouts with sharing on and off, and
+    sharing off where the settings differ."""
+    import dataclasses
+
+    shared, _ = _predictor(config=SMALL_HISTORY)
+    assert shared.shared_graph_h1 and shared.shared_graph_h5
+    separate, _ = _predictor(config=SMALL_HISTORY)
+    separate.shared_graph_h1 = separate.shared_graph_h5 = False
+    scene = make_scene(3, 2, valid=[2, 0, 1])
+    trajectory = torch.cumsum(torch.full((3, 8, 3), 0.01), dim=1)
+    with torch.no_grad():
+        t = scene.tensors()
+        # Thresholds at the APMs' median, so the gate keeps some nodes and moves others.
+        for predictor in (shared, separate):
+            predictor.moving_threshold = float(shared.apm1(scene)[0].median())
+            predictor.moving_threshold_h5 = float(shared.apm5(scene)[0].median())
+        one = shared.rollout(ONE_STAGE, 7, *t[:6], trajectory, t.action_radius, *t[9:])
+        for mode in (TWO_STAGE, MIXED_HORIZON):
+            a = shared.rollout(mode, 7, *t[:6], trajectory, t.action_radius, *t[9:])
+            b = separate.rollout(mode, 7, *t[:6], trajectory, t.action_radius, *t[9:])
+            torch.testing.assert_close(a[0], b[0], atol=1e-6, rtol=0)
+            assert not torch.allclose(a[0], one[0], atol=1e-4)
+    torch.manual_seed(0)
+    other = dataclasses.replace(SMALL_HISTORY, motion_history=False)
+    mixed = Predictor(ActivityModel(other), PositionModel(SMALL_HISTORY), ActivityModel(SMALL_HISTORY),
+                      PositionModel(SMALL_HISTORY), scene.connectivity)  # fmt: skip
+    assert not mixed.shared_graph_h1 and mixed.shared_graph_h5

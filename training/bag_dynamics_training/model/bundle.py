@@ -35,7 +35,7 @@ from bag_dynamics_training.atomic import staged
 from bag_dynamics_training.bags.schema import DATA_FRAME
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.keypoints import KeypointSpec
-from bag_dynamics_training.model.config import BUNDLE_MODULES, TrainConfig, to_dict
+from bag_dynamics_training.model.config import BUNDLE_MODULES, TrainConfig, from_dict, to_dict
 from bag_dynamics_training.model.linear import LinearBaselines
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.model.predictor import Predictor
@@ -320,16 +320,30 @@ def load_bundle(path: Path | str, device: str = "cpu", *, optimize: bool = True)
 
 
 def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
-    """A bundle at ``out`` whose predictor is this version's :class:`Predictor` around the four modules of
-    ``source`` (weights, normalization and thresholds unchanged): what an old bundle needs when the rollout
-    logic changed and its training runs are gone. The manifest is ``source``'s, with the new hash and versions."""
+    """A bundle at ``out`` whose predictor is this version's code, :class:`Predictor` and modules alike, with
+    the weights, normalization and thresholds of ``source``: what an old bundle needs when the rollout logic
+    or the modules' computation changed and its training runs are gone. Each module is made again from its
+    config in the manifest and takes the scripted module's state. The manifest is ``source``'s, with the
+    new hash and versions."""
     source, out = Path(source), Path(out)
     manifest = read_manifest(source)
     if out.exists():
         raise BundleError(f"{out}: already exists")
     with _torchscript():
         old = torch.jit.load(str(source / PREDICTOR_FILE), map_location="cpu")
-    modules = {key: getattr(old, attribute) for key, attribute in MODULE_ATTRIBUTES.items()}
+    modules = {}
+    for (m, h), attribute in MODULE_ATTRIBUTES.items():
+        where = f"{source / MANIFEST}: modules.{m}_h{h}.config"
+        try:
+            config = from_dict(TrainConfig, manifest["modules"][f"{m}_h{h}"]["config"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise BundleError(f"{where}: not a training config ({error})") from error
+        module = (ActivityModel if m == "apm" else PositionModel)(config.model)
+        try:
+            module.load_state_dict(getattr(old, attribute).state_dict())
+        except RuntimeError as error:
+            raise BundleError(f"{where}: the scripted {attribute}'s weights do not fit it ({error})") from error
+        modules[(m, h)] = module.eval()
     thresholds = manifest.get("apm_thresholds", {})
     spec = KeypointSpec.from_dict(manifest["keypoint_spec"], f"{source / MANIFEST}: keypoint_spec")
     predictor = make_predictor(modules, spec, {h: float(thresholds.get(f"h{h}", 0.5)) for h in (1, 5)})

@@ -34,6 +34,29 @@ from torch import Tensor, nn
 
 from bag_dynamics_training.model.config import ModelConfig
 
+# Rows from which LayerNorm's inference takes its means by GEMM (measured: native 277 us, GEMM 203 us on
+# 5,000 rows of 32; equal at about 1,000; native twice as fast on one scene's 33).
+GEMM_NORM_ROWS = 1024
+
+
+class LayerNorm(nn.LayerNorm):
+    """``nn.LayerNorm`` over the last dimension whose inference on many rows
+    takes the row means as matrix products: the native kernel is slower on
+    the narrow rows (32 features) of a batch's edge tensors. Training runs
+    the native kernel; the parameters are nn.LayerNorm's."""
+
+    def __init__(self, features: int) -> None:
+        super().__init__(features)
+        self.gemm_rows = GEMM_NORM_ROWS  # TorchScript reads attributes, not module globals
+
+    def forward(self, x: Tensor) -> Tensor:
+        if self.training or x.requires_grad or x.dim() != 2 or x.shape[0] < self.gemm_rows:
+            return nn.functional.layer_norm(x, self.normalized_shape, self.weight, self.bias, self.eps)
+        averaging = torch.full((x.shape[-1], 1), 1.0 / x.shape[-1], dtype=x.dtype, device=x.device)
+        centred = x - torch.matmul(x, averaging)
+        scale = torch.rsqrt(torch.matmul(centred.square(), averaging) + self.eps)
+        return torch.addcmul(self.bias, centred * scale, self.weight)
+
 
 def relu_layers(inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> tuple[list[nn.Module], int]:
     """Linear + ReLU per size (the last activated too), then LayerNorm; and the output width."""
@@ -42,7 +65,7 @@ def relu_layers(inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> tuple[
         layers += [nn.Linear(inputs, size), nn.ReLU(inplace=True)]
         inputs = size
     if layer_norm:
-        layers.append(nn.LayerNorm(inputs))
+        layers.append(LayerNorm(inputs))
     return layers, inputs
 
 
@@ -60,6 +83,31 @@ class MLP(nn.Module):
         shape = list(x.shape)
         shape[-1] = y.shape[-1]
         return y.view(shape)
+
+
+class NodeMLP(MLP):
+    """The node model phi_v([received, v, u]) with the global part of its
+    first layer applied once per scene: W [x, u] = W_x x + W_u u. The
+    concatenation would copy u to every node and multiply it there (u is 2 x
+    64 wide in the core, half of the layer's inputs). The parameters are
+    :class:`MLP`'s, so checkpoints of either load into the other."""
+
+    def __init__(self, inputs: int, globals_: int, sizes: tuple[int, ...], layer_norm: bool) -> None:
+        super().__init__(inputs, sizes, layer_norm)
+        self.split = inputs - globals_
+
+    def forward(self, x: Tensor, globals_: Tensor) -> Tensor:  # type: ignore[override]
+        """``x`` (B, N, F - G) and ``globals_`` (B, G) -> (B, N, out)."""
+        b, n = x.shape[0], x.shape[1]
+        first = self.net[0]
+        # The per-scene term, node rows of it, is the GEMM's bias; 2-D throughout (see EdgeMLP.forward).
+        per_scene = nn.functional.linear(globals_, first.weight[:, self.split :], first.bias)
+        h = torch.addmm(per_scene.repeat_interleave(n, dim=0), x.reshape(b * n, x.shape[-1]),
+                        first.weight[:, : self.split].t())  # fmt: skip
+        for i, layer in enumerate(self.net):
+            if i > 0:
+                h = layer(h)
+        return h.view(b, n, h.shape[-1])
 
 
 class EdgeMLP(nn.Module):
@@ -113,9 +161,17 @@ class SparseEdgeMLP(EdgeMLP):
     ) -> Tensor:
         """``nodes`` (B, N, F); ``static`` and ``edges`` (E, F); the result (E, F_out)."""
         b, n = nodes.shape[0], nodes.shape[1]
-        flat = nodes.reshape(b * n, nodes.shape[-1])
-        per_receiver = self.receiver(flat) + self.glob(globals_).repeat_interleave(n, dim=0)
-        bias = static + per_receiver.index_select(0, receivers) + self.sender(flat).index_select(0, senders)
+        width = static.shape[-1]
+        # Per node, its receiver and sender terms in one GEMM: row i of the (2 B N, F) view is node i//2's
+        # receiver term (i even) or sender term (i odd); the B rows after them are the scenes' global terms.
+        per_node = nn.functional.linear(nodes.reshape(b * n, nodes.shape[-1]),
+                                        torch.cat([self.receiver.weight, self.sender.weight]))  # fmt: skip
+        table = torch.cat([per_node.view(2 * b * n, width), self.glob(globals_)])
+        # Each edge's three terms gathered and summed in one pass (a bag of three rows): half the time of
+        # gathers and adds of whole edge tensors on the planner's batches.
+        scene = torch.div(receivers, n, rounding_mode="floor")
+        bag = torch.stack([2 * receivers, 2 * senders + 1, 2 * b * n + scene], dim=1)
+        bias = nn.functional.embedding_bag(bag, table, mode="sum").add_(static)
         dynamic = self.edge.weight[:, self.static_edge :]
         return self.rest(torch.addmm(bias, edges, dynamic.t()))
 
@@ -133,7 +189,7 @@ class GraphNetBlock(nn.Module):
         super().__init__()
         self.edge_model = edge_mlp(edge, node, glob, config.core_edge, config.layer_norm, static_edge)
         e = self.edge_model.out_features
-        self.node_model = MLP(e + node + glob, config.core_node, config.layer_norm)
+        self.node_model = NodeMLP(e + node + glob, glob, config.core_node, config.layer_norm)
         v = self.node_model.out_features
         self.global_model = MLP(e + v + glob, config.core_global, config.layer_norm)
 
@@ -151,8 +207,7 @@ class GraphNetBlock(nn.Module):
         model's precomputed encoder term; ``node_mask`` float (B, N); the
         dense graph has every edge, so ``receivers`` and ``senders`` are unused."""
         edges, received = self.edges_and_received(static, edges, nodes, globals_, node_mask, receivers, senders)
-        n = nodes.shape[1]
-        nodes = self.node_model(torch.cat([received, nodes, globals_.unsqueeze(1).expand(-1, n, -1)], dim=-1))
+        nodes = self.node_model(torch.cat([received, nodes], dim=-1), globals_)
         edge_sum = torch.einsum("brh,br->bh", received, node_mask)
         node_sum = torch.einsum("bnh,bn->bh", nodes, node_mask)
         globals_ = self.global_model(torch.cat([edge_sum, node_sum, globals_], dim=-1))
@@ -228,10 +283,19 @@ class EncodeProcessDecode(nn.Module):
         self.head = nn.Linear(self.node_decoder.out_features, node_out)
 
     def forward(
-        self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor, receivers: Tensor, senders: Tensor
+        self,
+        nodes: Tensor,
+        edges: Tensor,
+        globals_: Tensor,
+        node_mask: Tensor,
+        receivers: Tensor,
+        senders: Tensor,
+        last_only: bool = False,
     ) -> list[Tensor]:
-        """Node outputs (B, N, node_out) after each processing step (``receivers``
-        and ``senders`` are the sparse net's; the dense graph has every edge)."""
+        """Node outputs (B, N, node_out) after each processing step, or with
+        ``last_only`` after the last one alone (inference: the loss is what
+        takes every step's). ``receivers`` and ``senders`` are the sparse
+        net's; the dense graph has every edge."""
         mask = node_mask.to(nodes.dtype)
         v0 = self.node_encoder(nodes)
         e0 = self.edge_encoder(edges)
@@ -239,11 +303,12 @@ class EncodeProcessDecode(nn.Module):
         static = self.core.edge_model.static(e0)
         v, e, g = v0, e0, g0
         outputs: list[Tensor] = []
-        for _ in range(self.steps):
+        for step in range(self.steps):
             v, e, g = self.core(
                 static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask, receivers, senders
             )
-            outputs.append(self.head(self.node_decoder(v)))
+            if not last_only or step == self.steps - 1:
+                outputs.append(self.head(self.node_decoder(v)))
         return outputs
 
 

@@ -227,10 +227,24 @@ class SceneGraphModel(nn.Module):
     def step_outputs(self, scene: SceneTensors) -> list[Tensor]:
         """Raw node outputs (B, N, out) after each processing step (normalized
         units: the loss is taken on them)."""
-        nodes, edges, globals_, mask, receivers, senders = self.graph(scene)
+        return self.outputs(self.graph(scene), False)
+
+    def outputs(self, graph: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor], last_only: bool) -> list[Tensor]:
+        """The net's outputs on :meth:`graph`'s features: every step's, or the last one's alone."""
+        nodes, edges, globals_, mask, receivers, senders = graph
         # Padded nodes may hold anything finite; normalized they stay finite.
         return self.net(
-            self.node_norm(nodes), self.edge_norm(edges), self.global_norm(globals_), mask, receivers, senders
+            self.node_norm(nodes), self.edge_norm(edges), self.global_norm(globals_), mask, receivers, senders,
+            last_only,
+        )  # fmt: skip
+
+    def builds_the_graph_of(self, other: SceneGraphModel) -> bool:
+        """Whether :meth:`graph` gives ``other``'s features for every scene:
+        the same settings and rest template (an APM and a PPM trained on one
+        task's data have them), so a two-stage step builds one graph for both."""
+        settings = ("keypoint_radius", "motion_history", "mesh_space", "radius_edges", "edge_radius")
+        return all(getattr(self, name) == getattr(other, name) for name in settings) and bool(
+            self.template.shape == other.template.shape and torch.equal(self.template, other.template)
         )
 
     def fit_normalization(self, batches: Iterable[tuple[SceneTensors, Tensor]]) -> None:
@@ -370,12 +384,18 @@ class PositionModel(SceneGraphModel):
         stats["target"]["velocity_factor"] = [float(self.velocity_factor)]
         return stats
 
-    def forward(self, scene: SceneTensors) -> tuple[Tensor, Tensor]:
-        """(keypoints (B, K, 3), spheres (B, M, 3)) ``horizon`` steps later."""
-        outputs = self.step_outputs(scene)
+    def forward(
+        self, scene: SceneTensors, graph: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor] | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """(keypoints (B, K, 3), spheres (B, M, 3)) ``horizon`` steps later;
+        ``graph``: the scene's :meth:`graph` if built already (by an APM of the
+        same graph settings, :meth:`builds_the_graph_of`)."""
+        if graph is None:
+            graph = self.graph(scene)
+        output = self.outputs(graph, True)[-1]
         current = torch.cat([scene.keypoints, scene.spheres], dim=1)
         previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
-        positions = self.to_positions(outputs[-1], current, previous, scene.action_start, scene.action_end)
+        positions = self.to_positions(output, current, previous, scene.action_start, scene.action_end)
         k = scene.keypoints.shape[1]
         return positions[:, :k], positions[:, k:]
 
@@ -386,8 +406,13 @@ class ActivityModel(SceneGraphModel):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__(config, node_out=2)
 
-    def forward(self, scene: SceneTensors) -> tuple[Tensor, Tensor]:
-        """(keypoints (B, K), spheres (B, M)): P(moved) per node."""
-        moving = torch.softmax(self.step_outputs(scene)[-1], dim=-1)[..., 1]
+    def forward(
+        self, scene: SceneTensors, graph: tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor] | None = None
+    ) -> tuple[Tensor, Tensor]:
+        """(keypoints (B, K), spheres (B, M)): P(moved) per node; ``graph`` as
+        :meth:`PositionModel.forward`'s."""
+        if graph is None:
+            graph = self.graph(scene)
+        moving = torch.softmax(self.outputs(graph, True)[-1], dim=-1)[..., 1]
         k = scene.keypoints.shape[1]
         return moving[:, :k], moving[:, k:]

@@ -63,6 +63,9 @@ class Predictor(nn.Module):
         self.moving_threshold = float(moving_threshold)
         self.moving_threshold_h5 = float(moving_threshold if moving_threshold_h5 is None else moving_threshold_h5)
         self.motion_history = any(bool(m.motion_history) for m in (apm1, ppm1, apm5, ppm5))
+        # A two-stage step builds one graph for its APM and PPM where both would build the same.
+        self.shared_graph_h1 = apm1.builds_the_graph_of(ppm1)
+        self.shared_graph_h5 = apm5.builds_the_graph_of(ppm5)
         # Scenes are run in chunks of this many: a chunk's edge tensors stay in
         # cache, which made a batch of 32 about 1.7x cheaper per scene here.
         self.chunk = int(chunk)
@@ -96,12 +99,15 @@ class Predictor(nn.Module):
         ))  # fmt: skip
 
     def _step(self, mode: int, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor]:
-        kp, sp = self._run(False, horizon, scene)
         if mode == self.one_stage:
-            return kp, sp
+            return self._run(False, horizon, scene)
         if mode != self.two_stage:
             raise ValueError(f"a step is one-stage (1) or two-stage (2), got mode {mode}")
-        kp_moving, sp_moving = self._run(True, horizon, scene)
+        if (horizon == 1 and self.shared_graph_h1) or (horizon != 1 and self.shared_graph_h5):
+            kp, sp, kp_moving, sp_moving = self._run_both(horizon, scene)
+        else:
+            kp, sp = self._run(False, horizon, scene)
+            kp_moving, sp_moving = self._run(True, horizon, scene)
         threshold = self.moving_threshold if horizon == 1 else self.moving_threshold_h5
         kp = torch.where((kp_moving > threshold).unsqueeze(-1), kp, scene.keypoints)
         sp = torch.where((sp_moving > threshold).unsqueeze(-1), sp, scene.spheres)
@@ -126,6 +132,29 @@ class Predictor(nn.Module):
             kps.append(kp)
             sps.append(sp)
         return torch.cat(kps), torch.cat(sps)
+
+    def _run_both(self, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """PPM positions and APM probabilities at ``horizon`` from one graph per chunk."""
+        if horizon != 1 and horizon != self.long_horizon:
+            raise ValueError(f"horizon must be 1 or 5, got {horizon}")
+        kps: list[Tensor] = []
+        sps: list[Tensor] = []
+        kp_moving: list[Tensor] = []
+        sp_moving: list[Tensor] = []
+        for part in self._chunks(scene):
+            if horizon == 1:
+                graph = self.ppm1.graph(part)
+                kp, sp = self.ppm1(part, graph)
+                kpm, spm = self.apm1(part, graph)
+            else:
+                graph = self.ppm5.graph(part)
+                kp, sp = self.ppm5(part, graph)
+                kpm, spm = self.apm5(part, graph)
+            kps.append(kp)
+            sps.append(sp)
+            kp_moving.append(kpm)
+            sp_moving.append(spm)
+        return torch.cat(kps), torch.cat(sps), torch.cat(kp_moving), torch.cat(sp_moving)
 
     def _chunks(self, s: SceneTensors) -> list[SceneTensors]:
         parts: list[SceneTensors] = []

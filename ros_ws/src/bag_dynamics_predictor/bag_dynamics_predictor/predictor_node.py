@@ -21,6 +21,7 @@ import torch
 from bag_dynamics_msgs.msg import Action, Rollout
 from bag_dynamics_msgs.srv import PredictRollout, PredictRollouts
 from bag_dynamics_training.errors import BagDynamicsError
+from bag_dynamics_training.memory import keep_freed_memory
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.model.predictor import MODES
 from diagnostic_msgs.msg import DiagnosticArray
@@ -274,6 +275,8 @@ def main(args: list[str] | None = None) -> None:
         threads = node.get_parameter("torch_threads").value
         if threads:  # process-wide, so here and not in the node
             torch.set_num_threads(threads)
+        # Process-wide too: a batch's edge tensors reuse freed pages instead of faulting in new ones.
+        keep_freed_memory()
         if node.autostart:
             node.start()
 
