@@ -60,7 +60,7 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
         return sorted(int(x) for x in said.group(1).split(",")) if said else []
 
     assert named(r"not trained with them \(yet\)") == sorted(stale), summary[:2000]
-    assert named(r"PPMs of the variant their own ablation chose \(`models/task<N>/zoo_ablation/`\)") == ablated
+    assert named(r"PPMs of the variant their own ablation chose \(`models/task<N>/zoo_ablation/`\)") == sorted(ablated)
     for index in ablated:
         chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())
         modules = read_manifest(BUNDLES / f"task{index}")["modules"]
