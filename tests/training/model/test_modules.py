@@ -234,6 +234,13 @@ def test_mesh_space_features_by_hand():
                           previous_keypoints=scene.previous_keypoints[:, :1])  # fmt: skip
     with pytest.raises(ValueError, match="the rest template has 2 keypoints, the scene 1"):
         model.graph(other.tensors())
+    # A rollout makes the static part once: scenes of the same nodes take it, a scene of others is refused.
+    static = model.static_graph(scene.connectivity, 2, 1, scene.keypoints)
+    moved = scene.replace(keypoints=scene.keypoints + 0.5)
+    for got, want in zip(model.graph_with(moved.tensors(), static), model.graph(moved.tensors()), strict=True):
+        torch.testing.assert_close(got, want)
+    with pytest.raises(ValueError, match="the static graph has 4 nodes, the scene 3"):
+        model.graph_with(scene.tensors(), model.static_graph(scene.connectivity, 2, 2, scene.keypoints))
 
 
 def test_mesh_space_tells_keypoints_apart():

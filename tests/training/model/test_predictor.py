@@ -163,14 +163,15 @@ def test_bad_rollout_requests(mode, steps, points, message):
         )
 
 
-class DampedPosition(torch.nn.Module):
-    """A PPM with a known answer: each node keeps ``factor`` times its last step."""
+class DampedPosition(PositionModel):
+    """A PPM with a known answer: each node keeps ``factor`` times its last step (its graph is built and
+    ignored)."""
 
     def __init__(self, factor: float) -> None:
-        super().__init__()
+        super().__init__(SMALL_HISTORY)
         self.factor = factor
 
-    def forward(self, scene: SceneTensors) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, scene: SceneTensors, graph: tuple | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         kp, sp = scene.keypoints, scene.spheres
         return kp + self.factor * (kp - scene.previous_keypoints), sp + self.factor * (sp - scene.previous_spheres)
 

@@ -167,10 +167,49 @@ class SceneGraphModel(nn.Module):
         node mask (B, N), receivers, senders). Full graph: edges (B, N, N,
         F_edge), no indices (empty). Radius graph: edges (E, F_edge) and their
         receivers and senders (E,), indices into the flattened nodes (B * N)."""
+        k, m = scene.keypoints.shape[1], scene.spheres.shape[1]
+        return self.graph_with(scene, self.static_graph(scene.connectivity, k, m, scene.keypoints))
+
+    @torch.jit.export
+    def static_graph(self, connectivity: Tensor, k: int, m: int, like: Tensor) -> tuple[Tensor, Tensor]:
+        """The features that come from the keypoint connectivity and the rest
+        template alone, the same for every scene and step of a rollout: per
+        node (N, 4) the template position and a keypoint flag (N, 0 without
+        mesh_space); per pair [receiver, sender] (N, N, P) the connection flag
+        and, with mesh_space, the template offset and its norm. ``like``: a
+        tensor of the scene's dtype and device."""
+        n = k + m
+        template = torch.zeros(n, 3, dtype=like.dtype, device=like.device)
+        node_static = torch.zeros(n, 0, dtype=like.dtype, device=like.device)
+        if self.mesh_space:
+            if self.template.shape[0] != k:
+                raise ValueError(f"the rest template has {self.template.shape[0]} keypoints, the scene {k}")
+            template[:k] = self.template.to(like.dtype)
+            is_keypoint = torch.zeros(n, 1, dtype=like.dtype, device=like.device)
+            is_keypoint[:k] = 1.0
+            node_static = torch.cat([template, is_keypoint], dim=-1)
+        connected = torch.zeros(n, n, dtype=like.dtype, device=like.device)
+        connected[:k, :k] = connectivity.to(like.dtype)
+        pair_parts = [connected.unsqueeze(-1)]
+        if self.mesh_space:
+            both = torch.zeros(n, n, 1, dtype=like.dtype, device=like.device)
+            both[:k, :k] = 1.0
+            mesh = (template.unsqueeze(1) - template.unsqueeze(0)) * both
+            pair_parts += [mesh, torch.linalg.vector_norm(mesh, dim=-1, keepdim=True)]
+        return node_static, torch.cat(pair_parts, dim=-1)
+
+    @torch.jit.export
+    def graph_with(
+        self, scene: SceneTensors, static: tuple[Tensor, Tensor]
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
+        """:meth:`graph` with its :meth:`static_graph` part made already (once per rollout)."""
+        node_static, pairs = static
         keypoints, grasped, spheres, sphere_radii = scene.keypoints, scene.grasped, scene.spheres, scene.sphere_radii
         action_start, action_end = scene.action_start, scene.action_end
-        b, k = keypoints.shape[0], keypoints.shape[1]
-        m = spheres.shape[1]
+        b = keypoints.shape[0]
+        n = keypoints.shape[1] + spheres.shape[1]
+        if node_static.shape[0] != n or pairs.shape[0] != n:
+            raise ValueError(f"the static graph has {pairs.shape[0]} nodes, the scene {n}")
         origin = action_start.unsqueeze(1)
         current = torch.cat([keypoints, spheres], dim=1)
         positions = current - origin
@@ -179,34 +218,17 @@ class SceneGraphModel(nn.Module):
         parts = [positions, radius.unsqueeze(-1), flag.unsqueeze(-1)]
         if self.motion_history:
             parts.append(current - torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1))
-        n = k + m
-        template = torch.zeros(n, 3, dtype=keypoints.dtype, device=keypoints.device)
         if self.mesh_space:
-            if self.template.shape[0] != k:
-                raise ValueError(f"the rest template has {self.template.shape[0]} keypoints, the scene {k}")
-            template[:k] = self.template.to(keypoints.dtype)
-            is_keypoint = torch.zeros(n, 1, dtype=keypoints.dtype, device=keypoints.device)
-            is_keypoint[:k] = 1.0
-            parts.append(torch.cat([template, is_keypoint], dim=-1).expand(b, n, 4))
+            parts.append(node_static.expand(b, n, node_static.shape[-1]))
         nodes = torch.cat(parts, dim=-1)
 
-        connected = torch.zeros(n, n, dtype=keypoints.dtype, device=keypoints.device)
-        connected[:k, :k] = scene.connectivity.to(keypoints.dtype)
-        # Per pair [receiver, sender]: the connection flag and, with mesh_space, the template offset and its norm.
-        pair_parts = [connected.unsqueeze(-1)]
-        if self.mesh_space:
-            both = torch.zeros(n, n, 1, dtype=keypoints.dtype, device=keypoints.device)
-            both[:k, :k] = 1.0
-            mesh = (template.unsqueeze(1) - template.unsqueeze(0)) * both
-            pair_parts += [mesh, torch.linalg.vector_norm(mesh, dim=-1, keepdim=True)]
-        pairs = torch.cat(pair_parts, dim=-1)
         mask = torch.cat([torch.ones_like(grasped), scene.sphere_mask], dim=1)
         difference = positions.unsqueeze(2) - positions.unsqueeze(1)  # [b, receiver, sender]
         receivers = torch.zeros(0, dtype=torch.long, device=keypoints.device)
         senders = receivers
         if self.radius_edges:
             eye = torch.eye(n, dtype=torch.bool, device=keypoints.device)
-            near = (difference.square().sum(-1) < self.edge_radius**2) | (connected > 0)
+            near = (difference.square().sum(-1) < self.edge_radius**2) | (pairs[..., 0] > 0)
             near = near & ~eye & mask.unsqueeze(2) & mask.unsqueeze(1)
             index = near.nonzero()  # (E, 3): scene, receiver, sender; row-major, so deterministic
             receivers = index[:, 0] * n + index[:, 1]

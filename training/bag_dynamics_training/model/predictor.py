@@ -93,61 +93,83 @@ class Predictor(nn.Module):
         previous_spheres: Tensor,
     ) -> tuple[Tensor, Tensor]:
         """One prediction ``horizon`` (1 or 5) steps ahead, one- or two-stage."""
-        return self._step(mode, horizon, SceneTensors(
+        scene = SceneTensors(
             keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end,
             action_radius, previous_keypoints, previous_spheres,
-        ))  # fmt: skip
+        )  # fmt: skip
+        statics = self._statics(connectivity, keypoints, spheres)
+        return self._step(mode, horizon, scene, statics[0] if horizon == 1 else statics[1])
 
-    def _step(self, mode: int, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor]:
+    def _statics(
+        self, connectivity: Tensor, keypoints: Tensor, spheres: Tensor
+    ) -> tuple[tuple[Tensor, Tensor], tuple[Tensor, Tensor]]:
+        """The PPMs' (h=1, h=5) static graph parts: made once per call, not once per step."""
+        k, m = keypoints.shape[1], spheres.shape[1]
+        return (self.ppm1.static_graph(connectivity, k, m, keypoints),
+                self.ppm5.static_graph(connectivity, k, m, keypoints))  # fmt: skip
+
+    def _step(
+        self, mode: int, horizon: int, scene: SceneTensors, static: tuple[Tensor, Tensor]
+    ) -> tuple[Tensor, Tensor]:
+        """``static``: the static graph of the PPM at ``horizon``."""
+        if horizon != 1 and horizon != self.long_horizon:
+            raise ValueError(f"horizon must be 1 or 5, got {horizon}")
         if mode == self.one_stage:
-            return self._run(False, horizon, scene)
+            return self._run_ppm(horizon, scene, static)
         if mode != self.two_stage:
             raise ValueError(f"a step is one-stage (1) or two-stage (2), got mode {mode}")
         if (horizon == 1 and self.shared_graph_h1) or (horizon != 1 and self.shared_graph_h5):
-            kp, sp, kp_moving, sp_moving = self._run_both(horizon, scene)
+            kp, sp, kp_moving, sp_moving = self._run_both(horizon, scene, static)
         else:
-            kp, sp = self._run(False, horizon, scene)
-            kp_moving, sp_moving = self._run(True, horizon, scene)
+            kp, sp = self._run_ppm(horizon, scene, static)
+            kp_moving, sp_moving = self._run_apm(horizon, scene)
         threshold = self.moving_threshold if horizon == 1 else self.moving_threshold_h5
         kp = torch.where((kp_moving > threshold).unsqueeze(-1), kp, scene.keypoints)
         sp = torch.where((sp_moving > threshold).unsqueeze(-1), sp, scene.spheres)
         return kp, sp
 
-    def _run(self, apm: bool, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor]:
-        """APM (``apm``) or PPM at ``horizon`` over the scene, chunk by chunk."""
-        if horizon != 1 and horizon != self.long_horizon:
-            raise ValueError(f"horizon must be 1 or 5, got {horizon}")
+    def _run_ppm(self, horizon: int, scene: SceneTensors, static: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+        """The PPM at ``horizon`` over the scene, chunk by chunk."""
         kps: list[Tensor] = []
         sps: list[Tensor] = []
         for part in self._chunks(scene):
             # TorchScript calls submodules by attribute only, hence one branch per module.
-            if apm and horizon == 1:
-                kp, sp = self.apm1(part)
-            elif apm:
-                kp, sp = self.apm5(part)
-            elif horizon == 1:
-                kp, sp = self.ppm1(part)
+            if horizon == 1:
+                kp, sp = self.ppm1(part, self.ppm1.graph_with(part, static))
             else:
-                kp, sp = self.ppm5(part)
+                kp, sp = self.ppm5(part, self.ppm5.graph_with(part, static))
             kps.append(kp)
             sps.append(sp)
         return torch.cat(kps), torch.cat(sps)
 
-    def _run_both(self, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    def _run_apm(self, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor]:
+        """The APM at ``horizon`` over the scene, chunk by chunk, on the graph it builds itself."""
+        kps: list[Tensor] = []
+        sps: list[Tensor] = []
+        for part in self._chunks(scene):
+            if horizon == 1:
+                kp, sp = self.apm1(part)
+            else:
+                kp, sp = self.apm5(part)
+            kps.append(kp)
+            sps.append(sp)
+        return torch.cat(kps), torch.cat(sps)
+
+    def _run_both(
+        self, horizon: int, scene: SceneTensors, static: tuple[Tensor, Tensor]
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """PPM positions and APM probabilities at ``horizon`` from one graph per chunk."""
-        if horizon != 1 and horizon != self.long_horizon:
-            raise ValueError(f"horizon must be 1 or 5, got {horizon}")
         kps: list[Tensor] = []
         sps: list[Tensor] = []
         kp_moving: list[Tensor] = []
         sp_moving: list[Tensor] = []
         for part in self._chunks(scene):
             if horizon == 1:
-                graph = self.ppm1.graph(part)
+                graph = self.ppm1.graph_with(part, static)
                 kp, sp = self.ppm1(part, graph)
                 kpm, spm = self.apm1(part, graph)
             else:
-                graph = self.ppm5.graph(part)
+                graph = self.ppm5.graph_with(part, static)
                 kp, sp = self.ppm5(part, graph)
                 kpm, spm = self.apm5(part, graph)
             kps.append(kp)
@@ -192,15 +214,16 @@ class Predictor(nn.Module):
             raise ValueError("trajectory must have shape (B, T + 1, 3)")
         if trajectory.shape[1] < steps + 1:
             raise ValueError(f"a {steps}-step rollout needs {steps + 1} trajectory points, got {trajectory.shape[1]}")
+        static1, static5 = self._statics(connectivity, keypoints, spheres)
         kp_out: list[Tensor] = []
         sp_out: list[Tensor] = []
         if mode == self.one_stage or mode == self.two_stage:
             kp, sp, prev_kp, prev_sp = keypoints, spheres, previous_keypoints, previous_spheres
             for t in range(steps):
-                next_kp, next_sp = self.step(
-                    mode, 1, kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
+                next_kp, next_sp = self._step(mode, 1, SceneTensors(
+                    kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
                     trajectory[:, t], trajectory[:, t + 1], action_radius, prev_kp, prev_sp,
-                )  # fmt: skip
+                ), static1)  # fmt: skip
                 prev_kp, prev_sp, kp, sp = kp, sp, next_kp, next_sp
                 kp_out.append(kp)
                 sp_out.append(sp)
@@ -210,19 +233,18 @@ class Predictor(nn.Module):
             for a in range(0, steps, self.long_horizon):
                 kp, sp, prev_kp, prev_sp = anchor_kp, anchor_sp, anchor_prev_kp, anchor_prev_sp
                 for t in range(a, min(a + self.long_horizon - 1, steps)):
-                    next_kp, next_sp = self.step(
-                        self.two_stage, 1, kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
+                    next_kp, next_sp = self._step(self.two_stage, 1, SceneTensors(
+                        kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
                         trajectory[:, t], trajectory[:, t + 1], action_radius, prev_kp, prev_sp,
-                    )  # fmt: skip
+                    ), static1)  # fmt: skip
                     prev_kp, prev_sp, kp, sp = kp, sp, next_kp, next_sp
                     kp_out.append(kp)
                     sp_out.append(sp)
                 if a + self.long_horizon <= steps:
-                    next_kp, next_sp = self.step(
-                        self.two_stage, self.long_horizon, anchor_kp, grasped, connectivity, anchor_sp, sphere_radii,
-                        sphere_mask, trajectory[:, a], trajectory[:, a + self.long_horizon], action_radius,
-                        anchor_prev_kp, anchor_prev_sp,
-                    )  # fmt: skip
+                    next_kp, next_sp = self._step(self.two_stage, self.long_horizon, SceneTensors(
+                        anchor_kp, grasped, connectivity, anchor_sp, sphere_radii, sphere_mask, trajectory[:, a],
+                        trajectory[:, a + self.long_horizon], action_radius, anchor_prev_kp, anchor_prev_sp,
+                    ), static5)  # fmt: skip
                     # The anchor's history: the h=1 chain's last step, moved to the anchor. The chain's last
                     # frame itself would mix two predictions: where they disagree, the anchor's velocity input
                     # is their gap, and the next h=5 step extrapolates it (task 9: 123 mm at 60 steps, 27 so).
