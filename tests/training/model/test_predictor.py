@@ -1,6 +1,7 @@
 """Rollout modes chain the right models the right number of times, and the
 two-stage step applies PPM only where APM says a node moves."""
 
+import dataclasses
 from collections import Counter
 
 import pytest
@@ -205,8 +206,6 @@ def test_rollouts_carry_their_own_history_forward():
 def test_two_stage_builds_one_graph_for_an_apm_and_ppm_of_the_same_graph_settings():
     """The shared graph is the one each module would build: the same rollouts with sharing on and off, and
     sharing off where the settings differ."""
-    import dataclasses
-
     shared, _ = _predictor(config=SMALL_HISTORY)
     assert shared.shared_graph_h1 and shared.shared_graph_h5
     separate, _ = _predictor(config=SMALL_HISTORY)

@@ -97,16 +97,14 @@ class Predictor(nn.Module):
             keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end,
             action_radius, previous_keypoints, previous_spheres,
         )  # fmt: skip
-        statics = self._statics(connectivity, keypoints, spheres)
-        return self._step(mode, horizon, scene, statics[0] if horizon == 1 else statics[1])
+        return self._step(mode, horizon, scene, self._static(horizon, connectivity, keypoints, spheres))
 
-    def _statics(
-        self, connectivity: Tensor, keypoints: Tensor, spheres: Tensor
-    ) -> tuple[tuple[Tensor, Tensor], tuple[Tensor, Tensor]]:
-        """The PPMs' (h=1, h=5) static graph parts: made once per call, not once per step."""
+    def _static(self, horizon: int, connectivity: Tensor, keypoints: Tensor, spheres: Tensor) -> tuple[Tensor, Tensor]:
+        """The static graph part of the PPM at ``horizon``: made once per call, not once per step."""
         k, m = keypoints.shape[1], spheres.shape[1]
-        return (self.ppm1.static_graph(connectivity, k, m, keypoints),
-                self.ppm5.static_graph(connectivity, k, m, keypoints))  # fmt: skip
+        if horizon == 1:
+            return self.ppm1.static_graph(connectivity, k, m, keypoints)
+        return self.ppm5.static_graph(connectivity, k, m, keypoints)
 
     def _step(
         self, mode: int, horizon: int, scene: SceneTensors, static: tuple[Tensor, Tensor]
@@ -214,7 +212,8 @@ class Predictor(nn.Module):
             raise ValueError("trajectory must have shape (B, T + 1, 3)")
         if trajectory.shape[1] < steps + 1:
             raise ValueError(f"a {steps}-step rollout needs {steps + 1} trajectory points, got {trajectory.shape[1]}")
-        static1, static5 = self._statics(connectivity, keypoints, spheres)
+        static1 = self._static(1, connectivity, keypoints, spheres)
+        static5 = self._static(self.long_horizon, connectivity, keypoints, spheres)
         kp_out: list[Tensor] = []
         sp_out: list[Tensor] = []
         if mode == self.one_stage or mode == self.two_stage:
