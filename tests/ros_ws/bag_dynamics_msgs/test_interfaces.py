@@ -42,6 +42,13 @@ def test_every_generated_type_imports():
         "rollouts": "sequence<bag_dynamics_msgs/Rollout>",
     }
     assert srv.PredictRollouts.Request.get_fields_and_field_types()["actions"] == "sequence<bag_dynamics_msgs/Action>"
+    for request in (srv.PredictRollout.Request, srv.PredictRollouts.Request):
+        assert request.get_fields_and_field_types()["arrays_only"] == "boolean" and not request().arrays_only
+    fields = msg.Rollout.get_fields_and_field_types()
+    assert {name: fields[name] for name in ("steps", "num_keypoints", "num_spheres", "keypoint_positions",
+                                            "sphere_positions")} == {
+        "steps": "uint32", "num_keypoints": "uint32", "num_spheres": "uint32",
+        "keypoint_positions": "sequence<float>", "sphere_positions": "sequence<float>"}  # fmt: skip
 
 
 def _action():
@@ -68,6 +75,8 @@ def _rollout():
         poses.poses[0].position.x = 0.1 * step
         rollout.keypoints.append(poses)
         rollout.spheres.append(PoseArray())
+    rollout.steps, rollout.num_keypoints = 3, 31
+    rollout.keypoint_positions = [0.1 * step if i == 0 else 0.0 for step in range(3) for i in range(31 * 3)]
     return rollout
 
 

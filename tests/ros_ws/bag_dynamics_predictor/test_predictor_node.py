@@ -212,6 +212,35 @@ def test_batched_rollouts_equal_one_by_one(service_client):
 
 
 @pytest.mark.dds
+def test_arrays_only_answers_hold_the_same_rollouts_without_poses(service_client):
+    """arrays_only: both services answer the rollouts' flat arrays alone, equal to the
+    PoseArrays of a full answer; a full answer holds both."""
+    from bag_dynamics_predictor.rollout_adapter import pose_array_points, rollout_arrays
+
+    full = service_client.call(request(steps=10, mode=2))
+    single = request(steps=10, mode=2)
+    single.arrays_only = True
+    light = service_client.call(single)
+    assert full.success and light.success, (full.message, light.message)
+    want = np.array([pose_array_points(p) for p in full.rollout.keypoints])
+    for rollout in (full.rollout, light.rollout):
+        kp, sp = rollout_arrays(rollout)
+        assert kp.shape == (10, K, 3) and sp.shape == (10, 1, 3)
+        np.testing.assert_array_equal(kp, want)
+    assert light.rollout.keypoints == [] and light.rollout.spheres == []
+    assert light.rollout.header == full.rollout.header and light.rollout.mode == 2
+    trajectories = candidates(3)
+    full_batch = service_client.call(batch(trajectories, mode=1))
+    light_request = batch(trajectories, mode=1)
+    light_request.arrays_only = True
+    light_batch = service_client.call(light_request)
+    assert full_batch.success and light_batch.success, (full_batch.message, light_batch.message)
+    for f, g in zip(full_batch.rollouts, light_batch.rollouts, strict=True):
+        assert g.keypoints == [] and g.spheres == []
+        np.testing.assert_array_equal(rollout_arrays(g)[0], [pose_array_points(p) for p in f.keypoints])
+
+
+@pytest.mark.dds
 def test_every_bad_batched_request_is_refused_with_a_reason(service_client):
     from bag_dynamics_msgs.srv import PredictRollouts
 

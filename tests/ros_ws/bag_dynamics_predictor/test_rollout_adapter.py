@@ -10,7 +10,7 @@ from bag_dynamics_msgs.msg import Action
 from bag_dynamics_predictor.limits import RequestError
 from bag_dynamics_predictor.point_cloud import spheres_to_cloud
 from bag_dynamics_predictor.requests import action_message, state_clouds
-from bag_dynamics_predictor.rollout_adapter import RolloutAdapter
+from bag_dynamics_predictor.rollout_adapter import RolloutAdapter, pose_array_points, rollout_arrays
 from bag_dynamics_training.model.bundle import load_bundle
 from bag_dynamics_training.scene import SceneState
 from std_msgs.msg import Header
@@ -90,6 +90,38 @@ def test_predictions_equal_the_scripted_predictors(adapters):
     rest = adapter.scene(*state_clouds(at_rest, _header(), adapter.bundle.time_step))
     rest_kp, _ = adapter.predict(rest, trajectory, np.array([0.03], np.float32), STEPS, 3)
     assert not np.allclose(rest_kp, kp, atol=1e-5)
+
+
+def test_a_rollouts_flat_arrays_hold_its_poses_and_arrays_only_sends_them_alone(adapters):
+    adapter = adapters[True]
+    state = _state()
+    clouds = state_clouds(state, _header(), adapter.bundle.time_step)
+    action = action_message(_path(), Action.CONTROLLED_SPHERE_EFFECTOR, 0.03, adapter.bundle.time_step, _header())
+    (full,), kp, sp, _ = adapter.predict_actions(clouds, [action], STEPS, 3)
+    (light,), light_kp, _, _ = adapter.predict_actions(clouds, [action], STEPS, 3, arrays_only=True)
+    assert (full.steps, full.num_keypoints, full.num_spheres) == (STEPS, K, 2)
+    for rollout in (full, light):
+        got_kp, got_sp = rollout_arrays(rollout)
+        np.testing.assert_array_equal(got_kp, kp[0])  # float32 both ways: exact
+        np.testing.assert_array_equal(got_sp, sp[0])
+    np.testing.assert_array_equal(np.array([pose_array_points(a) for a in full.keypoints]), kp[0])
+    assert len(full.keypoints) == len(full.spheres) == STEPS
+    assert light.keypoints == [] and light.spheres == [] and light.header == full.header
+    np.testing.assert_array_equal(light_kp, kp)
+
+
+def test_rollout_arrays_refuses_arrays_of_another_size(adapters):
+    adapter = adapters[True]
+    clouds = state_clouds(_state(), _header(), adapter.bundle.time_step)
+    action = action_message(_path(), Action.CONTROLLED_SPHERE_EFFECTOR, 0.03, adapter.bundle.time_step, _header())
+    (rollout,), _, _, _ = adapter.predict_actions(clouds, [action], STEPS, 3, arrays_only=True)
+    rollout.sphere_positions = rollout.sphere_positions[:-1]
+    with pytest.raises(RequestError, match=rf"Rollout.sphere_positions holds {STEPS * 2 * 3 - 1} values, steps x "
+                                           rf"num_spheres x 3 = {STEPS} x 2 x 3 needs {STEPS * 6}"):  # fmt: skip
+        rollout_arrays(rollout)
+    rollout.sphere_positions, rollout.steps = [], STEPS + 1
+    with pytest.raises(RequestError, match="Rollout.keypoint_positions holds"):
+        rollout_arrays(rollout)
 
 
 def test_an_action_of_another_time_step_or_object_is_refused(adapters):

@@ -27,3 +27,15 @@ geometry_msgs/PoseArray[] keypoints
 # spheres[k - 1]: the free spheres k steps ahead, in the order of the input
 # sphere cloud (empty PoseArrays when the scene has no spheres).
 geometry_msgs/PoseArray[] spheres
+
+# The same positions as flat float32 arrays, row-major (steps, num_keypoints, 3)
+# and (steps, num_spheres, 3): coordinate j of keypoint i, k steps ahead, is
+# keypoint_positions[((k - 1) * num_keypoints + i) * 3 + j]. Always filled; with
+# a request's arrays_only, they are all the response holds (the PoseArrays above
+# are left empty), which a planner or controller reading numpy arrays wants:
+# np.asarray(rollout.keypoint_positions).reshape(rollout.steps, -1, 3).
+uint32 steps
+uint32 num_keypoints
+uint32 num_spheres
+float32[] keypoint_positions
+float32[] sphere_positions

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from std_msgs.msg import Header
 
 from bag_dynamics_predictor.requests import rollout_request
-from bag_dynamics_predictor.rollout_adapter import pose_array_points
+from bag_dynamics_predictor.rollout_adapter import rollout_arrays
 from bag_dynamics_predictor.tool import run_tool
 
 PROG = "example_client"
@@ -62,14 +62,16 @@ def _ask(node: Node, args: argparse.Namespace) -> int:
     client = node.create_client(PredictRollout, "predict_rollout")
     if not client.wait_for_service(timeout_sec=args.timeout):
         raise BagDynamicsError(f"{node.resolve_service_name('predict_rollout')} is not offered")
-    future = client.call_async(build_request(episode, steps))
+    request = build_request(episode, steps)
+    request.arrays_only = True  # numpy arrays are what we read: no PoseArrays to send
+    future = client.call_async(request)
     rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
     response = future.result()
     if response is None:
         raise BagDynamicsError(f"no answer within {args.timeout} s")
     if not response.success:
         raise BagDynamicsError(f"the node refused: {response.message}")
-    final = pose_array_points(response.rollout.keypoints[-1])
+    final = rollout_arrays(response.rollout)[0][-1]  # (steps, K, 3): the last step's keypoints
     predicted = 1000 * np.linalg.norm(final - episode.keypoints[0], axis=1)
     recorded = 1000 * np.linalg.norm(episode.keypoints[steps] - episode.keypoints[0], axis=1)
     error = 1000 * np.linalg.norm(final - episode.keypoints[steps], axis=1)

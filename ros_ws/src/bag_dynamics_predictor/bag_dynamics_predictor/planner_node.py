@@ -45,7 +45,7 @@ from bag_dynamics_predictor.node_main import run
 from bag_dynamics_predictor.planner_actions import Seen, choices_for
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
 from bag_dynamics_predictor.requests import action_message
-from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points
+from bag_dynamics_predictor.rollout_adapter import RequestError, pose_array, rollout_arrays
 
 
 class PlannerNode(Node):
@@ -103,7 +103,8 @@ class PlannerNode(Node):
         self.actions = self.create_publisher(Action, "action", 10)
         self.planned_pub = self.create_publisher(PoseArray, "planned_keypoints", 10)
         self.goal_pub = self.create_publisher(PoseArray, "goal_keypoints", 10)
-        self.best_seen: tuple[float, PoseArray | None] = (np.inf, None)  # this decision's cheapest prediction
+        # This decision's cheapest cost and its predicted final keypoints (K, 3).
+        self.best_seen: tuple[float, np.ndarray | None] = (np.inf, None)
         self.client = self.create_client(PredictRollouts, "predict_rollouts")
         self.get_logger().info(f"planning {self.candidates} {self.choices.plural} x {self.horizon} steps every "
                                f"{self.replan_every} frames towards {goal_path}")  # fmt: skip
@@ -177,7 +178,10 @@ class PlannerNode(Node):
     def ask(self, actions: list) -> None:
         """Ask the predictor for every candidate's rollout; :meth:`on_rollouts` scores them."""
         keypoints, spheres, previous_keypoints, previous_spheres = self.clouds
-        request = PredictRollouts.Request(steps=self.horizon, mode=PredictRollouts.Request.MODE_NODE_DEFAULT)
+        # Arrays only: the planner reads numpy arrays, and 16 x 30 steps of PoseArrays would be 17,000 Poses.
+        request = PredictRollouts.Request(
+            steps=self.horizon, mode=PredictRollouts.Request.MODE_NODE_DEFAULT, arrays_only=True
+        )
         request.keypoints, request.spheres = keypoints, spheres
         request.previous_keypoints, request.previous_spheres = previous_keypoints, previous_spheres
         request.actions = [self.action(a, keypoints) for a in actions]
@@ -195,14 +199,18 @@ class PlannerNode(Node):
         if response is None or not response.success:
             self.get_logger().warning(f"no plan: {getattr(response, 'message', 'no answer')}")
             return
-        finals = [pose_array_points(rollout.keypoints[-1]) for rollout in response.rollouts]
+        try:
+            finals = [rollout_arrays(rollout)[0][-1] for rollout in response.rollouts]
+        except RequestError as error:
+            self.get_logger().error(f"no plan: {error}")
+            return
         if any(final.shape != self.goal.shape for final in finals):
             self.get_logger().error(f"the goal has {len(self.goal)} keypoints, the predictions {len(finals[0])}")
             return
         costs = np.array([float(np.linalg.norm(final - self.goal, axis=1).mean()) for final in finals])
         cheapest = int(np.argmin(costs))  # the first of equals, as CEM keeps it
         if costs[cheapest] < self.best_seen[0]:
-            self.best_seen = (float(costs[cheapest]), response.rollouts[cheapest].keypoints[-1])
+            self.best_seen = (float(costs[cheapest]), finals[cheapest])
         if self.search is None:  # one candidate: nothing to search
             best, cost, calls = actions[0], float(costs[0]), 1
         else:
@@ -216,7 +224,7 @@ class PlannerNode(Node):
         header = self.clouds[0].header
         self.actions.publish(self.action(best, self.clouds[0]))
         if self.best_seen[1] is not None:
-            self.planned_pub.publish(PoseArray(header=header, poses=self.best_seen[1].poses))
+            self.planned_pub.publish(pose_array(self.best_seen[1], header))
         self.goal_pub.publish(pose_array(self.goal, header))
         self.decisions += 1
         at = f"{header.stamp.sec}.{header.stamp.nanosec:09d}"

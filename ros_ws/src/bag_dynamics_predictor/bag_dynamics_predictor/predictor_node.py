@@ -242,15 +242,17 @@ class PredictorNode(PredictionServices, LifecycleNode):
         return self.adapter.default_mode if value == AUTO else MODES[value]
 
     def _predict(
-        self, clouds: Clouds, actions: list[Action], steps: int, mode: int, batch: bool = False
-    ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:
+        self, clouds: Clouds, actions: list[Action], steps: int, mode: int, batch: bool = False,
+        arrays_only: bool = False,
+    ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         adapter = self.adapter
         if adapter is None:
             raise RequestError("the node is not configured (lifecycle): no bundle loaded")
         started = time.perf_counter()
         out = adapter.predict_actions(clouds, actions, steps, mode, frame_id=self.get_parameter("frame_id").value,
                                       stamp_tolerance=self.get_parameter("stamp_tolerance").value, batch=batch,
-                                      check=self.cancellation.check, into=self.frames and self.frames.into)  # fmt: skip
+                                      check=self.cancellation.check, into=self.frames and self.frames.into,
+                                      arrays_only=arrays_only)  # fmt: skip
         self.latencies.add(time.perf_counter() - started)
         return out
 

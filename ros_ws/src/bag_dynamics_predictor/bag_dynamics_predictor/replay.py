@@ -42,7 +42,7 @@ from torch import Tensor
 from bag_dynamics_predictor.markers import edges
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
 from bag_dynamics_predictor.requests import action_message, rollout_request
-from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points
+from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points, rollout_arrays
 from bag_dynamics_predictor.tool import run_tool
 
 PROG = "replay"
@@ -58,7 +58,8 @@ class ServicePredictor:
     """
     The scripted predictor's ``step`` / ``rollout``, answered by the node.
 
-    Each scene of a batch becomes one service request.
+    Each scene of a batch becomes one service request; with ``arrays_only``
+    the node answers with the rollout's flat arrays alone (no PoseArrays).
     """
 
     def __init__(
@@ -69,6 +70,7 @@ class ServicePredictor:
         self.time_step = time_step  # the recording's frame period: every action's time_step
         self.timeout = timeout
         self.rate = rate
+        self.arrays_only = False
         self.client = node.create_client(PredictRollout, SERVICE)
         self.name = node.resolve_service_name(SERVICE)
         if not self.client.wait_for_service(timeout_sec=timeout):
@@ -102,10 +104,15 @@ class ServicePredictor:
             request = rollout_request(state, trajectory[i].numpy(), controlled_object=self.controlled,
                                       radius=float(action_radius[i]), time_step=self.time_step,
                                       header=self._header(), steps=steps, mode=mode)  # fmt: skip
+            request.arrays_only = self.arrays_only
             response = self._call(request)
-            out_kp[i] = [pose_array_points(a) for a in response.rollout.keypoints]
+            if self.arrays_only:
+                out_kp[i], predicted_spheres = rollout_arrays(response.rollout)
+            else:
+                out_kp[i] = [pose_array_points(a) for a in response.rollout.keypoints]
+                predicted_spheres = np.array([pose_array_points(a) for a in response.rollout.spheres])
             if valid.any():
-                out_sp[i][:, valid] = [pose_array_points(a) for a in response.rollout.spheres]
+                out_sp[i][:, valid] = predicted_spheres
             if mode == 3 and steps > 1:
                 self.recorded.append((out_kp[i], out_sp[i][:, valid]))
         return torch.from_numpy(out_kp), torch.from_numpy(out_sp)
@@ -193,13 +200,19 @@ def write_replay_bag(
 TRUTH_COLOUR = (0.6, 0.6, 0.6)
 
 
-def latency(predictor: ServicePredictor, episode: object, repeats: int = 20) -> dict[str, float]:
-    """Service round trip of a 60-step mixed-horizon rollout (p50, p99 in ms)."""
+def latency(
+    predictor: ServicePredictor, episode: object, repeats: int = 20, arrays_only: bool = False
+) -> dict[str, float]:
+    """Service round trip of a 60-step mixed-horizon rollout (p50, p99 in ms); ``arrays_only``: the light answer."""
     steps = min(60, episode.num_frames - 1)
     inputs = _scene_tensors(episode, steps)
     predictor.round_trips.clear()
-    for _ in range(repeats):
-        predictor.rollout(3, steps, *inputs)
+    predictor.arrays_only = arrays_only
+    try:
+        for _ in range(repeats):
+            predictor.rollout(3, steps, *inputs)
+    finally:
+        predictor.arrays_only = False
     times = np.array(predictor.round_trips) * 1000
     return {"steps": steps, "p50_ms": float(np.percentile(times, 50)), "p99_ms": float(np.percentile(times, 99))}
 
@@ -341,16 +354,20 @@ def _replay(node: Node, args: argparse.Namespace) -> int:
     pairs = edges(contents.spec.connectivity())
     write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded, pairs)
     results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
+    results["latency_60_step_rollout_arrays_only"] = latency(predictor, contents.episodes[0], args.latency_repeats,
+                                                             arrays_only=True)  # fmt: skip
     results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     manifest = {"task": {"index": task_index,
                          "stem": contents.custom.get(schema.META_TASK, "?")}}  # fmt: skip
     report = markdown(results, manifest)
     lat = results["latency_60_step_rollout"]
+    light = results["latency_60_step_rollout_arrays_only"]
     topic = results["latency_topic_to_rollout"]
     report += (f"\n## Latency\n\nService round trip of a {lat['steps']}-step mixed-horizon rollout: "
-               f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms. Action published to rollout "
-               f"received ({topic['steps']} steps, the node's mode): p50 {topic['p50_ms']:.1f} ms, "
+               f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms with the PoseArrays; "
+               f"p50 {light['p50_ms']:.1f} ms, p99 {light['p99_ms']:.1f} ms with arrays_only. Action published to "
+               f"rollout received ({topic['steps']} steps, the node's mode): p50 {topic['p50_ms']:.1f} ms, "
                f"p99 {topic['p99_ms']:.1f} ms.\n")  # fmt: skip
     (args.out / "report.md").write_text(report)
     print(report)

@@ -11,6 +11,7 @@ whose message says what is wrong; nothing here keeps state between calls.
 
 from __future__ import annotations
 
+import array
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -32,7 +33,7 @@ from std_msgs.msg import Header
 from bag_dynamics_predictor.limits import STEP_TOLERANCE, Limits, RequestError
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres, num_points
 
-__all__ = ["Clouds", "RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points"]
+__all__ = ["Clouds", "RequestError", "RolloutAdapter", "Scene", "pose_array", "pose_array_points", "rollout_arrays"]
 
 MODE_NAMES = {value: name for name, value in MODES.items()}
 # Candidates are rolled out a chunk at a time, sized by the last chunk's pace to take about CHUNK_SECONDS,
@@ -234,6 +235,7 @@ class RolloutAdapter:
         batch: bool = False,
         check: Callable[[], None] | None = None,
         into: Callable[[Clouds, list[Action], str], tuple[Clouds, list[Action]]] | None = None,
+        arrays_only: bool = False,
     ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:
         """
         Predict one scene, (keypoints, spheres, previous keypoints, previous spheres), under N actions.
@@ -243,7 +245,8 @@ class RolloutAdapter:
         (empty: the bundle's); an action stamped (non-zero) more than ``stamp_tolerance`` s
         from its clouds is refused; with ``batch``, refusals name the
         candidate (``actions[i]: ...``); ``into`` (frames.Tf2Frames.into) moves inputs in other
-        frames into that frame first.
+        frames into that frame first; ``arrays_only`` leaves the rollouts' PoseArrays empty
+        (their flat position arrays hold the prediction).
         """
         expected = frame_id or self.bundle.frame
         if into is not None:
@@ -272,25 +275,68 @@ class RolloutAdapter:
                 raise
         radii = np.array([a.radius for a in actions], dtype=np.float32)
         kp, sp = self.predict(scene, np.stack(trajectories), radii, steps, mode, check=check)
-        rollouts = [self.rollout_message(scene, kp[i], sp[i], mode, a.time_step) for i, a in enumerate(actions)]
+        rollouts = [
+            self.rollout_message(scene, kp[i], sp[i], mode, a.time_step, poses=not arrays_only)
+            for i, a in enumerate(actions)
+        ]
         return rollouts, kp, sp, scene.state.sphere_radii
 
     def rollout_message(
-        self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float
-    ) -> Rollout:
-        rollout = Rollout(header=scene.header, mode=mode, time_step=float(time_step))
+        self, scene: Scene, keypoints: np.ndarray, spheres: np.ndarray, mode: int, time_step: float,
+        poses: bool = True,
+    ) -> Rollout:  # fmt: skip
+        """
+        Return the ``Rollout`` of keypoints (T, K, 3) and spheres (T, M, 3).
+
+        Its flat arrays are always filled; ``poses`` false leaves the
+        PoseArrays empty (the light response of ``arrays_only``).
+        """
+        steps, num_keypoints, num_spheres = keypoints.shape[0], keypoints.shape[1], spheres.shape[1]
+        rollout = Rollout(header=scene.header, mode=mode, time_step=float(time_step), steps=steps,
+                          num_keypoints=num_keypoints, num_spheres=num_spheres,
+                          keypoint_positions=float32_array(keypoints),
+                          sphere_positions=float32_array(spheres))  # fmt: skip
         start = stamp_ns(scene)
-        last = start + round(keypoints.shape[0] * time_step * 1e9)
+        last = start + round(steps * time_step * 1e9)
         if last // 1_000_000_000 > MAX_STAMP_SECONDS:
             raise RequestError(f"the input is stamped {start / 1e9:.3f} s: the rollout's last step would be stamped "
                                f"past {MAX_STAMP_SECONDS} s, which builtin_interfaces/Time cannot hold")  # fmt: skip
-        for k in range(keypoints.shape[0]):
+        if not poses:
+            return rollout
+        for k in range(steps):
             stamp = start + round((k + 1) * time_step * 1e9)
             header = Header(frame_id=scene.header.frame_id)
             header.stamp.sec, header.stamp.nanosec = divmod(stamp, 1_000_000_000)
             rollout.keypoints.append(pose_array(keypoints[k], header))
             rollout.spheres.append(pose_array(spheres[k], header))
         return rollout
+
+
+def float32_array(values: np.ndarray) -> array.array:
+    """Return ``values`` flattened as the ``array('f')`` a float32[] field holds (one copy, no per-float work)."""
+    flat = array.array("f")
+    flat.frombytes(np.ascontiguousarray(values, dtype=np.float32).tobytes())
+    return flat
+
+
+def rollout_arrays(rollout: Rollout) -> tuple[np.ndarray, np.ndarray]:
+    """
+    Return a ``Rollout``'s keypoints (T, K, 3) and spheres (T, M, 3), float32, from its flat arrays.
+
+    Raises :class:`RequestError` when the arrays do not hold ``steps`` x
+    ``num_keypoints`` / ``num_spheres`` x 3 values (a message not made by
+    the node, or cut short).
+    """
+    shapes = {"keypoint_positions": (rollout.steps, rollout.num_keypoints, 3),
+              "sphere_positions": (rollout.steps, rollout.num_spheres, 3)}  # fmt: skip
+    out = []
+    for field, shape in shapes.items():
+        values = np.asarray(getattr(rollout, field), dtype=np.float32)
+        if values.size != math.prod(shape):
+            raise RequestError(f"Rollout.{field} holds {values.size} values, steps x num_{field.split('_')[0]}s "
+                               f"x 3 = {' x '.join(map(str, shape))} needs {math.prod(shape)}")  # fmt: skip
+        out.append(values.reshape(shape))
+    return out[0], out[1]
 
 
 def pose_array(points: np.ndarray, header: Header) -> PoseArray:

@@ -36,7 +36,9 @@ class PredictionServices:
         def predict() -> str:
             self.limits.action_sizes([len(request.action.positions)])
             mode, clouds = self._request_state(request, request.action.time_step)
-            rollouts, kp, sp, radii = self._predict(clouds, [request.action], request.steps, mode)
+            rollouts, kp, sp, radii = self._predict(
+                clouds, [request.action], request.steps, mode, arrays_only=request.arrays_only
+            )
             response.rollout = rollouts[0]
             if self.get_parameter("service_markers").value:
                 self.markers_pub.publish(rollout_markers(response.rollout.header, kp[0], sp[0], radii, self.pairs))
@@ -54,7 +56,9 @@ class PredictionServices:
             if len(time_steps) > 1:
                 raise RequestError(f"candidate actions must share one time_step, got {sorted(time_steps)}")
             mode, clouds = self._request_state(request, request.actions[0].time_step)
-            response.rollouts, _, _, _ = self._predict(clouds, request.actions, request.steps, mode, batch=True)
+            response.rollouts, _, _, _ = self._predict(
+                clouds, request.actions, request.steps, mode, batch=True, arrays_only=request.arrays_only
+            )
             self.counters.add("candidate_rollouts", len(response.rollouts))
             return (
                 f"predicted {len(response.rollouts)} candidates x {request.steps} steps ({MODE_NAMES.get(mode, mode)})"
