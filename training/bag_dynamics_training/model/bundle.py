@@ -18,6 +18,7 @@ whose files are missing or do not match their hashes, with a
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import json
 import math
@@ -38,6 +39,7 @@ from bag_dynamics_training.keypoints import KeypointSpec
 from bag_dynamics_training.model.config import BUNDLE_MODULES, TrainConfig, from_dict, to_dict
 from bag_dynamics_training.model.linear import LinearBaselines
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.model.paired import unalias
 from bag_dynamics_training.model.predictor import Predictor
 from bag_dynamics_training.tasks import TIME_STEP, Task
 
@@ -60,14 +62,17 @@ RADIUS_GRAPH_CHUNK = 32
 
 
 def make_predictor(modules: dict, spec: KeypointSpec, thresholds: dict[int, float]) -> Predictor:
-    """The :class:`Predictor` (in eval mode) around the four modules, with the APM thresholds per horizon."""
+    """The :class:`Predictor` (in eval mode) around copies of the four modules, with the APM thresholds per
+    horizon; each horizon's APM and PPM paired where they can be (:meth:`Predictor.pair`)."""
     # Modules scripted by versions before radius graphs have no radius_edges: they are full graphs.
     radius = all(bool(getattr(module, "radius_edges", False)) for module in modules.values())
+    # Copies: pairing makes the parameters views of its stacks, and the caller's modules stay theirs.
+    own = {key: copy.deepcopy(module).eval() for key, module in modules.items()}
     return Predictor(
-        modules[("apm", 1)].eval(), modules[("ppm", 1)].eval(), modules[("apm", 5)].eval(), modules[("ppm", 5)].eval(),
+        own[("apm", 1)], own[("ppm", 1)], own[("apm", 5)], own[("ppm", 5)],
         torch.from_numpy(spec.connectivity()), moving_threshold=thresholds[1], moving_threshold_h5=thresholds[5],
         chunk=RADIUS_GRAPH_CHUNK if radius else FULL_GRAPH_CHUNK,
-    ).eval()  # fmt: skip
+    ).eval().pair()  # fmt: skip
 
 
 @contextlib.contextmanager
@@ -297,6 +302,11 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
     return manifest
 
 
+def _is_paired(predictor: torch.jit.ScriptModule) -> bool:
+    """Whether a scripted predictor runs an APM and PPM paired (bundles before pairing have no pair1)."""
+    return any(predictor._c.hasattr(name) and getattr(predictor, name).paired for name in ("pair1", "pair5"))
+
+
 def load_bundle(path: Path | str, device: str = "cpu", *, optimize: bool = True) -> Bundle:
     """Load and check a bundle. On the CPU the predictor is frozen and
     optimized for inference (same outputs, less overhead per call)."""
@@ -313,6 +323,8 @@ def load_bundle(path: Path | str, device: str = "cpu", *, optimize: bool = True)
             raise BundleError(f"{path / PREDICTOR_FILE}: not a loadable TorchScript module ({error})") from error
         predictor.eval()
         if optimize and device == "cpu":
+            if _is_paired(predictor):
+                unalias(predictor)
             predictor = torch.jit.optimize_for_inference(
                 torch.jit.freeze(predictor, preserved_attrs=PREDICTOR_METHODS), other_methods=PREDICTOR_METHODS
             )

@@ -414,7 +414,10 @@ class PositionModel(SceneGraphModel):
         same graph settings, :meth:`builds_the_graph_of`)."""
         if graph is None:
             graph = self.graph(scene)
-        output = self.outputs(graph, True)[-1]
+        return self.from_output(scene, self.outputs(graph, True)[-1])
+
+    def from_output(self, scene: SceneTensors, output: Tensor) -> tuple[Tensor, Tensor]:
+        """(keypoints, spheres) from the net's last node output (B, N, 3), normalized."""
         current = torch.cat([scene.keypoints, scene.spheres], dim=1)
         previous = torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1)
         positions = self.to_positions(output, current, previous, scene.action_start, scene.action_end)
@@ -435,6 +438,10 @@ class ActivityModel(SceneGraphModel):
         :meth:`PositionModel.forward`'s."""
         if graph is None:
             graph = self.graph(scene)
-        moving = torch.softmax(self.outputs(graph, True)[-1], dim=-1)[..., 1]
+        return self.from_output(scene, self.outputs(graph, True)[-1])
+
+    def from_output(self, scene: SceneTensors, output: Tensor) -> tuple[Tensor, Tensor]:
+        """(keypoints, spheres) P(moved) from the net's last node output (B, N, 2), logits."""
+        moving = torch.softmax(output, dim=-1)[..., 1]
         k = scene.keypoints.shape[1]
         return moving[:, :k], moving[:, k:]

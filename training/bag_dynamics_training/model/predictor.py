@@ -34,6 +34,7 @@ import torch
 from torch import Tensor, nn
 
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.model.paired import PairedNet, can_pair, pair
 from bag_dynamics_training.scene import SceneTensors
 
 ONE_STAGE = 1
@@ -41,6 +42,10 @@ TWO_STAGE = 2
 MIXED_HORIZON = 3
 MODES = {"one-stage": ONE_STAGE, "two-stage": TWO_STAGE, "mixed-horizon": MIXED_HORIZON}
 LONG_HORIZON = 5
+# Chunks of at most this many scenes run a paired APM and PPM as one stacked pass (measured on task 3's
+# bundle, 30-step mixed-horizon rollouts: 1.17x on one scene, 1.07x on 2, even at 4 to 8, 0.9x on 16,
+# where the two models' separate GEMMs beat the batched ones).
+PAIRED_SCENES = 2
 
 
 class Predictor(nn.Module):
@@ -66,6 +71,10 @@ class Predictor(nn.Module):
         # A two-stage step builds one graph for its APM and PPM where both would build the same.
         self.shared_graph_h1 = apm1.builds_the_graph_of(ppm1)
         self.shared_graph_h5 = apm5.builds_the_graph_of(ppm5)
+        # Unpaired until pair(): the APM and PPM of a horizon as one stacked pass (paired.py).
+        self.pair1 = PairedNet.none()
+        self.pair5 = PairedNet.none()
+        self.paired_scenes = PAIRED_SCENES
         # Scenes are run in chunks of this many: a chunk's edge tensors stay in
         # cache, which made a batch of 32 about 1.7x cheaper per scene here.
         self.chunk = int(chunk)
@@ -74,6 +83,18 @@ class Predictor(nn.Module):
         self.two_stage = TWO_STAGE
         self.mixed_horizon = MIXED_HORIZON
         self.long_horizon = LONG_HORIZON
+
+    def pair(self) -> Predictor:
+        """Run each horizon's APM and PPM as one stacked pass where they share the graph and the
+        architecture (:func:`~bag_dynamics_training.model.paired.can_pair`): half the ops of a
+        two-stage step, the same outputs to float rounding. Their parameters become views of the
+        stacks (a saved predictor holds each weight once), so pair a predictor of its own modules,
+        not of modules still being trained. Returns ``self``."""
+        if self.shared_graph_h1 and can_pair(self.apm1, self.ppm1):
+            self.pair1 = pair(self.apm1, self.ppm1)
+        if self.shared_graph_h5 and can_pair(self.apm5, self.ppm5):
+            self.pair5 = pair(self.apm5, self.ppm5)
+        return self
 
     @torch.jit.export
     def step(
@@ -164,12 +185,24 @@ class Predictor(nn.Module):
         for part in self._chunks(scene):
             if horizon == 1:
                 graph = self.ppm1.graph_with(part, static)
-                kp, sp = self.ppm1(part, graph)
-                kpm, spm = self.apm1(part, graph)
+                if self.pair1.paired and part.keypoints.shape[0] <= self.paired_scenes:
+                    nodes, edges, globals_, mask, receivers, senders = graph
+                    out = self.pair1(nodes, edges, globals_, mask, receivers, senders)
+                    kpm, spm = self.apm1.from_output(part, out[0, :, :, :2])
+                    kp, sp = self.ppm1.from_output(part, out[1])
+                else:
+                    kp, sp = self.ppm1(part, graph)
+                    kpm, spm = self.apm1(part, graph)
             else:
                 graph = self.ppm5.graph_with(part, static)
-                kp, sp = self.ppm5(part, graph)
-                kpm, spm = self.apm5(part, graph)
+                if self.pair5.paired and part.keypoints.shape[0] <= self.paired_scenes:
+                    nodes, edges, globals_, mask, receivers, senders = graph
+                    out = self.pair5(nodes, edges, globals_, mask, receivers, senders)
+                    kpm, spm = self.apm5.from_output(part, out[0, :, :, :2])
+                    kp, sp = self.ppm5.from_output(part, out[1])
+                else:
+                    kp, sp = self.ppm5(part, graph)
+                    kpm, spm = self.apm5(part, graph)
             kps.append(kp)
             sps.append(sp)
             kp_moving.append(kpm)

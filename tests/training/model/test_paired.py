@@ -1,0 +1,108 @@
+"""An APM and a PPM as one stacked pass (paired.py): the same outputs as the two models apart, each weight
+stored once, and pairing only where the two nets are sparse nets of one architecture."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import io
+
+import pytest
+import torch
+from bag_dynamics_training.model.ablation import DOUBLE, HALF
+from bag_dynamics_training.model.bundle import script
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.model.paired import can_pair, pair
+from bag_dynamics_training.model.predictor import MIXED_HORIZON, TWO_STAGE, Predictor
+
+from .conftest import SMALL_HISTORY, make_scene
+
+RADIUS = dataclasses.replace(SMALL_HISTORY, edges="radius", edge_radius=0.15, mesh_space=True)
+
+
+def _models(config=RADIUS, seed: int = 0) -> list:
+    """APM and PPM at h=1 and h=5 with random weights and normalizers of their own (as trained ones have)."""
+    torch.manual_seed(seed)
+    models = [ActivityModel(config), PositionModel(config), ActivityModel(config), PositionModel(config)]
+    for model in models:
+        model.template = 0.05 * torch.randn(4, 3)
+        for norm in (model.node_norm, model.edge_norm, model.global_norm):
+            norm.mean.copy_(0.1 * torch.randn_like(norm.mean))
+            norm.std.copy_(0.5 + torch.rand_like(norm.std))
+        if isinstance(model, PositionModel):
+            model.target_norm.std.fill_(0.01)
+    models[2].template = models[3].template = models[0].template = models[1].template
+    return [m.eval() for m in models]
+
+
+def _predictor(models: list) -> Predictor:
+    return Predictor(*models, make_scene(1, 2).connectivity).eval()
+
+
+def _between(p: torch.Tensor) -> float:
+    """A gate between two of the probabilities near their median: it keeps some nodes and moves others."""
+    values = p.flatten().sort().values
+    middle = len(values) // 2
+    return float(values[middle - 1 : middle + 1].mean())
+
+
+@pytest.mark.parametrize("scenes", [1, 2])
+def test_a_paired_predictor_rolls_out_as_the_two_models_apart(scenes):
+    models = _models()
+    apart = _predictor(copy.deepcopy(models))
+    paired = _predictor(copy.deepcopy(models)).pair()
+    assert paired.pair1.paired and paired.pair5.paired and not apart.pair1.paired
+    scene = make_scene(scenes, 2, valid=[2, 1][:scenes])
+    t = scene.tensors()
+    trajectory = torch.cumsum(torch.full((scenes, 11, 3), 0.01), dim=1)
+    with torch.no_grad():
+        graph = apart.ppm1.graph(scene)
+        out = paired.pair1(*graph)
+        torch.testing.assert_close(out[0, ..., :2], apart.apm1.outputs(graph, True)[-1], atol=1e-5, rtol=0)
+        torch.testing.assert_close(out[1], apart.ppm1.outputs(graph, True)[-1], atol=1e-5, rtol=0)
+        for predictor in (apart, paired):
+            predictor.moving_threshold = _between(apart.apm1(scene)[0])
+            predictor.moving_threshold_h5 = _between(apart.apm5(scene)[0])
+        scripted = script(paired)
+        for mode in (TWO_STAGE, MIXED_HORIZON):
+            want = apart.rollout(mode, 10, *t[:6], trajectory, t.action_radius, *t[9:])
+            for got in (paired.rollout(mode, 10, *t[:6], trajectory, t.action_radius, *t[9:]),
+                        scripted.rollout(mode, 10, *t[:6], trajectory, t.action_radius, *t[9:])):  # fmt: skip
+                torch.testing.assert_close(got[0], want[0], atol=1e-5, rtol=0)
+                torch.testing.assert_close(got[1], want[1], atol=1e-5, rtol=0)
+
+
+def test_the_paired_nets_parameters_are_views_of_the_stacks_so_a_bundle_holds_each_once():
+    models = _models()
+    before = {name: p.clone() for name, p in models[0].named_parameters()}
+    paired = pair(models[0], models[1])
+    head = models[0].net.head.weight
+    assert head.shape == before["net.head.weight"].shape  # the APM's 2 outputs, a view of the 3-row stack
+    assert head.data_ptr() == paired.head_weight.data_ptr()
+    assert models[1].net.head.weight.data_ptr() == paired.head_weight[1].data_ptr()
+    assert models[0].node_norm.mean.data_ptr() == paired.norms[0].data_ptr()
+    for name, p in models[0].named_parameters():
+        torch.testing.assert_close(p, before[name], atol=0, rtol=0)
+    sizes = []
+    for predictor in (_predictor(_models()), _predictor(_models()).pair()):
+        buffer = io.BytesIO()
+        torch.jit.save(script(predictor), buffer)
+        sizes.append(len(buffer.getvalue()))
+    # Stacked copies would add the four models' weights again (some 40% of this file).
+    assert sizes[1] < 1.1 * sizes[0], sizes
+
+
+def test_only_sparse_nets_of_one_architecture_pair():
+    radius = _models()
+    assert can_pair(radius[0], radius[1])
+    full = _models(config=dataclasses.replace(RADIUS, edges="full"))
+    narrow = _models(config=dataclasses.replace(RADIUS, **HALF))
+    wide = _models(config=dataclasses.replace(RADIUS, **DOUBLE))
+    deeper = _models(config=dataclasses.replace(RADIUS, processing_steps=3))
+    assert not can_pair(full[0], full[1])
+    assert can_pair(narrow[0], narrow[1]) and can_pair(wide[0], wide[1])
+    assert not can_pair(narrow[0], wide[1]) and not can_pair(radius[0], deeper[1])
+    with pytest.raises(ValueError, match="only two sparse nets of one architecture pair"):
+        pair(full[0], full[1])
+    predictor = _predictor(full).pair()
+    assert not predictor.pair1.paired and not predictor.pair5.paired
