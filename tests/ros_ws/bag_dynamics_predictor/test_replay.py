@@ -60,8 +60,9 @@ def test_replay_through_the_node_equals_offline_evaluation(service_node, bundle,
     long = replayed["long_horizon"]["pushing"]
     assert long["two-stage"]["keypoints_mean"] != pytest.approx(long["mixed-horizon"]["keypoints_mean"])
     assert long["one-stage"]["keypoints_mean"] != pytest.approx(long["two-stage"]["keypoints_mean"])
-    latency = replayed["latency_60_step_rollout"]
-    assert latency["steps"] == 6 and 0 < latency["p50_ms"] <= latency["p99_ms"]
+    for key in ("latency_60_step_rollout", "latency_60_step_rollout_arrays_only"):  # PoseArrays, then arrays only
+        latency = replayed[key]
+        assert latency["steps"] == 6 and 0 < latency["p50_ms"] <= latency["p99_ms"], key
     assert replayed["latency_topic_to_rollout"]["p50_ms"] > 0
     for name in ("report.md", "single_step.csv", "long_horizon_pushing.png"):
         assert (out / name).stat().st_size > 0
