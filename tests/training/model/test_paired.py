@@ -106,3 +106,21 @@ def test_only_sparse_nets_of_one_architecture_pair():
         pair(full[0], full[1])
     predictor = _predictor(full).pair()
     assert not predictor.pair1.paired and not predictor.pair5.paired
+
+
+@pytest.mark.parametrize("rows", [33, 2048])  # one scene's nodes; a batch's edges (the GEMM means)
+def test_the_stacked_layer_norm_is_each_models_own(rows):
+    from bag_dynamics_training.model.graph_net import GEMM_NORM_ROWS, LayerNorm
+    from bag_dynamics_training.model.paired import stacked_layer_norm
+
+    torch.manual_seed(0)
+    norms = [LayerNorm(32).eval() for _ in range(2)]
+    for norm in norms:
+        norm.weight.data.uniform_(0.5, 1.5)
+        norm.bias.data.normal_()
+    x = torch.randn(2, rows, 32)
+    with torch.no_grad():
+        got = stacked_layer_norm(x, torch.stack([n.weight for n in norms]), torch.stack([n.bias for n in norms]),
+                                 norms[0].eps, GEMM_NORM_ROWS)  # fmt: skip
+        for i, norm in enumerate(norms):
+            torch.testing.assert_close(got[i], norm(x[i]), atol=1e-5, rtol=0)

@@ -52,10 +52,16 @@ class LayerNorm(nn.LayerNorm):
     def forward(self, x: Tensor) -> Tensor:
         if self.training or x.requires_grad or x.dim() != 2 or x.shape[0] < self.gemm_rows:
             return nn.functional.layer_norm(x, self.normalized_shape, self.weight, self.bias, self.eps)
-        averaging = torch.full((x.shape[-1], 1), 1.0 / x.shape[-1], dtype=x.dtype, device=x.device)
-        centred = x - torch.matmul(x, averaging)
-        scale = torch.rsqrt(torch.matmul(centred.square(), averaging) + self.eps)
-        return torch.addcmul(self.bias, centred * scale, self.weight)
+        return layer_norm_by_gemm(x, self.weight, self.bias, self.eps)
+
+
+def layer_norm_by_gemm(x: Tensor, weight: Tensor, bias: Tensor, eps: float) -> Tensor:
+    """LayerNorm over the last dimension with the row means as matrix products (``weight`` and ``bias``
+    broadcast against ``x``): :class:`LayerNorm`'s inference on many rows, and the paired nets' (paired.py)."""
+    averaging = torch.full((x.shape[-1], 1), 1.0 / x.shape[-1], dtype=x.dtype, device=x.device)
+    centred = x - torch.matmul(x, averaging)
+    scale = torch.rsqrt(torch.matmul(centred.square(), averaging) + eps)
+    return torch.addcmul(bias, centred * scale, weight)
 
 
 def relu_layers(inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> tuple[list[nn.Module], int]:

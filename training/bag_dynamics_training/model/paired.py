@@ -26,6 +26,7 @@ from bag_dynamics_training.model.graph_net import (
     LayerNorm,
     NodeMLP,
     SparseEncodeProcessDecode,
+    layer_norm_by_gemm,
 )
 from bag_dynamics_training.model.modules import SceneGraphModel
 
@@ -62,10 +63,7 @@ def stacked_layer_norm(x: Tensor, weight: Tensor, bias: Tensor, eps: float, gemm
     if x.shape[1] < gemm_rows:
         normalized = nn.functional.layer_norm(x, [x.shape[-1]], None, None, eps)
         return torch.addcmul(bias.unsqueeze(1), normalized, weight.unsqueeze(1))
-    averaging = torch.full((x.shape[-1], 1), 1.0 / x.shape[-1], dtype=x.dtype, device=x.device)
-    centred = x - torch.matmul(x, averaging)
-    scale = torch.rsqrt(torch.matmul(centred.square(), averaging) + eps)
-    return torch.addcmul(bias.unsqueeze(1), centred * scale, weight.unsqueeze(1))
+    return layer_norm_by_gemm(x, weight.unsqueeze(1), bias.unsqueeze(1), eps)
 
 
 class StackedNodeMLP(nn.Module):
@@ -215,11 +213,7 @@ class _Stacker:
             tensors = [torch.cat([t, t.new_zeros(rows - t.shape[0], *t.shape[1:])]) for t in tensors]
         stacked = torch.stack(tensors)
         for i, owner in enumerate(owners):
-            view = stacked[i, : getattr(owner, leaf).shape[0]]
-            if leaf in owner._parameters:
-                setattr(owner, leaf, nn.Parameter(view, requires_grad=False))
-            else:
-                setattr(owner, leaf, view)
+            _bind(owner, leaf, stacked[i, : getattr(owner, leaf).shape[0]])
         return stacked
 
     def joined(self, paths: tuple[str, str]) -> Tensor:
@@ -229,10 +223,17 @@ class _Stacker:
         for i, module in enumerate(self.modules):
             start = 0
             for path, t in zip(paths, parts[i], strict=True):
-                owner = module.get_submodule(path.rsplit(".", 1)[0])
-                owner.weight = nn.Parameter(stacked[i, start : start + t.shape[0]], requires_grad=False)
+                _bind(module.get_submodule(path.rsplit(".", 1)[0]), "weight", stacked[i, start : start + t.shape[0]])
                 start += t.shape[0]
         return stacked
+
+
+def _bind(owner: nn.Module, leaf: str, view: Tensor) -> None:
+    """Make ``owner``'s parameter or buffer ``leaf`` the view ``view`` of a stack (no gradient: inference only)."""
+    if leaf in owner._parameters:
+        setattr(owner, leaf, nn.Parameter(view, requires_grad=False))
+    else:
+        setattr(owner, leaf, view)
 
 
 def _mlp(stack: _Stacker, path: str, module: nn.Module, skip_first: bool = False) -> StackedMLP:

@@ -292,15 +292,15 @@ class RolloutAdapter:
         PoseArrays empty (the light response of ``arrays_only``).
         """
         steps, num_keypoints, num_spheres = keypoints.shape[0], keypoints.shape[1], spheres.shape[1]
-        rollout = Rollout(header=scene.header, mode=mode, time_step=float(time_step), steps=steps,
-                          num_keypoints=num_keypoints, num_spheres=num_spheres,
-                          keypoint_positions=float32_array(keypoints),
-                          sphere_positions=float32_array(spheres))  # fmt: skip
         start = stamp_ns(scene)
         last = start + round(steps * time_step * 1e9)
         if last // 1_000_000_000 > MAX_STAMP_SECONDS:
             raise RequestError(f"the input is stamped {start / 1e9:.3f} s: the rollout's last step would be stamped "
                                f"past {MAX_STAMP_SECONDS} s, which builtin_interfaces/Time cannot hold")  # fmt: skip
+        rollout = Rollout(header=scene.header, mode=mode, time_step=float(time_step), steps=steps,
+                          num_keypoints=num_keypoints, num_spheres=num_spheres,
+                          keypoint_positions=float32_array(keypoints),
+                          sphere_positions=float32_array(spheres))  # fmt: skip
         if not poses:
             return rollout
         for k in range(steps):
