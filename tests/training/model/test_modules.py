@@ -4,6 +4,7 @@ import dataclasses
 
 import pytest
 import torch
+from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.model.modules import ActivityModel, PositionModel
 from bag_dynamics_training.scene import SceneBatch
 
@@ -167,7 +168,6 @@ def test_velocity_residual_starts_from_the_damped_velocity_baseline():
         # A zero residual (after un-normalizing) is the fitted damped-velocity prediction.
         positions = model.to_positions(model.target_norm(zero), current, previous, scene.action_start, scene.action_end)
     torch.testing.assert_close(positions, target, atol=1e-5, rtol=0)
-    from bag_dynamics_training.errors import ConfigError
 
     with pytest.raises(ConfigError, match="velocity_residual needs motion_history and predict_displacement"):
         dataclasses.replace(SMALL, velocity_residual=True)
@@ -310,7 +310,6 @@ def test_linear_prior_starts_from_the_linear_dynamics_baseline():
     fresh = PositionModel(config)
     fresh.load_state_dict(model.state_dict())
     torch.testing.assert_close(fresh.linear_keypoint, model.linear_keypoint)
-    from bag_dynamics_training.errors import ConfigError
 
     with pytest.raises(ConfigError, match="linear_prior and velocity_residual"):
         dataclasses.replace(config, velocity_residual=True)
@@ -353,6 +352,34 @@ def test_radius_graph_edges_by_hand():
                         for f, value in zip(dataclasses.fields(pad), pad.tensors(), strict=True)})  # fmt: skip
     _, _, _, _, receivers2, senders2 = model.graph(two.tensors())
     assert receivers2.tolist() == [0, 1, 4, 5] and senders2.tolist() == [1, 0, 5, 4]
+
+
+def test_surface_radius_links_a_large_sphere_by_its_gap():
+    """With edge_distance surface the radius bounds the gap between surfaces:
+    a 0.7 m sphere 3.16 m from keypoint 0 (gap 2.46 m) is linked to it at
+    2.5 m, not to keypoint 1 (gap 3.04 m); by centres it is linked to neither.
+    Padding stays unlinked whatever its radius."""
+    scene = _by_hand_scene()
+    big = scene.replace(spheres=torch.tensor([[[0.0, 0.0, 3.0], [1.0, 0.0, 0.1]]]),
+                        sphere_radii=torch.tensor([[0.7, 5.0]]), sphere_mask=torch.tensor([[True, False]]),
+                        previous_spheres=torch.tensor([[[0.0, 0.0, 3.0], [1.0, 0.0, 0.1]]]))  # fmt: skip
+    template = torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    centre = PositionModel(RADIUS)
+    surface = PositionModel(dataclasses.replace(RADIUS, edge_distance="surface"))
+    centre.template = surface.template = template
+
+    def pairs(model: PositionModel) -> list[tuple[int, int]]:
+        _, _, _, _, receivers, senders = model.graph(big.tensors())
+        return [(int(r), int(s)) for r, s in zip(receivers.tolist(), senders.tolist(), strict=True)]
+
+    assert pairs(centre) == [(0, 1), (1, 0)]
+    assert pairs(surface) == [(0, 1), (0, 2), (1, 0), (2, 0)]
+    assert not surface.builds_the_graph_of(centre)
+    with torch.no_grad():
+        scripted = torch.jit.script(surface.eval())
+        torch.testing.assert_close(scripted(big.tensors())[0], surface(big.tensors())[0])
+    with pytest.raises(ConfigError, match="edge_distance must be one of"):
+        dataclasses.replace(RADIUS, edge_distance="gap")
 
 
 def test_radius_graph_trains_and_scripts():

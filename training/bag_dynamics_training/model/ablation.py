@@ -95,6 +95,10 @@ VARIANTS.update({
                                                           "edge_radius": 0.1}),
     "mesh-space-linear-prior-rollout-8-radius-0.15": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
                                                                "edges": "radius", "edge_radius": 0.15}),
+    # The 0.1 m radius between surfaces: a sphere is linked to what it could touch within 0.1 m.
+    "mesh-space-linear-prior-rollout-8-radius-surface": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
+                                                                  "edges": "radius", "edge_radius": 0.1,
+                                                                  "edge_distance": "surface"}),
 })  # fmt: skip
 RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "linear-prior", "rollout-8",
                    "mesh-space-linear-prior", "mesh-space-rollout-8", "linear-prior-rollout-8",

@@ -27,6 +27,7 @@ DEVICES = ("cpu", "cuda")
 NOISE_UNITS = ("m", "step")
 LR_SCHEDULES = ("constant", "cosine")
 EDGE_SETS = ("full", "radius")
+EDGE_DISTANCES = ("centre", "surface")
 
 
 def _sizes(name: str, sizes: tuple[int, ...]) -> tuple[int, ...]:
@@ -77,6 +78,11 @@ class ModelConfig:
     # quarter of the full graph's edges, so a pass costs about a quarter).
     edges: str = "full"
     edge_radius: float = 0.1
+    # What edge_radius measures. "centre": the distance between node centres.
+    # "surface": the gap between their surfaces (the distance less both radii:
+    # a sphere's, ~0 for a keypoint), so a sphere touching the bag between two
+    # keypoints is linked to them whatever its size, for a few more edges.
+    edge_distance: str = "centre"
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -94,6 +100,8 @@ class ModelConfig:
             raise ConfigError(f"edges must be one of {EDGE_SETS}, got {self.edges!r}")
         if not self.edge_radius > 0:
             raise ConfigError(f"edge_radius must be > 0 metres, got {self.edge_radius}")
+        if self.edge_distance not in EDGE_DISTANCES:
+            raise ConfigError(f"edge_distance must be one of {EDGE_DISTANCES}, got {self.edge_distance!r}")
         if self.linear_prior and self.velocity_residual:
             raise ConfigError("linear_prior and velocity_residual are two priors of the same step; choose one")
 

@@ -16,7 +16,9 @@ graph themselves, the way the reference did:
 * edges: every ordered pair (``edges: full``, the paper's), or with
   ``edges: radius`` the keypoint connectivity plus every pair closer than
   ``edge_radius`` in world space, no self edges (MeshGraphNets' mesh and world
-  edges), as an edge list with receiver and sender indices;
+  edges), as an edge list with receiver and sender indices; with
+  ``edge_distance: surface`` the radius bounds the gap between the nodes'
+  surfaces (centre distance less both radii) instead;
 * global features (4): the controlled object's motion over the horizon
   (``action_end - action_start``) and its radius;
 * with ``mesh_space`` (MeshGraphNets' mesh space): nodes also carry their
@@ -133,6 +135,7 @@ class SceneGraphModel(nn.Module):
         self.mesh_space = bool(config.mesh_space)
         self.radius_edges = config.edges == "radius"
         self.edge_radius = float(config.edge_radius)
+        self.surface_edges = config.edge_distance == "surface"
         node_in = NODE_FEATURES + (HISTORY_FEATURES if self.motion_history else 0)
         node_in += MESH_NODE_FEATURES if self.mesh_space else 0
         edge_in = EDGE_FEATURES + (MESH_EDGE_FEATURES if self.mesh_space else 0)
@@ -228,7 +231,12 @@ class SceneGraphModel(nn.Module):
         senders = receivers
         if self.radius_edges:
             eye = torch.eye(n, dtype=torch.bool, device=keypoints.device)
-            near = (difference.square().sum(-1) < self.edge_radius**2) | (pairs[..., 0] > 0)
+            distance2 = difference.square().sum(-1)
+            if self.surface_edges:
+                near = distance2 < (self.edge_radius + radius.unsqueeze(2) + radius.unsqueeze(1)).square()
+            else:
+                near = distance2 < self.edge_radius**2
+            near = near | (pairs[..., 0] > 0)
             near = near & ~eye & mask.unsqueeze(2) & mask.unsqueeze(1)
             index = near.nonzero()  # (E, 3): scene, receiver, sender; row-major, so deterministic
             receivers = index[:, 0] * n + index[:, 1]
@@ -264,7 +272,7 @@ class SceneGraphModel(nn.Module):
         """Whether :meth:`graph` gives ``other``'s features for every scene:
         the same settings and rest template (an APM and a PPM trained on one
         task's data have them), so a two-stage step builds one graph for both."""
-        settings = ("keypoint_radius", "motion_history", "mesh_space", "radius_edges", "edge_radius")
+        settings = ("keypoint_radius", "motion_history", "mesh_space", "radius_edges", "edge_radius", "surface_edges")
         return all(getattr(self, name) == getattr(other, name) for name in settings) and bool(
             self.template.shape == other.template.shape and torch.equal(self.template, other.template)
         )
