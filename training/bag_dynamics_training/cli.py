@@ -287,7 +287,9 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--splits", nargs="+", default=["train", "valid", "test"], help="splits to generate")
     simulate.add_argument("--counts", nargs="+", type=int, default=[800, 100, 100], help="trajectories per split")
     simulate.add_argument("--seed", type=int, default=0, help="base seed; each trajectory derives its own")
-    simulate.add_argument("--out", type=Path, required=True, help="folder for the task files (resumed)")
+    simulate.add_argument(
+        "--out", type=Path, required=True, help="folder for the task files (resumed; a larger count grows a file)"
+    )
     simulate.add_argument(
         "--spacing", type=float, default=0.02, help="mesh resolution in metres (0.0145: ~1277 vertices)"
     )

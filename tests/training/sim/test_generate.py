@@ -104,3 +104,33 @@ def test_resuming_with_other_settings_or_seed_is_refused(tmp_path):
         with pytest.raises(ConfigError, match="unfinished shards were made with other settings or seed"):
             generate([1], ["train"], {"train": 1}, tmp_path, seed=seed, settings=settings, progress=False)
     assert not list(shards.glob("*/*.npz"))  # nothing was simulated
+
+
+def test_a_larger_count_grows_a_file_to_what_a_fresh_run_writes(tmp_path):
+    import pytest
+    from bag_dynamics_training.errors import ConfigError
+    from bag_dynamics_training.sim.generate import RECORD_ATTR
+
+    grown, fresh = tmp_path / "grown", tmp_path / "fresh"
+    generate([2], ["train"], {"train": 1}, grown, seed=5, settings=FAST, progress=False)
+    report = generate([2], ["train"], {"train": 2}, grown, seed=5, settings=FAST, progress=False)
+    assert report.trajectories == 1  # only the new trajectory is simulated
+    generate([2], ["train"], {"train": 2}, fresh, seed=5, settings=FAST, progress=False)
+    name = task(2).file_name("train")
+    with h5py.File(grown / name) as a, h5py.File(fresh / name) as b:
+        assert set(a) == set(b)
+        for key in a:
+            np.testing.assert_array_equal(a[key][()], b[key][()], err_msg=key)
+        assert dict(a.attrs) == dict(b.attrs)
+    assert not (grown / SHARDS).exists()
+    with pytest.raises(ConfigError, match=f"{name}: holds 2 trajectories, 1 were asked for"):
+        generate([2], ["train"], {"train": 1}, grown, seed=5, settings=FAST, progress=False)
+    assert not (grown / SHARDS).exists()  # a refused run writes nothing
+    with pytest.raises(ConfigError, match=f"{name}: holds 2 trajectories made with other settings or seed"):
+        generate([2], ["train"], {"train": 3}, grown, seed=6, settings=FAST, progress=False)
+    with h5py.File(grown / name, "a") as f:  # a file from before files recorded their settings
+        del f.attrs[RECORD_ATTR]
+    with pytest.raises(ConfigError, match="or does not record them"):
+        generate([2], ["train"], {"train": 3}, grown, seed=5, settings=FAST, progress=False)
+    with h5py.File(grown / name) as f:
+        assert len(f["posCloth"]) == 2  # refused growth left the file as it was

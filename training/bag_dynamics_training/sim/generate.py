@@ -6,7 +6,10 @@ Each finished trajectory is written at once, atomically, as a shard
 (``<out>/.shards/<file stem>/<index>.npz``); a task file is assembled from its
 shards in the published layout when all exist, and the shards are removed. A
 killed run therefore loses at most the trajectories in flight, and running
-the same command again continues. Beside the task files go
+the same command again continues. A larger count for a split whose file
+exists grows it: trajectory i depends only on the seed and i, so the file's
+trajectories are kept and only the new ones simulated (the file records its
+seed and settings, which must match). Beside the task files go
 ``keypoint_spec.json`` and ``topo_<split>.pkl`` (the mesh's faces, in the
 published topology format). Physics failures are re-sampled and counted.
 """
@@ -37,6 +40,7 @@ from bag_dynamics_training.topology import save_topology
 
 SHARDS = ".shards"
 SETTINGS_FILE = "settings.json"
+RECORD_ATTR = "simulation"  # a task file's seed and settings (JSON), which growing it must match
 DEFAULT_COUNTS = {"train": 800, "valid": 100, "test": 100}
 
 
@@ -139,12 +143,15 @@ def prepare(
     chosen: list[Task] = [task(i) for i in tasks]
     out.mkdir(parents=True, exist_ok=True)
     shards = out / SHARDS
-    shards.mkdir(exist_ok=True)
     record = {"seed": seed, "settings": settings_record(settings)}
     settings_path = shards / SETTINGS_FILE
     if settings_path.is_file() and json.loads(settings_path.read_text()) != record:
         raise ConfigError(f"{settings_path}: unfinished shards were made with other settings or seed; "
                           "use another output folder or remove the shards")  # fmt: skip
+    finals = {(t.index, split): out / t.file_name(split) for t in chosen for split in splits}
+    # Every existing file is checked before anything is written, so a refused run leaves the folder as it was.
+    held = {key: _held(final, record, counts[key[1]]) if final.exists() else 0 for key, final in finals.items()}
+    shards.mkdir(exist_ok=True)
     settings_path.write_text(json.dumps(record, indent=1))
 
     mesh = build_bag(settings.shape)  # each worker builds its own simulator
@@ -159,16 +166,29 @@ def prepare(
     targets: list[tuple[Task, str, Path, Path]] = []
     for t in chosen:
         for split in splits:
-            final = out / t.file_name(split)
+            final = finals[t.index, split]
             shard_dir = shards / final.stem
             targets.append((t, split, final, shard_dir))
-            if final.exists():
+            if held[t.index, split] == counts[split]:
                 continue
             shard_dir.mkdir(exist_ok=True)
-            for index in range(counts[split]):
+            for index in range(held[t.index, split], counts[split]):
                 if not (shard_dir / f"{index:05d}.npz").exists():
                     jobs.append((Job(t.index, split, index, seed), str(shard_dir)))
     return Plan(out, settings, seed, dict(counts), mesh.num_vertices, mesh.spec, jobs, targets)
+
+
+def _held(final: Path, record: dict, count: int) -> int:
+    """How many trajectories an existing task file holds, checked for growing to ``count``."""
+    with TaskFile(final) as f:
+        held, attrs = len(f), dict(f.file.attrs)
+    if held > count:
+        raise ConfigError(f"{final}: holds {held} trajectories, {count} were asked for; "
+                          "use another output folder for fewer")  # fmt: skip
+    if held < count and attrs.get(RECORD_ATTR) != json.dumps(record, sort_keys=True):
+        raise ConfigError(f"{final}: holds {held} trajectories made with other settings or seed (or does not "
+                          f"record them), so it cannot grow to {count}; use another output folder")  # fmt: skip
+    return held
 
 
 def simulate_job(settings: SimSettings, job: Job, shard_dir: str) -> tuple[Job, int]:
@@ -215,18 +235,28 @@ def assemble(plan: Plan) -> Report:
     the statistics on files written without them. Raises if a shard is missing."""
     files = []
     statistics: dict[str, dict[str, float]] = {}
+    record = json.dumps({"seed": plan.seed, "settings": settings_record(plan.settings)}, sort_keys=True)
     for _, split, final, shard_dir in plan.targets:
-        if not final.exists():
-            loaded = [_load_shard(shard_dir / f"{i:05d}.npz") for i in range(plan.counts[split])]
+        kept: list[Trajectory] = []
+        earlier_failures = 0
+        if final.exists():
+            with TaskFile(final) as f:
+                if len(f) < plan.counts[split]:  # growing (prepare checked the record)
+                    kept = [f.trajectory(i) for i in range(len(f))]
+                    earlier_failures = int(f.file.attrs.get("resampled_failures", 0))
+        if not final.exists() or kept:
+            loaded = [_load_shard(shard_dir / f"{i:05d}.npz") for i in range(len(kept), plan.counts[split])]
+            trajectories = kept + [tr for tr, _ in loaded]
             attrs = {
                 "generator": "bag_dynamics_training.sim",
                 "spacing": plan.settings.shape.spacing,
                 "vertices": plan.mesh_vertices,
-                "resampled_failures": sum(f for _, f in loaded),
+                "resampled_failures": earlier_failures + sum(f for _, f in loaded),
                 "seed": plan.seed,
-                **data_statistics([tr for tr, _ in loaded], plan.spec),
+                RECORD_ATTR: record,
+                **data_statistics(trajectories, plan.spec),
             }
-            write_task_file(final, [tr for tr, _ in loaded], attrs=attrs)
+            write_task_file(final, trajectories, attrs=attrs)  # replaces a grown file only once complete
             shutil.rmtree(shard_dir)
         else:
             with TaskFile(final) as f:
