@@ -34,6 +34,7 @@ def test_the_runs_own_model_and_mode_choose_what_the_run_chose(run, tmp_path):
     for mine, theirs in zip(again["rows"], results["rows"], strict=True):
         assert mine["spearman"] == pytest.approx(theirs["spearman"])
         assert mine["chosen_rank"] == theirs["chosen_rank"]
+        np.testing.assert_allclose(mine["predicted_costs_m"], theirs["predicted_costs_m"], rtol=1e-6)
     # The goals, simulated once, are the run's own.
     goals = np.load(out / GOALS)
     for index in range(2):
@@ -53,6 +54,7 @@ def test_another_mode_is_scored_by_the_runs_simulations(run, tmp_path):
         assert mine["simulated_cost_m"]["chosen"] == costs[mine["chosen"]]
         assert mine["simulated_cost_m"]["random"] == costs[theirs["random"]]
         assert mine["chosen_beats_random"] == (costs[mine["chosen"]] < costs[theirs["random"]])
+        assert mine["chosen"] == int(np.argmin(mine["predicted_costs_m"]))
     assert json.loads((tmp_path / "one" / "rescore.json").read_text())["mode"] == "one-stage"
 
 

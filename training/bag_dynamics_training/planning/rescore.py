@@ -114,6 +114,7 @@ class Rescoring:
             "random_regret_m": random - row["oracle_cost_m"],
             "chosen_rank": rank,
             "spearman": rho,
+            "predicted_costs_m": plan.costs.tolist(),  # every candidate's, as the run's rows have them
             "planning_s": plan.seconds,
         }
 
