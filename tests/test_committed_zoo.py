@@ -9,6 +9,7 @@ import re
 from bag_dynamics_training.model.bundle import read_manifest
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.publish import published_with
+from bag_dynamics_training.zoo.summary import other_counts
 from support import ROOT
 
 BUNDLES = ROOT / "ros_ws" / "src" / "bag_dynamics_predictor" / "bundles"
@@ -39,9 +40,11 @@ def test_every_bundle_is_one_file_of_at_most_4_mb_with_its_report_test_bag_and_s
     assert f"{len(bundles)} of 20 tasks published" in summary
 
 
-def test_the_whole_zoo_is_at_most_100_mb():
+def test_the_whole_zoo_is_at_most_110_mb():
+    # 20 bundles, reports and test bags take about 75 MB; the rest is the training splits kept so that a
+    # bundle can be trained again without its simulation (task 1's 128 trajectories: 14 MB, 45 core-minutes).
     total = _size(MODELS) + _size(BUNDLES)
-    assert total <= 100 * 1024**2, f"{total / 1e6:.1f} MB"
+    assert total <= 110 * 1024**2, f"{total / 1e6:.1f} MB"
 
 
 def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
@@ -60,6 +63,9 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
         return sorted(int(x) for x in said.group(1).split(",")) if said else []
 
     assert named(r"not trained with them \(yet\)") == sorted(stale), summary[:2000]
+    # Tasks trained on more (or fewer) trajectories than the zoo's default are named with their counts.
+    said = dict(re.findall(r"task (\d+) \((\d+/\d+/\d+)\)", summary.split("## ", 1)[0]))
+    assert {int(k): v for k, v in said.items()} == other_counts(ROOT, published), summary[:2000]
     assert named(r"PPMs of the variant their own ablation chose \(`models/task<N>/zoo_ablation/`\)") == sorted(ablated)
     for index in ablated:
         chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())

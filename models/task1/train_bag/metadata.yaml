@@ -11,15 +11,15 @@ rosbag2_bagfile_information:
     bag_dynamics.split: train
     bag_dynamics.task: s1_soft_ballin_f_f_ballmove
   duration:
-    nanoseconds: 453300000000
+    nanoseconds: 907700000000
   files:
   - duration:
-      nanoseconds: 453300000000
-    message_count: 11777
+      nanoseconds: 907700000000
+    message_count: 23553
     path: s1_soft_ballin_f_f_ballmove_train.mcap
     starting_time:
       nanoseconds_since_epoch: 1000000000
-  message_count: 11777
+  message_count: 23553
   relative_file_paths:
   - s1_soft_ballin_f_f_ballmove_train.mcap
   ros_distro: rosbags
@@ -27,7 +27,7 @@ rosbag2_bagfile_information:
     nanoseconds_since_epoch: 1000000000
   storage_identifier: mcap
   topics_with_message_count:
-  - message_count: 3904
+  - message_count: 7808
     topic_metadata:
       name: /bag_dynamics/keypoints
       offered_qos_profiles: []
@@ -35,7 +35,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/PointCloud2
       type_description_hash: 
         RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5
-  - message_count: 3904
+  - message_count: 7808
     topic_metadata:
       name: /bag_dynamics/spheres
       offered_qos_profiles: []
@@ -43,7 +43,7 @@ rosbag2_bagfile_information:
       type: sensor_msgs/msg/PointCloud2
       type_description_hash: 
         RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5
-  - message_count: 3904
+  - message_count: 7808
     topic_metadata:
       name: /bag_dynamics/action
       offered_qos_profiles: []
@@ -51,7 +51,7 @@ rosbag2_bagfile_information:
       type: bag_dynamics_msgs/msg/Action
       type_description_hash: 
         RIHS01_64d9867a38d716a6b7b90841e0a090a4425d06b88c96939308ca0328227ad0d6
-  - message_count: 64
+  - message_count: 128
     topic_metadata:
       name: /bag_dynamics/episode
       offered_qos_profiles: []

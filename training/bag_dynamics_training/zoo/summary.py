@@ -17,6 +17,7 @@ import numpy as np
 
 from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.tasks import task
+from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS, published_with
 
 SUMMARY = "README.md"
@@ -195,16 +196,30 @@ def _budget(root: Path, index: int) -> str:
 
 def stale_tasks(root: Path, indices: list[int]) -> list[int]:
     """The published tasks not made with bagdyn zoo's default models and budget."""
-    from bag_dynamics_training.zoo.config import ZooConfig
-
     defaults = ZooConfig()
     return [i for i in indices if not published_with(root, i, defaults)]
+
+
+def other_counts(root: Path, indices: list[int]) -> dict[int, str]:
+    """The published tasks trained on other trajectory counts than the zoo's default, with theirs (train/valid/test)."""
+    default = ZooConfig().split_counts
+    found = {}
+    for index in indices:
+        path = root / MODELS / f"task{index}" / BUDGET_FILE
+        counts = json.loads(path.read_text()).get("trajectories", {}) if path.is_file() else {}
+        if counts and counts != default:
+            found[index] = "/".join(str(counts.get(s, "?")) for s in default)
+    return found
 
 
 def _recipe(root: Path, indices: list[int]) -> str:
     stale = stale_tasks(root, indices)
     text = (f"Training settings: {len(indices) - len(stale)} of {len(indices)} tasks were made with the default "
             "models and budget of `bagdyn zoo` (`training/configs/`, `bagdyn zoo --help`)")  # fmt: skip
+    counts = other_counts(root, indices)
+    if counts:
+        text = (f"{text}, on {'/'.join(map(str, ZooConfig().counts))} trajectories but for "
+                + ", ".join(f"task {i} ({c})" for i, c in counts.items()))  # fmt: skip
     if not stale:
         return text + "."
     from bag_dynamics_training.zoo.publish import ABLATION_DIR, models_dir
