@@ -9,7 +9,7 @@ import re
 from bag_dynamics_training.model.bundle import read_manifest
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.publish import published_with
-from bag_dynamics_training.zoo.summary import other_counts
+from bag_dynamics_training.zoo.summary import other_counts, ppm_budgets
 from support import ROOT
 
 BUNDLES = ROOT / "ros_ws" / "src" / "bag_dynamics_predictor" / "bundles"
@@ -53,7 +53,9 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     # Tasks an ablating zoo made (PPMs of the variant their validation split chose) are named apart, and
     # their bundles' PPMs are that variant.
     published = [int(b.name.removeprefix("task")) for b in sorted(BUNDLES.glob("task*"))]
-    other = [i for i in published if not published_with(ROOT, i, ZooConfig())]
+    budgets = ppm_budgets(ROOT, published)
+    other = [i for i in published if not published_with(ROOT, i, ZooConfig())
+             and not (i in budgets and published_with(ROOT, i, ZooConfig(ppm_epochs=budgets[i])))]  # fmt: skip
     ablated = [i for i in other if (MODELS / f"task{i}" / "zoo_ablation" / "ablation.json").is_file()]
     stale = [i for i in other if i not in ablated]
     summary = (MODELS / "README.md").read_text()
@@ -66,6 +68,10 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     # Tasks trained on more (or fewer) trajectories than the zoo's default are named with their counts.
     said = dict(re.findall(r"task (\d+) \((\d+/\d+/\d+)\)", summary.split("## ", 1)[0]))
     assert {int(k): v for k, v in said.items()} == other_counts(ROOT, published), summary[:2000]
+    # So are tasks whose PPMs had another epoch cap, with it; each of their bundles' PPMs has that cap.
+    caps = re.search(r"a PPM epoch cap of \d+ but for ([^;.]+)[;.]", summary)
+    said = dict(re.findall(r"task (\d+) \((\d+)\)", caps.group(1))) if caps else {}
+    assert {int(k): int(v) for k, v in said.items()} == budgets, summary[:2000]
     assert named(r"PPMs of the variant their own ablation chose \(`models/task<N>/zoo_ablation/`\)") == sorted(ablated)
     for index in ablated:
         chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())

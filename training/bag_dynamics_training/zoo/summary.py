@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from bag_dynamics_training.atomic import write_text
+from bag_dynamics_training.model.bundle import read_manifest
 from bag_dynamics_training.tasks import task
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS, published_with
@@ -212,14 +213,33 @@ def other_counts(root: Path, indices: list[int]) -> dict[int, str]:
     return found
 
 
+def ppm_budgets(root: Path, indices: list[int]) -> dict[int, int]:
+    """The published tasks whose PPMs had another epoch cap than the zoo's default, with theirs."""
+    from bag_dynamics_training.zoo.publish import bundle_dir
+
+    found = {}
+    for index in indices:
+        record = read_manifest(bundle_dir(root, index))["modules"].get("ppm_h1", {}).get("config", {})
+        epochs = record.get("max_epochs")
+        if epochs is not None and epochs != ZooConfig().ppm_epochs:
+            found[index] = int(epochs)
+    return found
+
+
 def _recipe(root: Path, indices: list[int]) -> str:
-    stale = stale_tasks(root, indices)
+    budgets = ppm_budgets(root, indices)
+    # A task made with the default models at another PPM epoch cap is not behind them: it is named with its cap.
+    stale = [i for i in stale_tasks(root, indices)
+             if i not in budgets or not published_with(root, i, ZooConfig(ppm_epochs=budgets[i]))]  # fmt: skip
     text = (f"Training settings: {len(indices) - len(stale)} of {len(indices)} tasks were made with the default "
             "models and budget of `bagdyn zoo` (`training/configs/`, `bagdyn zoo --help`)")  # fmt: skip
     counts = other_counts(root, indices)
     if counts:
         text = (f"{text}, on {'/'.join(map(str, ZooConfig().counts))} trajectories but for "
                 + ", ".join(f"task {i} ({c})" for i, c in counts.items()))  # fmt: skip
+    if budgets:
+        text = (f"{text}, with a PPM epoch cap of {ZooConfig().ppm_epochs} but for "
+                + ", ".join(f"task {i} ({e})" for i, e in budgets.items()))  # fmt: skip
     if not stale:
         return text + "."
     from bag_dynamics_training.zoo.publish import ABLATION_DIR, models_dir
