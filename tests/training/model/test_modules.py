@@ -318,19 +318,25 @@ def test_linear_prior_starts_from_the_linear_dynamics_baseline():
 
 
 RADIUS = dataclasses.replace(SMALL_HISTORY, mesh_space=True, edges="radius", edge_radius=2.5)
+TEMPLATE = torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # the by-hand scene's rest template
+
+
+def _with_padding(radius: float, padding_radius: float) -> SceneBatch:
+    """The by-hand scene with its sphere of ``radius`` at (0, 0, 3) and a padding slot 0.1 m from keypoint 0."""
+    return _by_hand_scene().replace(
+        spheres=torch.tensor([[[0.0, 0.0, 3.0], [1.0, 0.0, 0.1]]]),
+        sphere_radii=torch.tensor([[radius, padding_radius]]), sphere_mask=torch.tensor([[True, False]]),
+        previous_spheres=torch.tensor([[[0.0, 0.1, 3.0], [1.0, 0.0, 0.1]]]),
+    )  # fmt: skip
 
 
 def test_radius_graph_edges_by_hand():
     """Mesh edges (the connectivity) plus pairs closer than the radius, no self
     edges, none touching padding; each edge's features are the full graph's."""
-    scene = _by_hand_scene()
-    pad = scene.replace(spheres=torch.tensor([[[0.0, 0.0, 3.0], [1.0, 0.0, 0.1]]]),
-                        sphere_radii=torch.tensor([[0.05, 0.05]]), sphere_mask=torch.tensor([[True, False]]),
-                        previous_spheres=torch.tensor([[[0.0, 0.1, 3.0], [1.0, 0.0, 0.1]]]))  # fmt: skip
-    template = torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    pad = _with_padding(0.05, 0.05)
     model = PositionModel(RADIUS)
     full = PositionModel(dataclasses.replace(RADIUS, edges="full"))
-    model.template = full.template = template
+    model.template = full.template = TEMPLATE
     nodes, edges, _, mask, receivers, senders = model.graph(pad.tensors())
     assert mask.tolist() == [[True, True, True, False]]
     full_nodes, full_edges, *_ = full.graph(pad.tensors())
@@ -344,7 +350,7 @@ def test_radius_graph_edges_by_hand():
     apart = pad.replace(connectivity=torch.zeros(2, 2, dtype=torch.bool))
     assert model.graph(apart.tensors())[4].numel() == 2
     near = PositionModel(dataclasses.replace(RADIUS, edge_radius=1.5))
-    near.template = template
+    near.template = TEMPLATE
     assert near.graph(apart.tensors())[4].numel() == 0
     assert near.graph(pad.tensors())[4].numel() == 2  # mesh edges stay at any radius
     # Batched: indices count into the flattened nodes, scene by scene.
@@ -359,14 +365,10 @@ def test_surface_radius_links_a_large_sphere_by_its_gap():
     a 0.7 m sphere 3.16 m from keypoint 0 (gap 2.46 m) is linked to it at
     2.5 m, not to keypoint 1 (gap 3.04 m); by centres it is linked to neither.
     Padding stays unlinked whatever its radius."""
-    scene = _by_hand_scene()
-    big = scene.replace(spheres=torch.tensor([[[0.0, 0.0, 3.0], [1.0, 0.0, 0.1]]]),
-                        sphere_radii=torch.tensor([[0.7, 5.0]]), sphere_mask=torch.tensor([[True, False]]),
-                        previous_spheres=torch.tensor([[[0.0, 0.0, 3.0], [1.0, 0.0, 0.1]]]))  # fmt: skip
-    template = torch.tensor([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    big = _with_padding(0.7, 5.0)
     centre = PositionModel(RADIUS)
     surface = PositionModel(dataclasses.replace(RADIUS, edge_distance="surface"))
-    centre.template = surface.template = template
+    centre.template = surface.template = TEMPLATE
 
     def pairs(model: PositionModel) -> list[tuple[int, int]]:
         _, _, _, _, receivers, senders = model.graph(big.tensors())
