@@ -7,6 +7,7 @@ import json
 import re
 
 from bag_dynamics_training.model.bundle import read_manifest
+from bag_dynamics_training.model.config import ModelConfig, from_dict
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.publish import published_with
 from bag_dynamics_training.zoo.summary import other_counts, ppm_budgets
@@ -77,7 +78,9 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
         chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())
         modules = read_manifest(BUNDLES / f"task{index}")["modules"]
         for horizon in (1, 5):
-            assert modules[f"ppm_h{horizon}"]["config"]["model"] == chosen["model"], (index, horizon)
+            # As configs: a field added since the ablation ran takes its default in the older record.
+            made = from_dict(ModelConfig, modules[f"ppm_h{horizon}"]["config"]["model"])
+            assert made == from_dict(ModelConfig, chosen["model"]), (index, horizon)
 
 
 def test_committed_training_bags_are_their_tasks_and_carry_the_linear_baselines_of_their_bundle():
