@@ -143,7 +143,7 @@ def prepare(
     chosen: list[Task] = [task(i) for i in tasks]
     out.mkdir(parents=True, exist_ok=True)
     shards = out / SHARDS
-    record = {"seed": seed, "settings": settings_record(settings)}
+    record = _record(seed, settings)
     settings_path = shards / SETTINGS_FILE
     if settings_path.is_file() and json.loads(settings_path.read_text()) != record:
         raise ConfigError(f"{settings_path}: unfinished shards were made with other settings or seed; "
@@ -178,6 +178,15 @@ def prepare(
     return Plan(out, settings, seed, dict(counts), mesh.num_vertices, mesh.spec, jobs, targets)
 
 
+def _record(seed: int, settings: SimSettings) -> dict:
+    """What a folder's shards (settings.json) and its task files (RECORD_ATTR) were made with."""
+    return {"seed": seed, "settings": settings_record(settings)}
+
+
+def _record_attr(record: dict) -> str:
+    return json.dumps(record, sort_keys=True)
+
+
 def _held(final: Path, record: dict, count: int) -> int:
     """How many trajectories an existing task file holds, checked for growing to ``count``."""
     with TaskFile(final) as f:
@@ -185,7 +194,7 @@ def _held(final: Path, record: dict, count: int) -> int:
     if held > count:
         raise ConfigError(f"{final}: holds {held} trajectories, {count} were asked for; "
                           "use another output folder for fewer")  # fmt: skip
-    if held < count and attrs.get(RECORD_ATTR) != json.dumps(record, sort_keys=True):
+    if held < count and attrs.get(RECORD_ATTR) != _record_attr(record):
         raise ConfigError(f"{final}: holds {held} trajectories made with other settings or seed (or does not "
                           f"record them), so it cannot grow to {count}; use another output folder")  # fmt: skip
     return held
@@ -235,7 +244,7 @@ def assemble(plan: Plan) -> Report:
     the statistics on files written without them. Raises if a shard is missing."""
     files = []
     statistics: dict[str, dict[str, float]] = {}
-    record = json.dumps({"seed": plan.seed, "settings": settings_record(plan.settings)}, sort_keys=True)
+    record = _record_attr(_record(plan.seed, plan.settings))
     for _, split, final, shard_dir in plan.targets:
         kept: list[Trajectory] = []
         earlier_failures = 0

@@ -10,6 +10,7 @@ the long-horizon error per action with bands over tasks."""
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -19,9 +20,17 @@ from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.model.bundle import read_manifest
 from bag_dynamics_training.tasks import task
 from bag_dynamics_training.zoo.config import ZooConfig
-from bag_dynamics_training.zoo.publish import BUDGET_FILE, MODELS, published_with
+from bag_dynamics_training.zoo.publish import (
+    ABLATION_DIR,
+    BUDGET_FILE,
+    MODELS,
+    bundle_dir,
+    models_dir,
+    published_with,
+)
 
 SUMMARY = "README.md"
+DEFAULT = ZooConfig()  # bagdyn zoo's default models, budget and counts
 SINGLE = ("zero-motion", "damped-velocity", "one-stage", "two-stage")
 LONG = ("zero-motion", "damped-velocity", "one-stage", "two-stage", "mixed-horizon")
 LINEAR = ("linear-dynamics", "linear-follow")  # in reports evaluated since the action-aware baselines exist
@@ -180,11 +189,16 @@ def _linear_section(all_results: dict[int, dict]) -> list[str]:
     return [*lines, ""]
 
 
+def _budget_record(root: Path, index: int) -> dict | None:
+    """A published task's ``budget.json`` (None without one)."""
+    path = models_dir(root, index) / BUDGET_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
 def _budget(root: Path, index: int) -> str:
-    path = root / MODELS / f"task{index}" / BUDGET_FILE
-    if not path.is_file():
+    b = _budget_record(root, index)
+    if b is None:
         return "see the task's README"
-    b = json.loads(path.read_text())
     counts = b.get("trajectories", {})
     epochs = b.get("epochs", {})
     core = b.get("core_seconds", b.get("cpu_seconds"))  # cpu_seconds: its older name, same sum
@@ -196,18 +210,22 @@ def _budget(root: Path, index: int) -> str:
 
 
 def stale_tasks(root: Path, indices: list[int]) -> list[int]:
-    """The published tasks not made with bagdyn zoo's default models and budget."""
-    defaults = ZooConfig()
-    return [i for i in indices if not published_with(root, i, defaults)]
+    """The published tasks not made with bagdyn zoo's default models and budget. A task made with them at
+    another PPM epoch cap (:func:`ppm_budgets`) is not behind them: the summary names it with its cap."""
+    budgets = ppm_budgets(root, indices)
+    return [
+        i
+        for i in indices
+        if not published_with(root, i, replace(DEFAULT, ppm_epochs=budgets.get(i, DEFAULT.ppm_epochs)))
+    ]
 
 
 def other_counts(root: Path, indices: list[int]) -> dict[int, str]:
     """The published tasks trained on other trajectory counts than the zoo's default, with theirs (train/valid/test)."""
-    default = ZooConfig().split_counts
+    default = DEFAULT.split_counts
     found = {}
     for index in indices:
-        path = root / MODELS / f"task{index}" / BUDGET_FILE
-        counts = json.loads(path.read_text()).get("trajectories", {}) if path.is_file() else {}
+        counts = (_budget_record(root, index) or {}).get("trajectories", {})
         if counts and counts != default:
             found[index] = "/".join(str(counts.get(s, "?")) for s in default)
     return found
@@ -215,35 +233,29 @@ def other_counts(root: Path, indices: list[int]) -> dict[int, str]:
 
 def ppm_budgets(root: Path, indices: list[int]) -> dict[int, int]:
     """The published tasks whose PPMs had another epoch cap than the zoo's default, with theirs."""
-    from bag_dynamics_training.zoo.publish import bundle_dir
-
     found = {}
     for index in indices:
         record = read_manifest(bundle_dir(root, index))["modules"].get("ppm_h1", {}).get("config", {})
         epochs = record.get("max_epochs")
-        if epochs is not None and epochs != ZooConfig().ppm_epochs:
+        if epochs is not None and epochs != DEFAULT.ppm_epochs:
             found[index] = int(epochs)
     return found
 
 
 def _recipe(root: Path, indices: list[int]) -> str:
-    budgets = ppm_budgets(root, indices)
-    # A task made with the default models at another PPM epoch cap is not behind them: it is named with its cap.
-    stale = [i for i in stale_tasks(root, indices)
-             if i not in budgets or not published_with(root, i, ZooConfig(ppm_epochs=budgets[i]))]  # fmt: skip
+    stale = stale_tasks(root, indices)
     text = (f"Training settings: {len(indices) - len(stale)} of {len(indices)} tasks were made with the default "
             "models and budget of `bagdyn zoo` (`training/configs/`, `bagdyn zoo --help`)")  # fmt: skip
     counts = other_counts(root, indices)
     if counts:
-        text = (f"{text}, on {'/'.join(map(str, ZooConfig().counts))} trajectories but for "
+        text = (f"{text}, on {'/'.join(map(str, DEFAULT.counts))} trajectories but for "
                 + ", ".join(f"task {i} ({c})" for i, c in counts.items()))  # fmt: skip
+    budgets = ppm_budgets(root, indices)
     if budgets:
-        text = (f"{text}, with a PPM epoch cap of {ZooConfig().ppm_epochs} but for "
+        text = (f"{text}, with a PPM epoch cap of {DEFAULT.ppm_epochs} but for "
                 + ", ".join(f"task {i} ({e})" for i, e in budgets.items()))  # fmt: skip
     if not stale:
         return text + "."
-    from bag_dynamics_training.zoo.publish import ABLATION_DIR, models_dir
-
     # A zoo run with --ablate trains its PPMs with the variant the task's validation split chose.
     chosen = [i for i in stale if (models_dir(root, i) / ABLATION_DIR / "ablation.json").is_file()]
     other = [i for i in stale if i not in chosen]
