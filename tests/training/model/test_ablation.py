@@ -72,3 +72,13 @@ def test_summary_across_tasks(ablation, tmp_path):
     assert text.startswith("# The recipe ablation") and "(the base is the recipe the zoo used before:" in text
     sizes = summarize({"task1": result}, tmp_path / "sizes", title="Sizes", base="the default recipe").read_text()
     assert sizes.startswith("# Sizes\n") and "(the base is the default recipe)" in sizes
+
+
+def test_the_first_step_variant_is_the_default_recipe_with_a_weighted_loss():
+    from bag_dynamics_training.model.ablation import variant_config
+    from bag_dynamics_training.zoo.config import ZooConfig
+
+    base = ZooConfig().ppm
+    weighted = variant_config(base, "mesh-space-linear-prior-rollout-8-radius-first-step-8")
+    assert weighted.first_step_weight == 8.0 and weighted.rollout_steps == 8 and base.first_step_weight == 1.0
+    assert weighted.model == base.model

@@ -265,6 +265,32 @@ def test_rollout_training_feeds_back_and_learns(bags, tmp_path):
     assert summary["epochs"] == 2 and summary["train_samples"] > 0
 
 
+def test_the_first_step_weight_weighs_the_rollout_loss(bags):
+    """With first_step_weight w, the loss of a K-step window is (w L1 + L2 + ... + LK) / (w + K - 1),
+    L1 the one-step loss of its first step; w = 1 is the plain mean."""
+    from bag_dynamics_training.dataset.cache import load_episodes
+    from bag_dynamics_training.dataset.windows import WindowSamples
+    from bag_dynamics_training.model.train import rollout_loss_and_metric
+
+    torch.manual_seed(0)
+    model_config = dataclasses.replace(SMALL, motion_history=True, predict_displacement=True, linear_prior=True)
+    plain = _config(rollout_steps=4, model=model_config)
+    weighted = dataclasses.replace(plain, first_step_weight=5.0)
+    model = make_model(plain)
+    contents = load_episodes(bags[0])
+    four, one = (WindowSamples(contents.episodes, contents.spec, 1, steps) for steps in (4, 1))
+    window4, window1 = four.collate([four[1], four[2]]), one.collate([one[1], one[2]])
+    torch.testing.assert_close(window4.scene.keypoints, window1.scene.keypoints)  # the same first steps
+    with torch.no_grad():
+        mean, m_plain, _ = rollout_loss_and_metric(model, plain, window4, window4.scene)
+        first, _, _ = rollout_loss_and_metric(model, plain, window1, window1.scene)
+        loss, m_weighted, _ = rollout_loss_and_metric(model, weighted, window4, window4.scene)
+    rest = 4 * mean - first
+    assert abs(float(first) - float(rest) / 3) > 1e-3 * float(mean)  # the weight has something to change
+    torch.testing.assert_close(loss, (5.0 * first + rest) / 8.0)
+    torch.testing.assert_close(m_weighted, m_plain)  # the metric stays the last step's error
+
+
 def test_rollout_and_label_options_are_checked():
     with pytest.raises(ConfigError, match="rollout_steps > 1 trains a PPM's rollouts; the apm takes 1"):
         TrainConfig(module="apm", rollout_steps=4)
@@ -272,6 +298,10 @@ def test_rollout_and_label_options_are_checked():
         TrainConfig(rollout_steps=0)
     with pytest.raises(ConfigError, match="moved_threshold_units must be one of"):
         TrainConfig(moved_threshold_units="mm")
+    with pytest.raises(ConfigError, match="first_step_weight weighs a rollout loss's first step"):
+        TrainConfig(first_step_weight=4.0)
+    with pytest.raises(ConfigError, match="first_step_weight is out of range: 0.0"):
+        TrainConfig(rollout_steps=8, first_step_weight=0.0)
 
 
 def test_moved_threshold_on_the_tasks_motion_scale(bags):

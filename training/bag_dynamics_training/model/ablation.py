@@ -99,6 +99,10 @@ VARIANTS.update({
     "mesh-space-linear-prior-rollout-8-radius-surface": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
                                                                   "edges": "radius", "edge_radius": 0.1,
                                                                   "edge_distance": "surface"}),
+    # The default recipe with the rollout loss's first step weighing 8, more than the seven after it together.
+    "mesh-space-linear-prior-rollout-8-radius-first-step-8": ({**ROLLOUT, "first_step_weight": 8.0},
+                                                              {"mesh_space": True, **LINEAR_PRIOR, "edges": "radius",
+                                                               "edge_radius": 0.1}),
 })  # fmt: skip
 RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "linear-prior", "rollout-8",
                    "mesh-space-linear-prior", "mesh-space-rollout-8", "linear-prior-rollout-8",

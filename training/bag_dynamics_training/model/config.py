@@ -138,6 +138,10 @@ class TrainConfig:
     # 1 is the one-step loss. PPM only; at horizon h > 1 each step spans h
     # frames and the next step's previous state is its mean one-frame motion.
     rollout_steps: int = 1
+    # The rollout loss's weight on its first step, each later step weighing 1:
+    # the single-step prediction is scored on its own, and a loss that only
+    # averages the unroll trades it for the later steps (1 is the plain mean).
+    first_step_weight: float = 1.0
     patience: int = 10  # early stopping: epochs without validation improvement
     max_epochs: int = 1000
     max_batches_per_epoch: int = 0  # 0: the whole training set every epoch
@@ -159,12 +163,16 @@ class TrainConfig:
             raise ConfigError(f"rollout_steps must be >= 1, got {self.rollout_steps}")
         if self.rollout_steps > 1 and self.module != "ppm":
             raise ConfigError(f"rollout_steps > 1 trains a PPM's rollouts; the {self.module} takes 1")
+        if self.first_step_weight != 1.0 and self.rollout_steps == 1:
+            raise ConfigError(f"first_step_weight weighs a rollout loss's first step; with rollout_steps 1 it is "
+                              f"the whole loss, got {self.first_step_weight}")  # fmt: skip
         if self.device not in DEVICES:
             raise ConfigError(f"device must be one of {DEVICES}, got {self.device!r}")
         checks = {
             "horizon": self.horizon >= 1,
             "learning_rate": self.learning_rate > 0,
             "final_lr_factor": 0 < self.final_lr_factor <= 1,
+            "first_step_weight": self.first_step_weight > 0,
             "batch_size": self.batch_size >= 1,
             "noise_std": self.noise_std >= 0,
             "moved_threshold": self.moved_threshold > 0,

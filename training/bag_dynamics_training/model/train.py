@@ -166,7 +166,8 @@ def rollout_loss_and_metric(
     Each step's loss is the one-step loss against the truth from the predicted
     state, so it is the squared position error in units of the target's std,
     averaged over processing steps; the window's loss is the mean over its
-    steps. The metric is the summed keypoint error at the window's last step."""
+    steps, the first weighing ``config.first_step_weight`` and each later one 1.
+    The metric is the summed keypoint error at the window's last step."""
     scene = first
     mask = node_mask(scene).float()
     valid = mask.sum()
@@ -191,7 +192,14 @@ def rollout_loss_and_metric(
         current = predicted
     truth = window.keypoints[:, -1]
     metric = (predicted[:, :k] - truth).norm(dim=-1).sum()
-    return torch.stack(step_losses).mean(), metric.detach(), torch.tensor(float(window.batch_size * k))
+    losses = torch.stack(step_losses)
+    if config.first_step_weight != 1.0:
+        weights = torch.ones_like(losses)
+        weights[0] = config.first_step_weight
+        loss = (weights * losses).sum() / weights.sum()
+    else:
+        loss = losses.mean()  # the plain mean, so earlier runs resume to the same numbers
+    return loss, metric.detach(), torch.tensor(float(window.batch_size * k))
 
 
 def batch_loss(
