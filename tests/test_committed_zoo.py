@@ -7,7 +7,7 @@ import json
 import re
 
 from bag_dynamics_training.model.bundle import read_manifest
-from bag_dynamics_training.model.config import ModelConfig, from_dict
+from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict, to_dict
 from bag_dynamics_training.zoo.config import ZooConfig
 from bag_dynamics_training.zoo.publish import published_with
 from bag_dynamics_training.zoo.summary import other_counts, ppm_budgets
@@ -65,7 +65,23 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
         said = re.search(pattern + r": tasks? ([\d, ]+)[.;]", summary)
         return sorted(int(x) for x in said.group(1).split(",")) if said else []
 
-    assert named(r"not trained with them \(yet\)") == sorted(stale), summary[:2000]
+    # A task whose PPMs are the default recipe with some settings changed is named with them (compared as
+    # TrainConfigs here, so that a field added since its manifest was written takes its default).
+    default = to_dict(ZooConfig().ppm)
+    run_fields = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch")
+    settings = {}
+    for index in stale:
+        made = to_dict(from_dict(TrainConfig, read_manifest(BUNDLES / f"task{index}")["modules"]["ppm_h1"]["config"]))
+        flat = {**{k: v for k, v in made.items() if k not in (*run_fields, "model")}, **made["model"]}
+        want = {**{k: v for k, v in default.items() if k not in (*run_fields, "model")}, **default["model"]}
+        settings[index] = {k for k, v in flat.items() if v != want[k]}
+    changed = sorted(i for i in stale if settings[i])
+    clause = re.search(r"PPMs of the default recipe with other settings: (.+?)(?:; not trained|\.\n)", summary)
+    said = dict(re.findall(r"task (\d+) \(([^)]+)\)", clause.group(1))) if clause else {}
+    assert sorted(map(int, said)) == changed, summary[:2000]
+    for index in changed:
+        assert {part.split(" ")[0] for part in said[str(index)].split(", ")} == settings[index], index
+    assert named(r"not trained with them \(yet\)") == sorted(set(stale) - set(changed)), summary[:2000]
     # Tasks trained on more (or fewer) trajectories than the zoo's default are named with their counts.
     said = dict(re.findall(r"task (\d+) \((\d+/\d+/\d+)\)", summary.split("## ", 1)[0]))
     assert {int(k): v for k, v in said.items()} == other_counts(ROOT, published), summary[:2000]

@@ -18,8 +18,9 @@ import numpy as np
 
 from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.model.bundle import read_manifest
+from bag_dynamics_training.model.config import to_dict
 from bag_dynamics_training.tasks import task
-from bag_dynamics_training.zoo.config import ZooConfig
+from bag_dynamics_training.zoo.config import ZooConfig, normalized_run
 from bag_dynamics_training.zoo.publish import (
     ABLATION_DIR,
     BUDGET_FILE,
@@ -242,6 +243,31 @@ def ppm_budgets(root: Path, indices: list[int]) -> dict[int, int]:
     return found
 
 
+# What a run is given rather than what it learns: the zoo's budget and placement, named elsewhere.
+RUN_FIELDS = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch")
+
+
+def recipe_changes(root: Path, index: int) -> dict[str, Any]:
+    """The settings in which a published task's PPM (h=1) differs from the zoo's default recipe, by
+    field name (a ModelConfig field by its own name), with the task's values; fields added since its
+    manifest was written take their defaults. An unreadable record differs in everything: ``{"config": None}``."""
+    record = read_manifest(bundle_dir(root, index))["modules"].get("ppm_h1", {}).get("config", {})
+    try:
+        made = normalized_run(record)
+    except (ValueError, TypeError):  # ConfigError is a ValueError
+        return {"config": None}
+
+    def flat(run: dict[str, Any]) -> dict[str, Any]:
+        return {**{k: v for k, v in run.items() if k != "model" and k not in RUN_FIELDS}, **run["model"]}
+
+    mine, theirs = flat(made), flat(normalized_run(to_dict(DEFAULT.ppm)))
+    return {k: v for k, v in mine.items() if v != theirs[k]}
+
+
+def _setting(value: Any) -> str:
+    return "x".join(map(str, value)) if isinstance(value, list) else str(value)
+
+
 def _recipe(root: Path, indices: list[int]) -> str:
     stale = stale_tasks(root, indices)
     text = (f"Training settings: {len(indices) - len(stale)} of {len(indices)} tasks were made with the default "
@@ -259,12 +285,20 @@ def _recipe(root: Path, indices: list[int]) -> str:
     # A zoo run with --ablate trains its PPMs with the variant the task's validation split chose.
     chosen = [i for i in stale if (models_dir(root, i) / ABLATION_DIR / "ablation.json").is_file()]
     other = [i for i in stale if i not in chosen]
+    changes = {i: recipe_changes(root, i) for i in other}
+    changed = [i for i in other if changes[i] and changes[i] != {"config": None}]
+    behind = [i for i in other if i not in changed]
     parts = []
     if chosen:
         parts.append(f"PPMs of the variant their own ablation chose (`models/task<N>/{ABLATION_DIR}/`): "
                      f"task{'s' if len(chosen) > 1 else ''} {', '.join(map(str, chosen))}")  # fmt: skip
-    if other:
-        parts.append(f"not trained with them (yet): task{'s' if len(other) > 1 else ''} {', '.join(map(str, other))}")
+    if changed:
+        parts.append(
+            "PPMs of the default recipe with other settings: "
+            + ", ".join(f"task {i} ({', '.join(f'{k} {_setting(v)}' for k, v in changes[i].items())})" for i in changed)
+        )
+    if behind:
+        parts.append(f"not trained with them (yet): task{'s' if len(behind) > 1 else ''} {', '.join(map(str, behind))}")
     return text + "; " + "; ".join(parts) + "."
 
 

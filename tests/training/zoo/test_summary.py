@@ -1,0 +1,58 @@
+"""The zoo summary's account of how each task was trained, on copies of committed bundles: a task whose PPMs
+are the default recipe with other settings is named with those settings, not as behind the defaults."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+from bag_dynamics_training.zoo.publish import BUNDLES, MODELS
+from bag_dynamics_training.zoo.summary import _recipe, recipe_changes
+from support import ROOT
+
+
+def _copy_task(root: Path, index: int, **changes: object) -> None:
+    """Task ``index``'s committed bundle and report under ``root``, its PPMs' recorded configs changed (the
+    weights are not read: the summary reads what the manifest says they were trained with)."""
+    shutil.copytree(ROOT / MODELS / f"task{index}" / "report", root / MODELS / f"task{index}" / "report")
+    target = root / BUNDLES / f"task{index}"
+    shutil.copytree(ROOT / BUNDLES / f"task{index}", target)
+    path = target / "manifest.json"
+    manifest = json.loads(path.read_text())
+    for horizon in (1, 5):
+        config = manifest["modules"][f"ppm_h{horizon}"]["config"]
+        for key, value in changes.items():
+            if key in config["model"]:
+                config["model"][key] = value
+            else:
+                config[key] = value
+    path.write_text(json.dumps(manifest))
+
+
+def test_a_default_recipe_task_has_no_changes_and_a_changed_one_names_its_settings(tmp_path):
+    _copy_task(tmp_path, 2)
+    _copy_task(tmp_path, 13, first_step_weight=8.0, core_node=[128, 64])
+    assert recipe_changes(tmp_path, 2) == {}
+    assert recipe_changes(tmp_path, 13) == {"first_step_weight": 8.0, "core_node": [128, 64]}
+    text = _recipe(tmp_path, [2, 13])
+    assert "1 of 2 tasks were made with the default models" in text, text
+    assert "PPMs of the default recipe with other settings: task 13 (first_step_weight 8.0, core_node 128x64)" in text
+    assert "not trained with them" not in text, text
+
+
+def test_the_budget_is_not_a_recipe_change_and_an_unreadable_record_is_behind_the_defaults(tmp_path):
+    _copy_task(tmp_path, 13, max_epochs=5, seed=3)
+    assert recipe_changes(tmp_path, 13) == {}
+    _copy_task(tmp_path, 2, no_such_field=1)
+    assert recipe_changes(tmp_path, 2) == {"config": None}
+    text = _recipe(tmp_path, [2, 13])
+    assert "not trained with them (yet): tasks 2, 13." in text, text
+
+
+@pytest.mark.parametrize("index", [1, 4])
+def test_committed_recipe_changes_are_what_their_manifests_say(index):
+    """Tasks 1 and 4 have double-width PPMs (their ablations chose them)."""
+    changes = recipe_changes(ROOT, index)
+    assert changes["core_node"] == [128, 64] and changes["encoder_node"] == [64, 64], changes
