@@ -2,6 +2,7 @@
 rollout beside the linear baselines of the same training bags, scores are kept
 with the runs, and the summary across tasks is written from them."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -74,11 +75,14 @@ def test_summary_across_tasks(ablation, tmp_path):
     assert sizes.startswith("# Sizes\n") and "(the base is the default recipe)" in sizes
 
 
-def test_the_first_step_variant_is_the_default_recipe_with_a_weighted_loss():
+def test_the_loss_variants_are_the_default_recipe_with_another_loss():
     from bag_dynamics_training.model.ablation import variant_config
     from bag_dynamics_training.zoo.config import ZooConfig
 
     base = ZooConfig().ppm
-    weighted = variant_config(base, "mesh-space-linear-prior-rollout-8-radius-first-step-8")
-    assert weighted.first_step_weight == 8.0 and weighted.rollout_steps == 8 and base.first_step_weight == 1.0
-    assert weighted.model == base.model
+    assert variant_config(base, "mesh-space-linear-prior-rollout-8-radius") == base
+    for weight in (8, 32):
+        weighted = variant_config(base, f"mesh-space-linear-prior-rollout-8-radius-first-step-{weight}")
+        assert weighted == dataclasses.replace(base, first_step_weight=float(weight)), weight
+    one_step = variant_config(base, "mesh-space-linear-prior-radius")
+    assert one_step == dataclasses.replace(base, rollout_steps=1, batch_size=32)

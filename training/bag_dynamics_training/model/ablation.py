@@ -80,6 +80,7 @@ SIZE_VARIANTS = ("base", "half-latent", "3-steps", "2-steps", "half-latent-3-ste
 # (a) mesh space, (b) the linear prior, (c) training on 8-step rollouts, (e) more message passing.
 LINEAR_PRIOR = {"linear_prior": True, "velocity_residual": False}
 ROLLOUT = {"rollout_steps": 8, "batch_size": 16}
+RADIUS_RECIPE = {"mesh_space": True, **LINEAR_PRIOR, "edges": "radius", "edge_radius": 0.1}
 VARIANTS.update({
     "mesh-space": ({}, {"mesh_space": True}),
     "linear-prior": ({}, LINEAR_PRIOR),
@@ -99,10 +100,11 @@ VARIANTS.update({
     "mesh-space-linear-prior-rollout-8-radius-surface": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
                                                                   "edges": "radius", "edge_radius": 0.1,
                                                                   "edge_distance": "surface"}),
-    # The default recipe with the rollout loss's first step weighing 8, more than the seven after it together.
-    "mesh-space-linear-prior-rollout-8-radius-first-step-8": ({**ROLLOUT, "first_step_weight": 8.0},
-                                                              {"mesh_space": True, **LINEAR_PRIOR, "edges": "radius",
-                                                               "edge_radius": 0.1}),
+    # The default recipe with the rollout loss's first step weighing 8 or 32 against 1 for each of the seven
+    # after it, and with the one-step loss alone (the first step's weight taken to infinity).
+    "mesh-space-linear-prior-rollout-8-radius-first-step-8": ({**ROLLOUT, "first_step_weight": 8.0}, RADIUS_RECIPE),
+    "mesh-space-linear-prior-rollout-8-radius-first-step-32": ({**ROLLOUT, "first_step_weight": 32.0}, RADIUS_RECIPE),
+    "mesh-space-linear-prior-radius": ({"rollout_steps": 1, "batch_size": 32}, RADIUS_RECIPE),
 })  # fmt: skip
 RECIPE_VARIANTS = ("mesh-space-linear-prior-rollout-8", "base", "mesh-space", "linear-prior", "rollout-8",
                    "mesh-space-linear-prior", "mesh-space-rollout-8", "linear-prior-rollout-8",
@@ -307,11 +309,12 @@ def markdown(result: dict) -> str:
              f"Single step over every frame t >= 1; rollout: one-stage from frame 0, {steps} steps fed back, the "
              f"mean over steps 1-{steps}. Baselines fitted on the same training bags; 'beats linear' counts the "
              f"{split} episodes whose rollout error is below the linear dynamics rollout's.", "",
-             "| variant | single step | x best | rollout | x best | rollout / linear dynamics | beats linear "
-             "| GFLOP/pass | epochs |",
-             "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| variant | single step | x best | single / linear dynamics | rollout | x best "
+             "| rollout / linear dynamics | beats linear | GFLOP/pass | epochs |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for r in result["rows"]:
         lines.append(f"| {r['variant']} | {r['test_error_m'] * 1000:.3f} | {r['ratio_to_best']:.3f} | "
+                     f"{r['test_error_m'] / r['linear_dynamics_m']:.3f} | "
                      f"{r['rollout_error_m'] * 1000:.2f} | {r['rollout_ratio_to_best']:.3f} | "
                      f"{r['rollout_error_m'] / r['rollout_linear_dynamics_m']:.3f} | "
                      f"{r['rollout_beats_linear']}/{r['episodes']} | {r['gflop_per_pass']:.3f} | "
@@ -340,7 +343,10 @@ def _plot(result: dict, path: Path) -> None:
 
     rows = result["rows"]
     steps = result.get("rollout_steps", ROLLOUT_STEPS)
-    fig, axes = plt.subplots(1, 2, figsize=(13, 4.6))
+    costs = [r["gflop_per_pass"] for r in rows]
+    # Variants of one cost (other losses or budgets of one net) side by side, each episode's rollout a dot.
+    by_cost = max(costs) > 1.01 * min(costs)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.6 if by_cost else 5.6))
     panels = (
         ("test_error_m", "single-step keypoint error (mm)",
          (("zero_motion_m", "zero-motion", "0.55"), ("damped_velocity_m", "damped-velocity", "tab:purple"),
@@ -350,6 +356,23 @@ def _plot(result: dict, path: Path) -> None:
           ("rollout_linear_follow_m", "linear follow", "tab:brown"))),
     )  # fmt: skip
     for ax, (key, label, baselines) in zip(axes, panels, strict=True):
+        if not by_cost:
+            for i, r in enumerate(rows):
+                chosen = r["variant"] == result.get("chosen")
+                if key == "rollout_error_m":
+                    episodes = np.asarray(r["rollout_episodes"]["ppm"]) * 1000
+                    ax.scatter(np.full(episodes.size, i) + np.linspace(-0.15, 0.15, episodes.size), episodes,
+                               s=8, color="0.6", zorder=1)  # fmt: skip
+                ax.scatter(i, r[key] * 1000, color="tab:red" if chosen else "tab:blue", marker="D", zorder=2)
+            for base, name, color in baselines:
+                ax.axhline(rows[0][base] * 1000, color=color, ls="--", label=name)
+            ax.set_xticks(range(len(rows)), [r["variant"] + (" (chosen)" if r["variant"] == result.get("chosen")
+                                                             else "") for r in rows], rotation=12, ha="right",
+                          fontsize=6)  # fmt: skip
+            ax.set_ylabel(label + ("; dots: episodes" if key == "rollout_error_m" else ""))
+            ax.set_ylim(bottom=0)
+            ax.legend(fontsize=7)
+            continue
         # Labels alternate above and below their points: variants of equal cost would overlap.
         for i, r in enumerate(sorted(rows, key=lambda r: (r["gflop_per_pass"], r[key]))):
             chosen = r["variant"] == result.get("chosen")
@@ -367,7 +390,8 @@ def _plot(result: dict, path: Path) -> None:
         ax.set_ylabel(label)
         ax.set_ylim(bottom=0)
         ax.legend(fontsize=7)
-    fig.suptitle("PPM h=1: accuracy against cost (same data and budget; test split)")
+    fig.suptitle("PPM h=1: accuracy against cost (same data and budget; test split)" if by_cost else
+                 f"PPM h=1 variants of {costs[0]:.3g} GFLOP per pass (same data and budget; test split)")  # fmt: skip
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
