@@ -43,12 +43,12 @@ def test_a_default_recipe_task_has_no_changes_and_a_changed_one_names_its_settin
 
 
 def test_the_budget_is_not_a_recipe_change_and_an_unreadable_record_is_behind_the_defaults(tmp_path):
-    _copy_task(tmp_path, 13, max_epochs=5, seed=3)
-    assert recipe_changes(tmp_path, 13) == {}
+    _copy_task(tmp_path, 3, max_epochs=5, seed=3)
+    assert recipe_changes(tmp_path, 3) == {}
     _copy_task(tmp_path, 2, no_such_field=1)
     assert recipe_changes(tmp_path, 2) == {"config": None}
-    text = _recipe(tmp_path, [2, 13])
-    assert "not trained with them (yet): tasks 2, 13." in text, text
+    text = _recipe(tmp_path, [2, 3])
+    assert "not trained with them (yet): tasks 2, 3." in text, text
 
 
 @pytest.mark.parametrize("index", [1, 4])
@@ -56,3 +56,8 @@ def test_committed_recipe_changes_are_what_their_manifests_say(index):
     """Tasks 1 and 4 have double-width PPMs (their ablations chose them)."""
     changes = recipe_changes(ROOT, index)
     assert changes["core_node"] == [128, 64] and changes["encoder_node"] == [64, 64], changes
+
+
+def test_committed_task_13_weighs_its_first_step_32_and_the_summary_says_so():
+    assert recipe_changes(ROOT, 13) == {"first_step_weight": 32.0}
+    assert "task 13 (first_step_weight 32.0)" in (ROOT / MODELS / "README.md").read_text()
