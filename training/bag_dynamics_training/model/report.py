@@ -148,9 +148,12 @@ def model_inputs(manifest: dict) -> str:
     priors = sorted({"linear prior" if c.get("linear_prior") else "damped-velocity prior"
                      for c in configs if c.get("linear_prior") or c.get("velocity_residual")})  # fmt: skip
     parts += priors
-    steps = sorted({int(m.get("config", {}).get("rollout_steps", 1)) for m in manifest.get("modules", {}).values()})
-    if max(steps, default=1) > 1:
-        parts.append(f"PPM trained on {max(steps)}-step rollouts")
+    runs = [m.get("config", {}) for m in manifest.get("modules", {}).values()]
+    steps = max((int(r.get("rollout_steps", 1)) for r in runs), default=1)
+    if steps > 1:
+        weights = sorted({float(r.get("first_step_weight", 1.0)) for r in runs if r.get("rollout_steps", 1) > 1})
+        weighed = f" (the first step weighing {'/'.join(f'{w:g}' for w in weights)})" if weights != [1.0] else ""
+        parts.append(f"PPM trained on {steps}-step rollouts{weighed}")
     return ", ".join(parts)
 
 
