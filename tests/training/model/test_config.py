@@ -43,3 +43,15 @@ def test_bad_model_configs_and_unknown_keys():
         ModelConfig(processing_steps=0)
     with pytest.raises(ConfigError, match=r"unknown TrainConfig keys: \['lr'\]"):
         from_dict(TrainConfig, {"lr": 0.1})
+
+
+def test_the_first_step_recipe_is_the_default_with_the_first_step_weighing_32():
+    """training/configs/first_step_32.json (the stiff circle tasks' PPMs) must not drift from default.json."""
+    import dataclasses
+
+    from bag_dynamics_training.model.config import load_train_config
+    from support import ROOT
+
+    configs = ROOT / "training" / "configs"
+    default, weighed = (load_train_config(configs / name) for name in ("default.json", "first_step_32.json"))
+    assert weighed == dataclasses.replace(default, first_step_weight=32.0)
