@@ -61,3 +61,9 @@ def test_committed_recipe_changes_are_what_their_manifests_say(index):
 def test_committed_task_13_weighs_its_first_step_32_and_the_summary_says_so():
     assert recipe_changes(ROOT, 13) == {"first_step_weight": 32.0}
     assert "task 13 (first_step_weight 32.0)" in (ROOT / MODELS / "README.md").read_text()
+
+
+def test_a_ratio_next_to_its_bar_keeps_the_digit_that_tells_the_side():
+    from bag_dynamics_training.zoo.summary import _ratio
+
+    assert (_ratio(0.9990), _ratio(1.0040), _ratio(0.97), _ratio(1.0261)) == ("0.999", "1.004", "0.97", "1.03")

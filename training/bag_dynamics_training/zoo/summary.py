@@ -147,6 +147,11 @@ def _served(results: dict) -> str:
     return str(results.get("served_mode", "mixed-horizon"))
 
 
+def _ratio(value: float) -> str:
+    """A ratio to a bar of 1 to two decimals, or three where two would round it onto the bar."""
+    return f"{value:.3f}" if abs(value - 1) < 0.005 else f"{value:.2f}"
+
+
 def _linear_section(all_results: dict[int, dict]) -> list[str]:
     """Every task against the action-aware baselines, where its report has them: the bar of issue 21."""
     have = {i: r for i, r in all_results.items() if "linear-dynamics" in _test(r)}
@@ -177,7 +182,7 @@ def _linear_section(all_results: dict[int, dict]) -> list[str]:
         ok = best < lin and mine <= LINEAR_BAR * lin_l and mine < follow and 2 * paired["wins"] > paired["episodes"]
         met += ok
         lines.append(f"| {index} | {task(index).action.name.lower()} | {best_name} {_mm(best)} | {_mm(lin)} | "
-                     f"{best / lin:.2f} | {served} | {_mm(mine)} | {_mm(lin_l)} | {_mm(follow)} | "
+                     f"{_ratio(best / lin)} | {served} | {_mm(mine)} | {_mm(lin_l)} | {_mm(follow)} | "
                      f"{mine / lin_l:.2f} | {paired['wins']}/{paired['episodes']} | "
                      f"{'met' if ok else 'not met'} |")  # fmt: skip
     lines.append("")
