@@ -46,7 +46,7 @@ from bag_dynamics_predictor.node_main import starting
 from bag_dynamics_predictor.parameters import AUTO, check_change, declare_parameters, limits_of
 from bag_dynamics_predictor.rollout_adapter import MODE_NAMES, Clouds, RequestError, RolloutAdapter
 from bag_dynamics_predictor.services import PredictionServices
-from bag_dynamics_predictor.shutdown import spin_until_signal
+from bag_dynamics_predictor.shutdown import StopSignals, spin_until_signal
 from bag_dynamics_predictor.warm_up import warm_up
 
 DRAIN_TIMEOUT = 10.0  # s a transition waits for cancelled predictions to answer (one chunk each)
@@ -272,20 +272,22 @@ def main(args: list[str] | None = None) -> None:
     # answer their callers ("cancelled: ...") while the executor still spins; rclpy's default handler
     # would shut the context down under them (a 64 x 120 call used to run on for 24 s, unanswered).
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()  # from here a signal is recorded, so that one landing while the node starts is kept
     with starting("bag_dynamics_predictor"):  # a bad parameter or bundle: one line, status 1
         node = PredictorNode()
+        signals.cancellation = node.cancellation
         threads = node.get_parameter("torch_threads").value
         if threads:  # process-wide, so here and not in the node
             torch.set_num_threads(threads)
         # Process-wide too: a batch's edge tensors reuse freed pages instead of faulting in new ones.
         keep_freed_memory()
-        if node.autostart:
+        if node.autostart and not signals.stopping.is_set():
             node.start()
 
     executor = MultiThreadedExecutor(num_threads=node.workers + 3)  # services, intake, topic, transitions
     executor.add_node(node)
     try:
-        spin_until_signal(executor, node.cancellation, lambda: node.in_flight)
+        spin_until_signal(executor, signals, lambda: node.in_flight)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
