@@ -27,7 +27,8 @@ STOP_TIMEOUT = 1.5  # s a signal waits for cancelled predictions to answer (the 
 
 
 class StopSignals:
-    """SIGINT / SIGTERM from construction until :meth:`close`, recorded instead of raising.
+    """
+    SIGINT / SIGTERM from construction until :meth:`close`, recorded instead of raising.
 
     Installed before the node starts: a ``KeyboardInterrupt`` raised while
     the main thread is inside rclpy's C++ code (a lifecycle transition as the
@@ -55,8 +56,11 @@ class StopSignals:
 def spin_until_signal(
     executor: Executor, signals: StopSignals, in_flight: Callable[[], int], timeout: float = STOP_TIMEOUT
 ) -> str:
-    """Spin until SIGINT / SIGTERM (or rclpy shuts down); return the signal's name ("" for a shutdown).
-    A signal received before the call (while the node started) returns at once."""
+    """
+    Spin until SIGINT / SIGTERM (or rclpy shuts down); return the signal's name ("" for a shutdown).
+
+    A signal received before the call (while the node started) returns at once.
+    """
     try:
         while rclpy.ok() and not signals.stopping.is_set():
             executor.spin_once(timeout_sec=SPIN_PERIOD)
