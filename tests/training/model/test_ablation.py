@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 from bag_dynamics_training.dataset.cache import load_episodes
-from bag_dynamics_training.model.ablation import ablate, choose, summarize
-from bag_dynamics_training.model.config import ModelConfig, TrainConfig
+from bag_dynamics_training.model.ablation import CHOSEN_FILE, ablate, choose, summarize
+from bag_dynamics_training.model.config import RUN_FIELDS, ModelConfig, TrainConfig, from_dict
 from bag_dynamics_training.model.evaluate import frame_errors
 from bag_dynamics_training.model.linear import LinearBaselines
 from support import synthetic_bags
@@ -48,6 +48,17 @@ def test_rows_carry_single_step_and_rollout_errors_beside_the_linear_baselines(a
     assert result["chosen"] == choose(result["rows"], result["tolerance"], "rollout_error_m")
     assert (out / "ablation.md").read_text().count("| linear-prior |") == 1
     assert (out / "ablation.png").stat().st_size > 0
+
+
+def test_the_chosen_recipe_is_what_the_variant_learns_without_its_run_settings(ablation):
+    result, _, out = ablation
+    chosen = json.loads((out / CHOSEN_FILE).read_text())
+    assert not set(chosen) & set(RUN_FIELDS), chosen
+    # What is left trains again as the chosen variant: `bagdyn train --config` reads it with its own budget.
+    row = next(r for r in result["rows"] if r["variant"] == result["chosen"])
+    learned = {k: v for k, v in row["config"].items() if k not in RUN_FIELDS}
+    assert chosen == json.loads(json.dumps(learned))  # the row holds tuples where the file has lists
+    assert from_dict(TrainConfig, chosen).rollout_steps == row["config"]["rollout_steps"]
 
 
 def test_a_scored_variant_is_not_scored_again(ablation, tmp_path):

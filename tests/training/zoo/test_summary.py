@@ -51,6 +51,12 @@ def test_the_budget_is_not_a_recipe_change_and_an_unreadable_record_is_behind_th
     assert "not trained with them (yet): tasks 2, 3." in text, text
 
 
+def test_a_patience_other_than_the_zoos_is_a_recipe_change(tmp_path):
+    # The zoo never sets patience, so no other line of the summary would say a task stopped early otherwise.
+    _copy_task(tmp_path, 3, patience=20)
+    assert recipe_changes(tmp_path, 3) == {"patience": 20}
+
+
 @pytest.mark.parametrize("index", [1, 4])
 def test_committed_recipe_changes_are_what_their_manifests_say(index):
     """Tasks 1 and 4 have double-width PPMs (their ablations chose them)."""

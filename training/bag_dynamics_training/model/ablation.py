@@ -32,7 +32,7 @@ import torch
 from bag_dynamics_training.atomic import write_json, write_text
 from bag_dynamics_training.dataset.cache import load_episodes
 from bag_dynamics_training.dataset.samples import HorizonSamples
-from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict, to_dict
+from bag_dynamics_training.model.config import RUN_FIELDS, ModelConfig, TrainConfig, from_dict, to_dict
 from bag_dynamics_training.model.evaluate import (
     BASELINE,
     DAMPED_VELOCITY,
@@ -260,8 +260,7 @@ def ablate(
     write_json(out / "ablation.json", result)
     # The chosen variant as a --config for `bagdyn train`: what it learns, not the budget or the run.
     config = next(r["config"] for r in rows if r["variant"] == chosen)
-    run_only = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch", "patience")
-    keep = {k: v for k, v in config.items() if k not in run_only}
+    keep = {k: v for k, v in config.items() if k not in RUN_FIELDS}
     write_text(out / "ablation.md", markdown(result))
     _plot(result, out / "ablation.png")
     write_json(out / CHOSEN_FILE, keep)

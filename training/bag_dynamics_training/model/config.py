@@ -110,6 +110,11 @@ class ModelConfig:
         return self.encoder_node
 
 
+# TrainConfig fields that say how a run is made (which module, where, on how much budget), not what it learns:
+# a recipe written for `bagdyn train --config` leaves them out.
+RUN_FIELDS = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch", "patience")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """One module (APM or PPM) at one horizon for one task."""

@@ -18,7 +18,7 @@ import numpy as np
 
 from bag_dynamics_training.atomic import write_text
 from bag_dynamics_training.model.bundle import read_manifest
-from bag_dynamics_training.model.config import to_dict
+from bag_dynamics_training.model.config import RUN_FIELDS, to_dict
 from bag_dynamics_training.tasks import task
 from bag_dynamics_training.zoo.config import ZooConfig, normalized_run
 from bag_dynamics_training.zoo.publish import (
@@ -248,8 +248,9 @@ def ppm_budgets(root: Path, indices: list[int]) -> dict[int, int]:
     return found
 
 
-# What a run is given rather than what it learns: the zoo's budget and placement, named elsewhere.
-RUN_FIELDS = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch")
+# What a run is given rather than what it learns, less what the summary names elsewhere or not at all:
+# early stopping's patience is budget the zoo never changes, so a task trained with another is named.
+UNNAMED_RUN_FIELDS = tuple(f for f in RUN_FIELDS if f != "patience")
 
 
 def recipe_changes(root: Path, index: int) -> dict[str, Any]:
@@ -263,7 +264,7 @@ def recipe_changes(root: Path, index: int) -> dict[str, Any]:
         return {"config": None}
 
     def flat(run: dict[str, Any]) -> dict[str, Any]:
-        return {**{k: v for k, v in run.items() if k != "model" and k not in RUN_FIELDS}, **run["model"]}
+        return {**{k: v for k, v in run.items() if k != "model" and k not in UNNAMED_RUN_FIELDS}, **run["model"]}
 
     mine, theirs = flat(made), flat(normalized_run(to_dict(DEFAULT.ppm)))
     return {k: v for k, v in mine.items() if v != theirs[k]}
