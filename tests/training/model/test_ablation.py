@@ -97,3 +97,13 @@ def test_the_loss_variants_are_the_default_recipe_with_another_loss():
         assert weighted == dataclasses.replace(base, first_step_weight=float(weight)), weight
     one_step = variant_config(base, "mesh-space-linear-prior-radius")
     assert one_step == dataclasses.replace(base, rollout_steps=1, batch_size=32)
+
+
+def test_the_radius_variants_are_the_default_recipe_with_another_radius():
+    from bag_dynamics_training.model.ablation import variant_config
+    from bag_dynamics_training.zoo.config import ZooConfig
+
+    base = ZooConfig().ppm
+    for radius in (0.12, 0.125, 0.15):
+        changed = variant_config(base, f"mesh-space-linear-prior-rollout-8-radius-{radius}")
+        assert changed == dataclasses.replace(base, model=dataclasses.replace(base.model, edge_radius=radius)), radius

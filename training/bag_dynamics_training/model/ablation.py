@@ -96,6 +96,10 @@ VARIANTS.update({
                                                           "edge_radius": 0.1}),
     "mesh-space-linear-prior-rollout-8-radius-0.15": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
                                                                "edges": "radius", "edge_radius": 0.15}),
+    # Between the zoo's 0.1 m and 0.15 m: the bag is 0.12 m deep, so its front and back walls begin to see each
+    # other (on task 1's test frames 227 and 252 edges a scene against 161 and 389).
+    "mesh-space-linear-prior-rollout-8-radius-0.12": (ROLLOUT, {**RADIUS_RECIPE, "edge_radius": 0.12}),
+    "mesh-space-linear-prior-rollout-8-radius-0.125": (ROLLOUT, {**RADIUS_RECIPE, "edge_radius": 0.125}),
     # The 0.1 m radius between surfaces: a sphere is linked to what it could touch within 0.1 m.
     "mesh-space-linear-prior-rollout-8-radius-surface": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
                                                                   "edges": "radius", "edge_radius": 0.1,
