@@ -4,6 +4,8 @@ every frame on the simulated clock, actions executed, seeded resets."""
 from __future__ import annotations
 
 import copy
+import os
+import signal
 import time
 
 import numpy as np
@@ -149,3 +151,16 @@ def test_a_push_moves_the_bag_and_a_reset_brings_the_seed_back(push_action, clie
     expected = LiveWorld(task(1), SimSettings(shape=BagShape(spacing=SPACING)), SEED).frame.keypoints
     np.testing.assert_allclose(_keypoints(first), expected, atol=1e-6)
     assert _seconds(answer.stamp) > _seconds(client.keypoints[0].header.stamp)  # the clock never runs back
+
+
+@pytest.mark.dds
+@pytest.mark.parametrize("signum", ["SIGINT", "SIGTERM"])
+def test_a_signal_while_the_scene_settles_ends_the_world_quietly(processes, ros_domain, signum):
+    # With rclpy's own handler the signal shut the context down under the settling scene and the first
+    # publisher made after it raised RCLError: a traceback and status 1.
+    process = processes.start([str(EXECUTABLE), "--ros-args", "-r", f"__ns:={NAMESPACE}", "-p", "task:=1",
+                               "-p", f"spacing:={SPACING}", "-p", f"seed:={SEED}"])  # fmt: skip
+    wait_for_line(process, "settling the start scene", timeout=90)
+    os.killpg(process.pid, getattr(signal, signum))
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 0 and "Traceback" not in output, output

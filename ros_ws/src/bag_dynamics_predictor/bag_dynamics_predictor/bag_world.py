@@ -72,6 +72,7 @@ class BagWorldNode(Node):
         if seed < 0 or spacing < 0:
             raise ParameterException(f"seed and spacing must be >= 0, got {seed} and {spacing}", ["seed", "spacing"])
         self.task = TASKS[task_index]
+        self.get_logger().info(f"bag world of task {task_index}: settling the start scene of seed {seed}")
         settings = SimSettings(shape=BagShape(spacing=spacing)) if spacing else SimSettings()
         self.world = LiveWorld(self.task, settings, seed)
         self.ticks = 1  # frames published since the start: the clock (it never runs back)

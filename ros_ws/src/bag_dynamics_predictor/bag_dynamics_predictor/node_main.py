@@ -11,8 +11,11 @@ from collections.abc import Callable, Iterator
 import rclpy
 from bag_dynamics_training.errors import BagDynamicsError
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from bag_dynamics_predictor.shutdown import StopSignals, spin_until_signal
 
 
 @contextlib.contextmanager
@@ -36,14 +39,25 @@ def starting(name: str) -> Iterator[None]:
 
 
 def run(make_node: Callable[[], Node], name: str, args: list[str] | None = None) -> None:
-    """Spin the node ``make_node`` builds until SIGINT or shutdown."""
-    rclpy.init(args=args)
+    """
+    Spin the node ``make_node`` builds until SIGINT, SIGTERM or shutdown.
+
+    The signals are recorded from before the node is built (``StopSignals``):
+    with rclpy's own handler, a Ctrl-C while a node started (a scene settling)
+    shut the context down under it, and the next publisher it made raised
+    ``RCLError``, a traceback and status 1. Now the node is built, then ends.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signals = StopSignals()
     with starting(name):
         node = make_node()
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
     try:
-        rclpy.spin(node)
+        spin_until_signal(executor, signals, lambda: 0)  # a plain node has no calls to see answered
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown(timeout_sec=0)
         node.destroy_node()
         rclpy.try_shutdown()
