@@ -1,5 +1,6 @@
-"""The zoo summary's account of how each task was trained, on copies of committed bundles: a task whose PPMs
-are the default recipe with other settings is named with those settings, not as behind the defaults."""
+"""The zoo summary's and the task README's account of how each task was trained, on copies of committed
+bundles: a task whose PPMs are the default recipe, or its ablation's variant, with other settings is named with
+those settings, not as behind the defaults."""
 
 from __future__ import annotations
 
@@ -8,8 +9,9 @@ import shutil
 from pathlib import Path
 
 import pytest
-from bag_dynamics_training.zoo.publish import BUNDLES, MODELS
-from bag_dynamics_training.zoo.summary import _recipe, recipe_changes
+from bag_dynamics_training.zoo.publish import ABLATION_DIR, BUNDLES, MODELS, task_readme
+from bag_dynamics_training.zoo.stages import TaskFolder
+from bag_dynamics_training.zoo.summary import _chosen_recipe, _recipe, recipe_changes
 from support import ROOT
 
 
@@ -73,3 +75,39 @@ def test_a_ratio_next_to_its_bar_keeps_the_digit_that_tells_the_side():
     from bag_dynamics_training.zoo.summary import _ratio
 
     assert (_ratio(0.9990), _ratio(1.0040), _ratio(0.97), _ratio(1.0261)) == ("0.999", "1.004", "0.97", "1.03")
+
+
+def test_a_task_trained_again_on_its_ablations_variant_is_named_with_what_it_changed_beside(tmp_path):
+    # Task 4's PPMs are the double width its ablation chose, nothing else; weighed here as task 1's are.
+    _copy_task(tmp_path, 4, first_step_weight=8.0)
+    shutil.copytree(ROOT / MODELS / "task4" / ABLATION_DIR, tmp_path / MODELS / "task4" / ABLATION_DIR)
+    assert recipe_changes(tmp_path, 4, _chosen_recipe(tmp_path, 4)) == {"first_step_weight": 8.0}
+    text = _recipe(tmp_path, [4])
+    assert (
+        "PPMs of the variant their own ablation chose (`models/task<N>/zoo_ablation/`): task 4 (with "
+        "first_step_weight 8.0)." in text
+    ), text
+
+
+def _zoo_folder(root: Path, index: int, ablation: bool, **changes: object) -> TaskFolder:
+    """A zoo task folder holding task ``index``'s committed bundle (its PPMs' records changed) and report."""
+    _copy_task(root / "published", index, **changes)
+    folder = TaskFolder.of(root / "zoo", index)
+    shutil.copytree(root / "published" / BUNDLES / f"task{index}", folder.bundle)
+    shutil.copytree(ROOT / MODELS / f"task{index}" / "report", folder.report)
+    if ablation:
+        shutil.copytree(ROOT / MODELS / f"task{index}" / ABLATION_DIR, folder.ablation)
+    return folder
+
+
+def test_the_task_readme_names_the_settings_its_ppms_were_trained_with(tmp_path):
+    weighed = task_readme(_zoo_folder(tmp_path / "a", 13, ablation=False))
+    assert "PPMs: the zoo's default recipe with first_step_weight 32.0 (`bagdyn zoo --ppm-config`)." in weighed
+    assert "PPMs:" not in task_readme(_zoo_folder(tmp_path / "b", 13, ablation=False, first_step_weight=1.0))
+    variant = task_readme(_zoo_folder(tmp_path / "c", 4, ablation=True))
+    assert (
+        "PPMs: the variant `double-latent`, chosen on the validation split among base, double-latent "
+        "(`zoo_ablation/ablation.md`).\n" in variant
+    ), variant
+    more = task_readme(_zoo_folder(tmp_path / "d", 4, ablation=True, first_step_weight=32.0))
+    assert "(`zoo_ablation/ablation.md`), with first_step_weight 32.0.\n" in more, more

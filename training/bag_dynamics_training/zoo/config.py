@@ -15,7 +15,15 @@ from typing import Any
 
 from bag_dynamics_training.atomic import write_json
 from bag_dynamics_training.errors import ConfigError
-from bag_dynamics_training.model.config import CONFIG_DIR, DEVICES, TrainConfig, from_dict, load_train_config, to_dict
+from bag_dynamics_training.model.config import (
+    CONFIG_DIR,
+    DEVICES,
+    RUN_FIELDS,
+    TrainConfig,
+    from_dict,
+    load_train_config,
+    to_dict,
+)
 from bag_dynamics_training.sim.episode import SimSettings
 from bag_dynamics_training.sim.generate import settings_record
 from bag_dynamics_training.tasks import SPLITS, TASKS
@@ -28,6 +36,30 @@ def normalized_run(record: dict[str, Any]) -> dict[str, Any]:
     so a record written before a field was added compares equal to its
     current form; refuses unknown keys like :func:`from_dict`."""
     return _json_plain(to_dict(from_dict(TrainConfig, record)))
+
+
+# What a run is given rather than what it learns, less what the zoo's summary names elsewhere or not at all:
+# early stopping's patience is budget the zoo never changes, so a task trained with another is named.
+UNNAMED_RUN_FIELDS = tuple(f for f in RUN_FIELDS if f != "patience")
+
+
+def recipe_difference(record: dict[str, Any], base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The settings in which the PPM TrainConfig ``record`` differs from ``base`` (a record or a recipe file
+    such as an ablation's chosen config; by default the zoo's default PPM recipe), by field name (a
+    ModelConfig field by its own name), with ``record``'s values; fields either lacks take their defaults.
+    Raises ConfigError (a ValueError) or TypeError on a record TrainConfig refuses."""
+
+    def flat(run: dict[str, Any]) -> dict[str, Any]:
+        return {**{k: v for k, v in run.items() if k != "model" and k not in UNNAMED_RUN_FIELDS}, **run["model"]}
+
+    mine = flat(normalized_run(record))
+    theirs = flat(normalized_run(to_dict(ZooConfig().ppm) if base is None else base))
+    return {k: v for k, v in mine.items() if v != theirs[k]}
+
+
+def settings_text(changes: dict[str, Any]) -> str:
+    """``{"first_step_weight": 32.0, "core_node": [128, 64]}`` as "first_step_weight 32.0, core_node 128x64"."""
+    return ", ".join(f"{k} {'x'.join(map(str, v)) if isinstance(v, list) else v}" for k, v in changes.items())
 
 
 def _json_plain(record: dict[str, Any]) -> dict[str, Any]:

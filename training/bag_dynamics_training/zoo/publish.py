@@ -15,7 +15,7 @@ from bag_dynamics_training.atomic import staged, write_text
 from bag_dynamics_training.model.ablation import copy_outputs
 from bag_dynamics_training.model.bundle import BundleError, read_manifest
 from bag_dynamics_training.model.config import BUNDLE_MODULES
-from bag_dynamics_training.zoo.config import ZooConfig
+from bag_dynamics_training.zoo.config import ZooConfig, recipe_difference, settings_text
 from bag_dynamics_training.zoo.stages import BUDGET_FILE, REPORT_FILE, TaskFolder
 
 BUNDLES = Path("ros_ws/src/bag_dynamics_predictor/bundles")
@@ -106,13 +106,27 @@ def task_readme(folder: TaskFolder) -> str:
     if (folder.ablation / "ablation.json").is_file() and folder.chosen_config.is_file():
         ablation = json.loads((folder.ablation / "ablation.json").read_text())
         variants = ", ".join(r["variant"] for r in ablation["rows"])
+        # Trained on the chosen variant with more changed (`bagdyn zoo --ppm-config`): those changes too.
+        more = _ppm_recipe(folder, json.loads(folder.chosen_config.read_text()))
         lines += [f"PPMs: the variant `{ablation['chosen']}`, chosen on the {ablation.get('scored_on', 'test')} "
-                  f"split among {variants} (`{ABLATION_DIR}/ablation.md`).", ""]  # fmt: skip
+                  f"split among {variants} (`{ABLATION_DIR}/ablation.md`)"
+                  + (f", with {settings_text(more)}." if more else "."), ""]  # fmt: skip
+    elif changes := _ppm_recipe(folder, None):
+        lines += [f"PPMs: the zoo's default recipe with {settings_text(changes)} (`bagdyn zoo --ppm-config`).", ""]
     report = (folder.report / REPORT_FILE).read_text()
     if "## What the numbers say" in report:
         said = report.split("## What the numbers say", 1)[1].split("\n## ", 1)[0].strip()
         lines += ["## What the numbers say (test split)", "", said, ""]
     return "\n".join(lines)
+
+
+def _ppm_recipe(folder: TaskFolder, base: dict | None) -> dict:
+    """What the folder's PPM (h=1) was trained with beyond ``base`` (a recipe; None: the zoo's default)."""
+    try:
+        record = read_manifest(folder.bundle)["modules"]["ppm_h1"]["config"]
+        return recipe_difference(record, base)
+    except (BundleError, KeyError, ValueError, TypeError):  # ConfigError is a ValueError
+        return {}
 
 
 def published_with(root: Path, index: int, config: ZooConfig, folder: TaskFolder | None = None) -> bool:

@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from bag_dynamics_training.atomic import write_text
+from bag_dynamics_training.model.ablation import CHOSEN_FILE
 from bag_dynamics_training.model.bundle import read_manifest
-from bag_dynamics_training.model.config import RUN_FIELDS, to_dict
 from bag_dynamics_training.tasks import task
-from bag_dynamics_training.zoo.config import ZooConfig, normalized_run
+from bag_dynamics_training.zoo.config import ZooConfig, recipe_difference, settings_text
 from bag_dynamics_training.zoo.publish import (
     ABLATION_DIR,
     BUDGET_FILE,
@@ -248,30 +248,20 @@ def ppm_budgets(root: Path, indices: list[int]) -> dict[int, int]:
     return found
 
 
-# What a run is given rather than what it learns, less what the summary names elsewhere or not at all:
-# early stopping's patience is budget the zoo never changes, so a task trained with another is named.
-UNNAMED_RUN_FIELDS = tuple(f for f in RUN_FIELDS if f != "patience")
-
-
-def recipe_changes(root: Path, index: int) -> dict[str, Any]:
-    """The settings in which a published task's PPM (h=1) differs from the zoo's default recipe, by
-    field name (a ModelConfig field by its own name), with the task's values; fields added since its
-    manifest was written take their defaults. An unreadable record differs in everything: ``{"config": None}``."""
+def recipe_changes(root: Path, index: int, base: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The settings in which a published task's PPM (h=1) differs from the zoo's default recipe, or from
+    ``base`` (:func:`recipe_difference`). An unreadable record differs in everything: ``{"config": None}``."""
     record = read_manifest(bundle_dir(root, index))["modules"].get("ppm_h1", {}).get("config", {})
     try:
-        made = normalized_run(record)
+        return recipe_difference(record, base)
     except (ValueError, TypeError):  # ConfigError is a ValueError
         return {"config": None}
 
-    def flat(run: dict[str, Any]) -> dict[str, Any]:
-        return {**{k: v for k, v in run.items() if k != "model" and k not in UNNAMED_RUN_FIELDS}, **run["model"]}
 
-    mine, theirs = flat(made), flat(normalized_run(to_dict(DEFAULT.ppm)))
-    return {k: v for k, v in mine.items() if v != theirs[k]}
-
-
-def _setting(value: Any) -> str:
-    return "x".join(map(str, value)) if isinstance(value, list) else str(value)
+def _chosen_recipe(root: Path, index: int) -> dict[str, Any] | None:
+    """The recipe a published task's ablation chose (its chosen config), or None where it has none."""
+    path = models_dir(root, index) / ABLATION_DIR / CHOSEN_FILE
+    return json.loads(path.read_text()) if path.is_file() else None
 
 
 def _recipe(root: Path, indices: list[int]) -> str:
@@ -296,12 +286,16 @@ def _recipe(root: Path, indices: list[int]) -> str:
     behind = [i for i in other if i not in changed]
     parts = []
     if chosen:
+        # A task may have been trained again on its variant with more changed (the zoo's --ppm-config).
+        recipes = {i: _chosen_recipe(root, i) for i in chosen}
+        on_top = {i: recipe_changes(root, i, r) if r is not None else {} for i, r in recipes.items()}
+        named = [f"{i} (with {settings_text(on_top[i])})" if on_top[i] else str(i) for i in chosen]
         parts.append(f"PPMs of the variant their own ablation chose (`models/task<N>/{ABLATION_DIR}/`): "
-                     f"task{'s' if len(chosen) > 1 else ''} {', '.join(map(str, chosen))}")  # fmt: skip
+                     f"task{'s' if len(chosen) > 1 else ''} {', '.join(named)}")  # fmt: skip
     if changed:
         parts.append(
             "PPMs of the default recipe with other settings: "
-            + ", ".join(f"task {i} ({', '.join(f'{k} {_setting(v)}' for k, v in changes[i].items())})" for i in changed)
+            + ", ".join(f"task {i} ({settings_text(changes[i])})" for i in changed)
         )
     if behind:
         parts.append(f"not trained with them (yet): task{'s' if len(behind) > 1 else ''} {', '.join(map(str, behind))}")
