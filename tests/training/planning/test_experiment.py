@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from bag_dynamics_training.errors import ConfigError
 from bag_dynamics_training.planning.closed_loop import run_closed_loop
-from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, beats, spearman
+from bag_dynamics_training.planning.experiment import Experiment, PlanningConfig, beats, share_beaten, spearman
 from bag_dynamics_training.planning.planner import PlanningError, shape_cost
 from bag_dynamics_training.sim.episode import PhysicsError, Simulator
 from bag_dynamics_training.sim.live import LiveWorld
@@ -57,6 +57,10 @@ def test_plans_executes_and_reports_then_resumes(tmp_path):
     report = (out / "report.md").read_text()
     assert f"on {int(row['chosen_beats_random'])}/1 starts" in report and (out / "plans.png").stat().st_size > 10_000
     assert "Spearman rank correlation of predicted and simulated costs" in report
+    # The chance of beating a random other candidate: the share of the other two the chosen one beats.
+    others = np.delete(costs, row["chosen"])
+    assert results["oracle"]["mean_share_beaten"] == pytest.approx(float((costs[row["chosen"]] < others).mean()))
+    assert "beats a random other candidate (the share" in report
     assert "3 candidate pushes x 3 steps per start" in report
     assert (out / "starts" / "000.png").stat().st_size > 10_000  # a figure per start
     assert (out / "starts" / "000_bag" / "000_bag.mcap").stat().st_size > 1_000  # and a bag (planning/bag.py)
@@ -111,6 +115,8 @@ def test_cem_is_planned_and_executed_beside_random_shooting_at_equal_calls(tmp_p
     assert row["cem_beats_random"] == (cem["simulated_cost_m"] < row["simulated_cost_m"]["random"])
     assert cem["regret_m"] == pytest.approx(cem["simulated_cost_m"] - row["oracle_cost_m"])
     assert results["cem"]["cem_beats_shooting"] == int(row["cem_beats_shooting"])
+    beaten = float((cem["simulated_cost_m"] < np.array(row["simulated_costs_m"])).mean())  # all 3 candidates
+    assert results["oracle"]["cem_mean_share_beaten"] == pytest.approx(beaten)
     assert (
         "The cross-entropy method (2 iterations of 3: 6 predicted rollouts)"
         in (tmp_path / "plan" / "report.md").read_text()
@@ -266,6 +272,11 @@ def test_a_candidate_the_simulator_cannot_run_fails_alone_not_its_start(tmp_path
     assert "The simulator could not run 1 of the candidates" in report
     if row["chosen"] == 0:
         assert "| 0 | failed |" in report
+
+
+def test_the_share_beaten_counts_failed_simulations_as_beats():
+    assert share_beaten(0.01, [0.02, 0.005, float("nan"), 0.01]) == pytest.approx(0.5)  # a tie is no win
+    assert share_beaten(float("nan"), [0.02, 0.03]) == 0.0
 
 
 def test_a_failed_simulation_beats_nothing_and_loses_to_any_that_ran():

@@ -382,6 +382,18 @@ def beats(cost: float, other: float) -> bool:
     return bool(math.isfinite(cost) and (cost < other or math.isnan(other)))
 
 
+def share_beaten(cost: float, others: Any) -> float:
+    """The share of ``others`` (simulated costs) that ``cost`` beats, as :func:`beats` counts."""
+    others = np.asarray(others, np.float64)
+    return float(np.mean([beats(cost, o) for o in others])) if len(others) else float("nan")
+
+
+def _share_of_others(row: dict[str, Any]) -> float:
+    """The share of a start's other candidates that its chosen one beats."""
+    costs = np.asarray(row["simulated_costs_m"], np.float64)
+    return share_beaten(costs[row["chosen"]], np.delete(costs, row["chosen"]))
+
+
 def ranked_choice(predicted: np.ndarray, simulated: np.ndarray, chosen: int) -> tuple[int, float]:
     """The chosen candidate's rank by simulated cost (1: the best; ties take the better rank; a candidate
     that failed, nan, ranks below every one that ran) and the Spearman correlation of predicted and
@@ -480,7 +492,13 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path, 
             "spearman_all": spearman(
                 _about_median(judged, "predicted_costs_m"), _about_median(judged, "simulated_costs_m")
             ),
+            # The chance that the chosen candidate beats a random other one, per start (the report's single
+            # draw is one sample of it): the mean share of the other candidates it beats.
+            "mean_share_beaten": float(np.mean([_share_of_others(r) for r in judged])),
         }
+        if all("cem" in r for r in judged):  # CEM's push is none of the candidates: against all of them
+            results["oracle"]["cem_mean_share_beaten"] = float(np.mean(
+                [share_beaten(r["cem"]["simulated_cost_m"], r["simulated_costs_m"]) for r in judged]))  # fmt: skip
     return results
 
 
@@ -550,6 +568,13 @@ def markdown(results: dict[str, Any]) -> str:
             f"{oracle['spearman_all']:.2f} over all candidates (each start about its median).",
             "",
         ]
+        if "mean_share_beaten" in oracle:
+            lines += [f"The chance that the chosen {noun} beats a random other candidate (the share of a start's "
+                      f"other candidates it beats, mean over starts; the random draw above is one sample of it per "
+                      f"start): {100 * oracle['mean_share_beaten']:.0f}%"
+                      + (f"; CEM's {noun}, against all {c['candidates']} candidates: "
+                         f"{100 * oracle['cem_mean_share_beaten']:.0f}%." if "cem_mean_share_beaten" in oracle
+                         else "."), ""]  # fmt: skip
     cem = results.get("cem")
     if cem:
         m = cem["mean_simulated_cost_m"]
