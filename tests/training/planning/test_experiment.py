@@ -116,6 +116,13 @@ def test_cem_is_planned_and_executed_beside_random_shooting_at_equal_calls(tmp_p
     assert cem["regret_m"] == pytest.approx(cem["simulated_cost_m"] - row["oracle_cost_m"])
     assert results["cem"]["cem_beats_shooting"] == int(row["cem_beats_shooting"])
     beaten = float((cem["simulated_cost_m"] < np.array(row["simulated_costs_m"])).mean())  # all 3 candidates
+    summary = results["cem"]
+    assert summary["shooting_beats_random"] == int(shooting["simulated_cost_m"] < row["simulated_cost_m"]["random"])
+    assert summary["mean_regret_m"]["cem"] == pytest.approx(cem["regret_m"])
+    assert summary["mean_regret_m"]["shooting_equal_calls"] == pytest.approx(
+        shooting["simulated_cost_m"] - row["oracle_cost_m"]
+    )
+    assert "Regret against the best of the 3 candidates" in (tmp_path / "plan" / "report.md").read_text()
     assert results["oracle"]["cem_mean_share_beaten"] == pytest.approx(beaten)
     assert (
         "The cross-entropy method (2 iterations of 3: 6 predicted rollouts)"

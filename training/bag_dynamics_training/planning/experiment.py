@@ -388,6 +388,10 @@ def share_beaten(cost: float, others: Any) -> float:
     return float(np.mean([beats(cost, o) for o in others])) if len(others) else float("nan")
 
 
+def _shooting_beats_random(row: dict[str, Any]) -> bool:
+    return beats(row["shooting_equal_calls"]["simulated_cost_m"], row["simulated_cost_m"]["random"])
+
+
 def _share_of_others(row: dict[str, Any]) -> float:
     """The share of a start's other candidates that its chosen one beats."""
     costs = np.asarray(row["simulated_costs_m"], np.float64)
@@ -475,9 +479,15 @@ def summarize(rows: list[dict[str, Any]], config: PlanningConfig, bundle: Path, 
                 k: float(np.nanmean([r[k]["simulated_cost_m"] for r in searched]))
                 for k in ("cem", "shooting_equal_calls")
             },
+            "shooting_beats_random": sum(_shooting_beats_random(r) for r in searched),
             "physics_failures": int(sum(np.isnan(r["cem"]["simulated_cost_m"]) for r in searched)),
             "median_planning_s": float(np.median([r["cem"]["planning_s"] for r in searched])),
         }
+        if all("oracle_cost_m" in r for r in searched):  # against the best of the candidates (can be < 0)
+            results["cem"]["mean_regret_m"] = {
+                k: _nanmean([r[k]["simulated_cost_m"] - r["oracle_cost_m"] for r in searched])
+                for k in ("cem", "shooting_equal_calls")
+            }
     judged = [r for r in done if "oracle_cost_m" in r]
     if judged:
         results["oracle"] = {
@@ -587,6 +597,16 @@ def markdown(results: dict[str, Any]) -> str:
             f"time {cem['median_planning_s']:.2f} s.",
             "",
         ]
+        if "mean_regret_m" in cem and oracle:
+            regret = cem["mean_regret_m"]
+            lines += [
+                f"Shooting at CEM's calls beats the random candidate on {cem['shooting_beats_random']}/"
+                f"{cem['starts']} starts. Regret against the best of the {c['candidates']} candidates (below 0 where "
+                f"the search found a better {noun}): CEM {regret['cem'] * 1000:.1f} mm, shooting at its calls "
+                f"{regret['shooting_equal_calls'] * 1000:.1f} mm, the random candidate "
+                f"{oracle['mean_random_regret_m'] * 1000:.1f} mm.",
+                "",
+            ]
     if "closed_loop" in results:
         lines += closed_lines(results["closed_loop"], noun, results["success_m"])
     lines += [
