@@ -89,7 +89,17 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     caps = re.search(r"a PPM epoch cap of \d+ but for ([^;.]+)[;.]", summary)
     said = dict(re.findall(r"task (\d+) \((\d+)\)", caps.group(1))) if caps else {}
     assert {int(k): int(v) for k, v in said.items()} == budgets, summary[:2000]
-    assert named(r"PPMs of the variant their own ablation chose \(`models/task<N>/zoo_ablation/`\)") == sorted(ablated)
+    # Tasks whose PPMs are the variant their ablation chose, each with what it was trained with beyond it.
+    clause = re.search(r"PPMs of the variant their own ablation chose \(`models/task<N>/zoo_ablation/`\): tasks? "
+                       r"(.+?)(?:; PPMs|; not trained|\.\n)", summary)  # fmt: skip
+    items = re.findall(r"(\d+)(?: \(with ([^)]+)\))?", clause.group(1)) if clause else []
+    assert sorted(int(i) for i, _ in items) == sorted(ablated), summary[:2000]
+    for index, extra in items:
+        chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())
+        made = to_dict(from_dict(TrainConfig, read_manifest(BUNDLES / f"task{index}")["modules"]["ppm_h1"]["config"]))
+        base = to_dict(from_dict(TrainConfig, chosen))
+        beyond = {k for k, v in made.items() if k not in (*run_fields, "model") and v != base[k]}
+        assert ({part.split(" ")[0] for part in extra.split(", ")} if extra else set()) == beyond, index
     for index in ablated:
         chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())
         modules = read_manifest(BUNDLES / f"task{index}")["modules"]
