@@ -96,13 +96,11 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     assert sorted(int(i) for i, _ in items) == sorted(ablated), summary[:2000]
     for index, extra in items:
         chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())
-        made = to_dict(from_dict(TrainConfig, read_manifest(BUNDLES / f"task{index}")["modules"]["ppm_h1"]["config"]))
+        modules = read_manifest(BUNDLES / f"task{index}")["modules"]
+        made = to_dict(from_dict(TrainConfig, modules["ppm_h1"]["config"]))
         base = to_dict(from_dict(TrainConfig, chosen))
         beyond = {k for k, v in made.items() if k not in (*run_fields, "model") and v != base[k]}
         assert ({part.split(" ")[0] for part in extra.split(", ")} if extra else set()) == beyond, index
-    for index in ablated:
-        chosen = json.loads((MODELS / f"task{index}" / "zoo_ablation" / "chosen_config.json").read_text())
-        modules = read_manifest(BUNDLES / f"task{index}")["modules"]
         for horizon in (1, 5):
             # As configs: a field added since the ablation ran takes its default in the older record.
             made = from_dict(ModelConfig, modules[f"ppm_h{horizon}"]["config"]["model"])

@@ -92,18 +92,14 @@ VARIANTS.update({
     "mesh-space-linear-prior-rollout-8-4-steps": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
                                                            "processing_steps": 4}),
     # Issue 25: the same recipe on MeshGraphNets' mesh + world edges instead of every pair.
-    "mesh-space-linear-prior-rollout-8-radius": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR, "edges": "radius",
-                                                          "edge_radius": 0.1}),
-    "mesh-space-linear-prior-rollout-8-radius-0.15": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
-                                                               "edges": "radius", "edge_radius": 0.15}),
+    "mesh-space-linear-prior-rollout-8-radius": (ROLLOUT, RADIUS_RECIPE),
+    "mesh-space-linear-prior-rollout-8-radius-0.15": (ROLLOUT, {**RADIUS_RECIPE, "edge_radius": 0.15}),
     # Between the zoo's 0.1 m and 0.15 m: the bag is 0.12 m deep, so its front and back walls begin to see each
     # other (on task 1's test frames 227 and 252 edges a scene against 161 and 389).
     "mesh-space-linear-prior-rollout-8-radius-0.12": (ROLLOUT, {**RADIUS_RECIPE, "edge_radius": 0.12}),
     "mesh-space-linear-prior-rollout-8-radius-0.125": (ROLLOUT, {**RADIUS_RECIPE, "edge_radius": 0.125}),
     # The 0.1 m radius between surfaces: a sphere is linked to what it could touch within 0.1 m.
-    "mesh-space-linear-prior-rollout-8-radius-surface": (ROLLOUT, {"mesh_space": True, **LINEAR_PRIOR,
-                                                                  "edges": "radius", "edge_radius": 0.1,
-                                                                  "edge_distance": "surface"}),
+    "mesh-space-linear-prior-rollout-8-radius-surface": (ROLLOUT, {**RADIUS_RECIPE, "edge_distance": "surface"}),
     # The default recipe with the rollout loss's first step weighing 8 or 32 against 1 for each of the seven
     # after it, and with the one-step loss alone (the first step's weight taken to infinity).
     "mesh-space-linear-prior-rollout-8-radius-first-step-8": ({**ROLLOUT, "first_step_weight": 8.0}, RADIUS_RECIPE),
