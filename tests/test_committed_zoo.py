@@ -81,6 +81,20 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     assert sorted(map(int, said)) == changed, summary[:2000]
     for index in changed:
         assert {part.split(" ")[0] for part in said[str(index)].split(", ")} == settings[index], index
+    # A task whose APMs were trained otherwise (issue 25: a wider radius graph) is named with their settings.
+    default_apm = to_dict(ZooConfig().apm)
+    apm_settings = {}
+    for index in published:
+        made = to_dict(from_dict(TrainConfig, read_manifest(BUNDLES / f"task{index}")["modules"]["apm_h1"]["config"]))
+        flat = {**{k: v for k, v in made.items() if k not in (*run_fields, "model")}, **made["model"]}
+        want = {**{k: v for k, v in default_apm.items() if k not in (*run_fields, "model")}, **default_apm["model"]}
+        if changed_apm := {k for k, v in flat.items() if v != want[k]}:
+            apm_settings[index] = changed_apm
+    clause = re.search(r"APMs of the default recipe with other settings: (.+?)(?:; not trained|\.\n)", summary)
+    said = dict(re.findall(r"task (\d+) \(([^)]+)\)", clause.group(1))) if clause else {}
+    assert {int(k): {part.split(" ")[0] for part in v.split(", ")} for k, v in said.items()} == apm_settings, summary[
+        :2000
+    ]
     assert named(r"not trained with them \(yet\)") == sorted(set(stale) - set(changed)), summary[:2000]
     # Tasks trained on more (or fewer) trajectories than the zoo's default are named with their counts.
     said = dict(re.findall(r"task (\d+) \((\d+/\d+/\d+)\)", summary.split("## ", 1)[0]))

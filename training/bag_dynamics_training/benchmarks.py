@@ -84,17 +84,18 @@ def model(args: argparse.Namespace) -> None:
     a single-scene 60-step rollout, planner throughput (candidates x 30 and 60
     steps, one-stage and mixed-horizon), a training step, and achieved GFLOP/s
     against this machine's measured fp32 GEMM peak; for the paper-size model
-    and the default one, in one run. The scenes are real frames (``--bag``):
-    a radius graph's edges, hence its cost, depend on where the nodes are."""
+    and the default one (random weights, the bag's statistics), and for each
+    trained bundle of ``--bundle`` (its own weights and graph settings), in
+    one run. The scenes are real frames (``--bag``): a radius graph's edges,
+    hence its cost, depend on where the nodes are."""
     import json
 
     import torch
-    from torch.utils.flop_counter import FlopCounterMode
 
     from bag_dynamics_training.dataset.cache import load_episodes
     from bag_dynamics_training.dataset.samples import HorizonSamples
     from bag_dynamics_training.memory import keep_freed_memory
-    from bag_dynamics_training.model.bundle import export_bundle, load_bundle
+    from bag_dynamics_training.model.bundle import BundleError, eager_modules, export_bundle, load_bundle
     from bag_dynamics_training.model.config import ModelConfig, TrainConfig, from_dict
     from bag_dynamics_training.model.modules import ActivityModel, PositionModel
     from bag_dynamics_training.model.train import fit_normalization
@@ -110,7 +111,6 @@ def model(args: argparse.Namespace) -> None:
     default = ModelConfig()  # an installed package has no configs/ beside it: the paper's sizes
     if default_path.is_file():
         default = from_dict(ModelConfig, json.loads(default_path.read_text()).get("model", {}))
-    models = {"paper-size model (reference sizes)": ModelConfig(), f"default model ({default_path.name})": default}
 
     def scene(b: int) -> object:
         """``b`` frames spread over the episodes (SceneBatch)."""
@@ -119,8 +119,7 @@ def model(args: argparse.Namespace) -> None:
         batch, _ = frames.collate([frames[(i * stride) % len(frames)] for i in range(b)])
         return batch
 
-    figures: dict[str, dict[tuple[int, str], float]] = {}
-    for title, model_config in models.items():
+    def untrained(model_config: ModelConfig) -> tuple[object, dict, dict]:
         torch.manual_seed(0)
         configs = {(m, h): TrainConfig(module=m, horizon=h, model=model_config) for m in ("apm", "ppm") for h in (1, 5)}
         modules = {}
@@ -129,26 +128,62 @@ def model(args: argparse.Namespace) -> None:
             fit_normalization(modules[key], samples[key[1]], config)  # real statistics, random weights
         with tempfile.TemporaryDirectory() as tmp:
             bundle = load_bundle(export_bundle(Path(tmp) / "bundle", task(1), spec, modules, configs))
-        ppm = modules[("ppm", 1)].eval()
-        flop_batch = scene(64)
-        with FlopCounterMode(display=False) as counter, torch.inference_mode():
-            ppm(flop_batch.tensors())
-        pass_flops = counter.get_total_flops() / flop_batch.batch_size
-        with torch.inference_mode():
-            edges = ppm.graph(flop_batch.tensors())[1]
-        per_scene = edges.shape[0] / flop_batch.batch_size if ppm.radius_edges else edges.shape[1] * edges.shape[2]
-        print(f"\n== {title}: {model_config.edges} graph, {per_scene:,.0f} edges per scene on average; one pass "
-              f"{pass_flops / 1e9:.4f} GFLOP (matmuls)")  # fmt: skip
-        figures[title] = {}
-        for threads in args.threads:
-            for name, value in _model_figures(
-                threads, args.repeats, bundle.predictor, ppm, configs[("ppm", 1)], scene, pass_flops, args.candidates
-            ).items():
-                figures[title][(threads, name)] = value
-    (paper, paper_figures), (default_title, default_figures) = figures.items()
-    print(f"\n== {default_title} against the {paper}, same run (speed-up, higher is faster)")
-    for key in paper_figures:
-        print(f"  {key[0]} thread(s), {key[1]}: {paper_figures[key] / default_figures[key]:.2f}x")
+        return bundle.predictor, modules, configs
+
+    def trained(path: Path) -> tuple[object, dict, dict]:
+        bundle = load_bundle(path)
+        difference = bundle.spec.difference(spec)
+        if difference is not None:
+            raise BundleError(f"{path}: its keypoint spec is not that of the scenes in {args.bag} ({difference}): "
+                              "pass its task's bag with --bag")  # fmt: skip
+        modules, configs = eager_modules(path)
+        return bundle.predictor, modules, configs
+
+    models: dict[str, Callable[[], tuple[object, dict, dict]]] = {
+        "paper-size model (reference sizes)": lambda: untrained(ModelConfig()),
+        f"default model ({default_path.name})": lambda: untrained(default),
+    }
+    for path in args.bundle or []:
+        models[f"bundle {path} (trained)"] = lambda path=path: trained(path)
+    figures = {title: _time_model(title, *make(), scene, args) for title, make in models.items()}
+    (paper, paper_figures), *others = figures.items()
+    for title, times in others:
+        print(f"\n== {title} against the {paper}, same run (speed-up, higher is faster)")
+        for key in paper_figures:
+            print(f"  {key[0]} thread(s), {key[1]}: {paper_figures[key] / times[key]:.2f}x")
+
+
+def _time_model(
+    title: str,
+    predictor: object,
+    modules: dict,
+    configs: dict,
+    scene: Callable[[int], object],
+    args: argparse.Namespace,
+) -> dict[tuple[int, str], float]:
+    """One model's figures at each of ``args.threads`` (its graph and pass cost first), by (threads, name)."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    ppm = modules[("ppm", 1)].eval()
+    config = configs[("ppm", 1)].model
+    flop_batch = scene(64)
+    with FlopCounterMode(display=False) as counter, torch.inference_mode():
+        ppm(flop_batch.tensors())
+    pass_flops = counter.get_total_flops() / flop_batch.batch_size
+    with torch.inference_mode():
+        edges = ppm.graph(flop_batch.tensors())[1]
+    per_scene = edges.shape[0] / flop_batch.batch_size if ppm.radius_edges else edges.shape[1] * edges.shape[2]
+    graph = f"radius graph ({config.edge_radius:g} m)" if ppm.radius_edges else f"{config.edges} graph"
+    print(f"\n== {title}: {graph}, {per_scene:,.0f} edges per scene on average; one pass "
+          f"{pass_flops / 1e9:.4f} GFLOP (matmuls)")  # fmt: skip
+    figures = {}
+    for threads in args.threads:
+        for name, value in _model_figures(
+            threads, args.repeats, predictor, ppm, configs[("ppm", 1)], scene, pass_flops, args.candidates
+        ).items():
+            figures[(threads, name)] = value
+    return figures
 
 
 PLANNER_STEPS = (30, 60)

@@ -515,6 +515,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=Path(__file__).resolve().parents[2] / "models/task1/test_bag",
         help="model: the bag whose frames are the scenes (default: the committed task 1 test bag)",
     )
+    benchmark.add_argument(
+        "--bundle",
+        type=Path,
+        nargs="+",
+        help="model: trained bundles to time beside the default and paper-size models (on --bag's frames: pass "
+        "the bundle's task's bag)",
+    )
     benchmark.add_argument("--spacing", type=float, nargs="+", default=[0.02], help="simulator: mesh resolutions")
     benchmark.add_argument("--trajectories", type=int, default=2, help="simulator: trajectories per process")
     benchmark.add_argument("--candidate", nargs="+", metavar="FIELD=VALUE",

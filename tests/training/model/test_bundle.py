@@ -283,3 +283,24 @@ def test_a_rebuilt_bundle_keeps_its_modules_and_takes_the_current_rollout(tmp_pa
             torch.testing.assert_close(rebuilt, eager.rollout(mode, 12, *args)[0], atol=2e-5, rtol=0)
     with pytest.raises(BundleError, match="already exists"):
         rebuild_bundle(old, tmp_path / "new")
+
+
+def test_eager_modules_of_a_bundle_compute_what_it_exported(tmp_path):
+    """The benchmark and rebuild_bundle take a bundle's modules back as eager ones: each one's outputs and
+    config are the exported module's; a manifest config that is not a training config is named."""
+    from bag_dynamics_training.model.bundle import eager_modules
+
+    bundle_path, modules = _export(tmp_path / "bundle", config=SMALL_RADIUS)
+    eager, configs = eager_modules(bundle_path)
+    assert set(eager) == set(modules) and all(configs[k].model == SMALL_RADIUS for k in configs)
+    scene = make_scene(3, 2)
+    with torch.no_grad():
+        for key, module in modules.items():
+            assert not eager[key].training
+            for a, b in zip(eager[key](scene.tensors()), module(scene.tensors()), strict=True):
+                torch.testing.assert_close(a, b, atol=0, rtol=0)
+    manifest = json.loads((bundle_path / MANIFEST).read_text())
+    manifest["modules"]["ppm_h5"]["config"] = {"model": {"edges": "every"}}
+    (bundle_path / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(BundleError, match=r"manifest.json: modules.ppm_h5.config: not a training config"):
+        eager_modules(bundle_path)

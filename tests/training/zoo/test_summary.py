@@ -15,16 +15,17 @@ from bag_dynamics_training.zoo.summary import _chosen_recipe, _recipe, recipe_ch
 from support import ROOT
 
 
-def _copy_task(root: Path, index: int, **changes: object) -> None:
-    """Task ``index``'s committed bundle and report under ``root``, its PPMs' recorded configs changed (the
-    weights are not read: the summary reads what the manifest says they were trained with)."""
-    shutil.copytree(ROOT / MODELS / f"task{index}" / "report", root / MODELS / f"task{index}" / "report")
+def _copy_task(root: Path, index: int, module: str = "ppm", **changes: object) -> None:
+    """Task ``index``'s committed bundle and report under ``root``, its PPMs' (or APMs') recorded configs
+    changed (the weights are not read: the summary reads what the manifest says they were trained with)."""
     target = root / BUNDLES / f"task{index}"
-    shutil.copytree(ROOT / BUNDLES / f"task{index}", target)
+    if not target.exists():  # a second call changes the same copy further
+        shutil.copytree(ROOT / MODELS / f"task{index}" / "report", root / MODELS / f"task{index}" / "report")
+        shutil.copytree(ROOT / BUNDLES / f"task{index}", target)
     path = target / "manifest.json"
     manifest = json.loads(path.read_text())
     for horizon in (1, 5):
-        config = manifest["modules"][f"ppm_h{horizon}"]["config"]
+        config = manifest["modules"][f"{module}_h{horizon}"]["config"]
         for key, value in changes.items():
             if key in config["model"]:
                 config["model"][key] = value
@@ -89,9 +90,9 @@ def test_a_task_trained_again_on_its_ablations_variant_is_named_with_what_it_cha
     ), text
 
 
-def _zoo_folder(root: Path, index: int, ablation: bool, **changes: object) -> TaskFolder:
+def _zoo_folder(root: Path, index: int, ablation: bool, module: str = "ppm", **changes: object) -> TaskFolder:
     """A zoo task folder holding task ``index``'s committed bundle (its PPMs' records changed) and report."""
-    _copy_task(root / "published", index, **changes)
+    _copy_task(root / "published", index, module, **changes)
     folder = TaskFolder.of(root / "zoo", index)
     shutil.copytree(root / "published" / BUNDLES / f"task{index}", folder.bundle)
     shutil.copytree(ROOT / MODELS / f"task{index}" / "report", folder.report)
@@ -111,3 +112,24 @@ def test_the_task_readme_names_the_settings_its_ppms_were_trained_with(tmp_path)
     ), variant
     more = task_readme(_zoo_folder(tmp_path / "d", 4, ablation=True, first_step_weight=32.0))
     assert "(`zoo_ablation/ablation.md`), with first_step_weight 32.0.\n" in more, more
+
+
+def test_a_task_whose_apms_were_trained_otherwise_is_named_with_their_settings(tmp_path):
+    # Issue 25: a task's radius graph may be wider than the default, APMs and PPMs alike (--apm-config).
+    _copy_task(tmp_path, 2, module="apm", edge_radius=0.125)
+    _copy_task(tmp_path, 13, first_step_weight=8.0)
+    _copy_task(tmp_path, 13, module="apm", edge_radius=0.125)
+    _copy_task(tmp_path, 3)
+    assert recipe_changes(tmp_path, 2, module="apm") == {"edge_radius": 0.125}
+    assert recipe_changes(tmp_path, 3, module="apm") == {} and recipe_changes(tmp_path, 2) == {}
+    text = _recipe(tmp_path, [2, 3, 13])
+    assert "1 of 3 tasks were made with the default models" in text, text
+    assert "PPMs of the default recipe with other settings: task 13 (first_step_weight 8.0)" in text, text
+    assert (
+        "APMs of the default recipe with other settings: task 2 (edge_radius 0.125), task 13 (edge_radius 0.125)"
+        in (text)
+    ), text
+    assert "not trained with them" not in text, text
+    readme = task_readme(_zoo_folder(tmp_path / "zoo", 2, ablation=False, module="apm", edge_radius=0.125))
+    assert "APMs: the zoo's default recipe with edge_radius 0.125 (`bagdyn zoo --apm-config`)." in readme, readme
+    assert "APMs:" not in task_readme(_zoo_folder(tmp_path / "zoo3", 3, ablation=False))

@@ -341,21 +341,7 @@ def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
     manifest = read_manifest(source)
     if out.exists():
         raise BundleError(f"{out}: already exists")
-    with _torchscript():
-        old = torch.jit.load(str(source / PREDICTOR_FILE), map_location="cpu")
-    modules = {}
-    for (m, h), attribute in MODULE_ATTRIBUTES.items():
-        where = f"{source / MANIFEST}: modules.{m}_h{h}.config"
-        try:
-            config = from_dict(TrainConfig, manifest["modules"][f"{m}_h{h}"]["config"])
-        except (KeyError, TypeError, ValueError) as error:
-            raise BundleError(f"{where}: not a training config ({error})") from error
-        module = (ActivityModel if m == "apm" else PositionModel)(config.model)
-        try:
-            module.load_state_dict(getattr(old, attribute).state_dict())
-        except RuntimeError as error:
-            raise BundleError(f"{where}: the scripted {attribute}'s weights do not fit it ({error})") from error
-        modules[(m, h)] = module.eval()
+    modules, _ = eager_modules(source)
     thresholds = manifest.get("apm_thresholds", {})
     spec = KeypointSpec.from_dict(manifest["keypoint_spec"], f"{source / MANIFEST}: keypoint_spec")
     predictor = make_predictor(modules, spec, {h: float(thresholds.get(f"h{h}", 0.5)) for h in (1, 5)})
@@ -369,3 +355,33 @@ def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
         manifest["rebuilt_from"] = {"sha256": read_manifest(source)["files"][PREDICTOR_FILE]}
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return out
+
+
+def eager_modules(
+    source: Path | str,
+) -> tuple[dict[tuple[str, int], torch.nn.Module], dict[tuple[str, int], TrainConfig]]:
+    """A bundle's four modules as this version's eager modules (in eval mode) with the bundle's weights and
+    normalization, and their training configs, by (module, horizon): what training-side tools (a training
+    step's timing, a rebuild) need of a bundle whose training runs are gone."""
+    source = Path(source)
+    manifest = read_manifest(source)
+    with _torchscript():
+        try:
+            scripted = torch.jit.load(str(source / PREDICTOR_FILE), map_location="cpu")
+        except RuntimeError as error:
+            raise BundleError(f"{source / PREDICTOR_FILE}: not a loadable TorchScript module ({error})") from error
+    modules: dict[tuple[str, int], torch.nn.Module] = {}
+    configs: dict[tuple[str, int], TrainConfig] = {}
+    for (m, h), attribute in MODULE_ATTRIBUTES.items():
+        where = f"{source / MANIFEST}: modules.{m}_h{h}.config"
+        try:
+            config = from_dict(TrainConfig, manifest["modules"][f"{m}_h{h}"]["config"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise BundleError(f"{where}: not a training config ({error})") from error
+        module = (ActivityModel if m == "apm" else PositionModel)(config.model)
+        try:
+            module.load_state_dict(getattr(scripted, attribute).state_dict())
+        except RuntimeError as error:
+            raise BundleError(f"{where}: the scripted {attribute}'s weights do not fit it ({error})") from error
+        modules[(m, h)], configs[(m, h)] = module.eval(), config
+    return modules, configs

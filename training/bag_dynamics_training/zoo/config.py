@@ -43,17 +43,23 @@ def normalized_run(record: dict[str, Any]) -> dict[str, Any]:
 UNNAMED_RUN_FIELDS = tuple(f for f in RUN_FIELDS if f != "patience")
 
 
-def recipe_difference(record: dict[str, Any], base: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The settings in which the PPM TrainConfig ``record`` differs from ``base`` (a record or a recipe file
-    such as an ablation's chosen config; by default the zoo's default PPM recipe), by field name (a
-    ModelConfig field by its own name), with ``record``'s values; fields either lacks take their defaults.
-    Raises ConfigError (a ValueError) or TypeError on a record TrainConfig refuses."""
+def recipe_difference(
+    record: dict[str, Any], base: dict[str, Any] | None = None, module: str = "ppm"
+) -> dict[str, Any]:
+    """The settings in which the TrainConfig ``record`` differs from ``base`` (a record or a recipe file
+    such as an ablation's chosen config; by default the zoo's default recipe of ``module``, "ppm" or "apm"),
+    by field name (a ModelConfig field by its own name), with ``record``'s values; fields either lacks take
+    their defaults. Raises ConfigError (a ValueError) or TypeError on a record TrainConfig refuses."""
 
     def flat(run: dict[str, Any]) -> dict[str, Any]:
         return {**{k: v for k, v in run.items() if k != "model" and k not in UNNAMED_RUN_FIELDS}, **run["model"]}
 
+    if base is None:
+        if module not in ("ppm", "apm"):
+            raise ConfigError(f"module: {module!r} is not 'ppm' or 'apm'")
+        base = to_dict(ZooConfig().ppm if module == "ppm" else ZooConfig().apm)
     mine = flat(normalized_run(record))
-    theirs = flat(normalized_run(to_dict(ZooConfig().ppm) if base is None else base))
+    theirs = flat(normalized_run(base))
     return {k: v for k, v in mine.items() if v != theirs[k]}
 
 

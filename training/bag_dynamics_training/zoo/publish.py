@@ -113,6 +113,8 @@ def task_readme(folder: TaskFolder) -> str:
                   + (f", with {settings_text(more)}." if more else "."), ""]  # fmt: skip
     elif changes := _ppm_recipe(folder, None):
         lines += [f"PPMs: the zoo's default recipe with {settings_text(changes)} (`bagdyn zoo --ppm-config`).", ""]
+    if changes := _ppm_recipe(folder, None, module="apm"):
+        lines += [f"APMs: the zoo's default recipe with {settings_text(changes)} (`bagdyn zoo --apm-config`).", ""]
     report = (folder.report / REPORT_FILE).read_text()
     if "## What the numbers say" in report:
         said = report.split("## What the numbers say", 1)[1].split("\n## ", 1)[0].strip()
@@ -120,11 +122,12 @@ def task_readme(folder: TaskFolder) -> str:
     return "\n".join(lines)
 
 
-def _ppm_recipe(folder: TaskFolder, base: dict | None) -> dict:
-    """What the folder's PPM (h=1) was trained with beyond ``base`` (a recipe; None: the zoo's default)."""
+def _ppm_recipe(folder: TaskFolder, base: dict | None, module: str = "ppm") -> dict:
+    """What the folder's PPM (h=1), or APM, was trained with beyond ``base`` (a recipe; None: the zoo's
+    default of that module)."""
     try:
-        record = read_manifest(folder.bundle)["modules"]["ppm_h1"]["config"]
-        return recipe_difference(record, base)
+        record = read_manifest(folder.bundle)["modules"][f"{module}_h1"]["config"]
+        return recipe_difference(record, base, module)
     except (BundleError, KeyError, ValueError, TypeError):  # ConfigError is a ValueError
         return {}
 

@@ -248,12 +248,13 @@ def ppm_budgets(root: Path, indices: list[int]) -> dict[int, int]:
     return found
 
 
-def recipe_changes(root: Path, index: int, base: dict[str, Any] | None = None) -> dict[str, Any]:
-    """The settings in which a published task's PPM (h=1) differs from the zoo's default recipe, or from
-    ``base`` (:func:`recipe_difference`). An unreadable record differs in everything: ``{"config": None}``."""
-    record = read_manifest(bundle_dir(root, index))["modules"].get("ppm_h1", {}).get("config", {})
+def recipe_changes(root: Path, index: int, base: dict[str, Any] | None = None, module: str = "ppm") -> dict[str, Any]:
+    """The settings in which a published task's PPM (h=1), or APM with ``module="apm"``, differs from the
+    zoo's default recipe of that module, or from ``base`` (:func:`recipe_difference`). An unreadable record
+    differs in everything: ``{"config": None}``."""
+    record = read_manifest(bundle_dir(root, index))["modules"].get(f"{module}_h1", {}).get("config", {})
     try:
-        return recipe_difference(record, base)
+        return recipe_difference(record, base, module)
     except (ValueError, TypeError):  # ConfigError is a ValueError
         return {"config": None}
 
@@ -283,7 +284,10 @@ def _recipe(root: Path, indices: list[int]) -> str:
     other = [i for i in stale if i not in chosen]
     changes = {i: recipe_changes(root, i) for i in other}
     changed = [i for i in other if changes[i] and changes[i] != {"config": None}]
-    behind = [i for i in other if i not in changed]
+    # An APM trained otherwise (`bagdyn zoo --apm-config`) makes a task stale too, whatever its PPMs.
+    apm = {i: recipe_changes(root, i, module="apm") for i in stale}
+    apm_changed = [i for i in stale if apm[i] and apm[i] != {"config": None}]
+    behind = [i for i in other if i not in changed and i not in apm_changed]
     parts = []
     if chosen:
         # A task may have been trained again on its variant with more changed (the zoo's --ppm-config).
@@ -296,6 +300,11 @@ def _recipe(root: Path, indices: list[int]) -> str:
         parts.append(
             "PPMs of the default recipe with other settings: "
             + ", ".join(f"task {i} ({settings_text(changes[i])})" for i in changed)
+        )
+    if apm_changed:
+        parts.append(
+            "APMs of the default recipe with other settings: "
+            + ", ".join(f"task {i} ({settings_text(apm[i])})" for i in apm_changed)
         )
     if behind:
         parts.append(f"not trained with them (yet): task{'s' if len(behind) > 1 else ''} {', '.join(map(str, behind))}")
