@@ -76,7 +76,7 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
         want = {**{k: v for k, v in default.items() if k not in (*run_fields, "model")}, **default["model"]}
         settings[index] = {k for k, v in flat.items() if v != want[k]}
     changed = sorted(i for i in stale if settings[i])
-    clause = re.search(r"PPMs of the default recipe with other settings: (.+?)(?:; not trained|\.\n)", summary)
+    clause = re.search(r"PPMs of the default recipe with other settings: (.+?)(?:; APMs|; not trained|\.\n)", summary)
     said = dict(re.findall(r"task (\d+) \(([^)]+)\)", clause.group(1))) if clause else {}
     assert sorted(map(int, said)) == changed, summary[:2000]
     for index in changed:
@@ -114,11 +114,14 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
         made = to_dict(from_dict(TrainConfig, modules["ppm_h1"]["config"]))
         base = to_dict(from_dict(TrainConfig, chosen))
         beyond = {k for k, v in made.items() if k not in (*run_fields, "model") and v != base[k]}
+        beyond |= {k for k, v in made["model"].items() if v != base["model"][k]}
         assert ({part.split(" ")[0] for part in extra.split(", ")} if extra else set()) == beyond, index
         for horizon in (1, 5):
-            # As configs: a field added since the ablation ran takes its default in the older record.
+            # As configs: a field added since the ablation ran takes its default in the older record. Both
+            # horizons' PPMs are the variant with the same settings beyond it.
             made = from_dict(ModelConfig, modules[f"ppm_h{horizon}"]["config"]["model"])
-            assert made == from_dict(ModelConfig, chosen["model"]), (index, horizon)
+            want = {k: v for k, v in modules["ppm_h1"]["config"]["model"].items() if k in beyond}
+            assert made == from_dict(ModelConfig, {**chosen["model"], **want}), (index, horizon)
 
 
 def test_committed_training_bags_are_their_tasks_and_carry_the_linear_baselines_of_their_bundle():
