@@ -143,3 +143,24 @@ def test_committed_training_bags_are_their_tasks_and_carry_the_linear_baselines_
             fitted = LinearBaselines.fit(contents.episodes)
             np.testing.assert_allclose(LinearBaselines.from_dict(record).dynamics.keypoint_maps,
                                        fitted.dynamics.keypoint_maps, rtol=1e-6, atol=1e-9)  # fmt: skip
+
+
+def test_every_task_readme_names_the_settings_its_models_were_trained_with(tmp_path):
+    """Each task's README carries the PPM and APM lines that publishing it now would write (a README published
+    before those lines existed lacked them)."""
+    from bag_dynamics_training.zoo.publish import task_readme
+    from bag_dynamics_training.zoo.stages import TaskFolder
+
+    for bundle in sorted(BUNDLES.glob("task*")):
+        index = int(bundle.name.removeprefix("task"))
+        folder = TaskFolder.of(tmp_path, index)
+        folder.root.mkdir(parents=True)
+        folder.bundle.symlink_to(bundle)
+        folder.report.symlink_to(MODELS / f"task{index}" / "report")
+        if (MODELS / f"task{index}" / "zoo_ablation" / "ablation.json").is_file():
+            folder.ablation.symlink_to(MODELS / f"task{index}" / "zoo_ablation")
+
+        def lines(text: str) -> list[str]:
+            return [line for line in text.splitlines() if line.startswith(("PPMs:", "APMs:"))]
+
+        assert lines((MODELS / f"task{index}" / "README.md").read_text()) == lines(task_readme(folder)), index
