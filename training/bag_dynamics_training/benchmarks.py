@@ -139,12 +139,14 @@ def model(args: argparse.Namespace) -> None:
         modules, configs = eager_modules(path)
         return bundle.predictor, modules, configs
 
+    # Bundles are loaded and checked first: a wrong one is refused before minutes of timing the others.
+    bundles = {path: trained(path) for path in args.bundle or []}
     models: dict[str, Callable[[], tuple[object, dict, dict]]] = {
         "paper-size model (reference sizes)": lambda: untrained(ModelConfig()),
         f"default model ({default_path.name})": lambda: untrained(default),
     }
-    for path in args.bundle or []:
-        models[f"bundle {path} (trained)"] = lambda path=path: trained(path)
+    for path in bundles:
+        models[f"bundle {path} (trained)"] = lambda path=path: bundles[path]
     figures = {title: _time_model(title, *make(), scene, args) for title, make in models.items()}
     (paper, paper_figures), *others = figures.items()
     for title, times in others:
