@@ -67,14 +67,21 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
 
     # A task whose PPMs are the default recipe with some settings changed is named with them (compared as
     # TrainConfigs here, so that a field added since its manifest was written takes its default).
-    default = to_dict(ZooConfig().ppm)
     run_fields = ("module", "horizon", "seed", "device", "threads", "max_epochs", "max_batches_per_epoch")
-    settings = {}
-    for index in stale:
-        made = to_dict(from_dict(TrainConfig, read_manifest(BUNDLES / f"task{index}")["modules"]["ppm_h1"]["config"]))
-        flat = {**{k: v for k, v in made.items() if k not in (*run_fields, "model")}, **made["model"]}
-        want = {**{k: v for k, v in default.items() if k not in (*run_fields, "model")}, **default["model"]}
-        settings[index] = {k for k, v in flat.items() if v != want[k]}
+
+    def settings_beyond(index: int, module: str, default: TrainConfig) -> set[str]:
+        """The fields (a ModelConfig field by its own name) in which task ``index``'s h=1 ``module`` differs."""
+        made = to_dict(
+            from_dict(TrainConfig, read_manifest(BUNDLES / f"task{index}")["modules"][f"{module}_h1"]["config"])
+        )
+        want = to_dict(default)
+
+        def flat(run: dict) -> dict:
+            return {**{k: v for k, v in run.items() if k not in (*run_fields, "model")}, **run["model"]}
+
+        return {k for k, v in flat(made).items() if v != flat(want)[k]}
+
+    settings = {index: settings_beyond(index, "ppm", ZooConfig().ppm) for index in stale}
     changed = sorted(i for i in stale if settings[i])
     clause = re.search(r"PPMs of the default recipe with other settings: (.+?)(?:; APMs|; not trained|\.\n)", summary)
     said = dict(re.findall(r"task (\d+) \(([^)]+)\)", clause.group(1))) if clause else {}
@@ -82,14 +89,7 @@ def test_the_summary_names_every_task_not_made_with_the_current_zoo_defaults():
     for index in changed:
         assert {part.split(" ")[0] for part in said[str(index)].split(", ")} == settings[index], index
     # A task whose APMs were trained otherwise (issue 25: a wider radius graph) is named with their settings.
-    default_apm = to_dict(ZooConfig().apm)
-    apm_settings = {}
-    for index in published:
-        made = to_dict(from_dict(TrainConfig, read_manifest(BUNDLES / f"task{index}")["modules"]["apm_h1"]["config"]))
-        flat = {**{k: v for k, v in made.items() if k not in (*run_fields, "model")}, **made["model"]}
-        want = {**{k: v for k, v in default_apm.items() if k not in (*run_fields, "model")}, **default_apm["model"]}
-        if changed_apm := {k for k, v in flat.items() if v != want[k]}:
-            apm_settings[index] = changed_apm
+    apm_settings = {i: found for i in published if (found := settings_beyond(i, "apm", ZooConfig().apm))}
     clause = re.search(r"APMs of the default recipe with other settings: (.+?)(?:; not trained|\.\n)", summary)
     said = dict(re.findall(r"task (\d+) \(([^)]+)\)", clause.group(1))) if clause else {}
     assert {int(k): {part.split(" ")[0] for part in v.split(", ")} for k, v in said.items()} == apm_settings, summary[

@@ -107,13 +107,13 @@ def task_readme(folder: TaskFolder) -> str:
         ablation = json.loads((folder.ablation / "ablation.json").read_text())
         variants = ", ".join(r["variant"] for r in ablation["rows"])
         # Trained on the chosen variant with more changed (`bagdyn zoo --ppm-config`): those changes too.
-        more = _ppm_recipe(folder, json.loads(folder.chosen_config.read_text()))
+        more = _recipe_beyond(folder, json.loads(folder.chosen_config.read_text()))
         lines += [f"PPMs: the variant `{ablation['chosen']}`, chosen on the {ablation.get('scored_on', 'test')} "
                   f"split among {variants} (`{ABLATION_DIR}/ablation.md`)"
                   + (f", with {settings_text(more)}." if more else "."), ""]  # fmt: skip
-    elif changes := _ppm_recipe(folder, None):
+    elif changes := _recipe_beyond(folder, None):
         lines += [f"PPMs: the zoo's default recipe with {settings_text(changes)} (`bagdyn zoo --ppm-config`).", ""]
-    if changes := _ppm_recipe(folder, None, module="apm"):
+    if changes := _recipe_beyond(folder, None, module="apm"):
         lines += [f"APMs: the zoo's default recipe with {settings_text(changes)} (`bagdyn zoo --apm-config`).", ""]
     report = (folder.report / REPORT_FILE).read_text()
     if "## What the numbers say" in report:
@@ -122,7 +122,7 @@ def task_readme(folder: TaskFolder) -> str:
     return "\n".join(lines)
 
 
-def _ppm_recipe(folder: TaskFolder, base: dict | None, module: str = "ppm") -> dict:
+def _recipe_beyond(folder: TaskFolder, base: dict | None, module: str = "ppm") -> dict:
     """What the folder's PPM (h=1), or APM, was trained with beyond ``base`` (a recipe; None: the zoo's
     default of that module)."""
     try:
