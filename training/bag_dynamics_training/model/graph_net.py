@@ -12,8 +12,10 @@ scene's result does not depend on how much padding its batch carries.
   included, as edges (B, N_receiver, N_sender, F).
 * Sparse (:class:`SparseEncodeProcessDecode`): E edges (E, F) of the whole
   batch with ``receivers`` and ``senders`` (E,), indices into the flattened
-  nodes (B * N); no edge touches a padded node. Received edges are summed with
-  ``index_add``.
+  nodes (B * N), ordered by receiver (``receivers`` nondecreasing, the order
+  in which ``nonzero`` lists a graph's edges); no edge touches a padded node.
+  Received edges are summed with ``index_add`` in training, and in inference
+  as bags of consecutive rows (``embedding_bag``; 3x faster, the same sums).
 
 Both take ``(nodes, edges, globals, node_mask, receivers, senders)`` (the dense
 net ignores the two indices), so a model builds either from one code path.
@@ -64,6 +66,16 @@ def layer_norm_by_gemm(x: Tensor, weight: Tensor, bias: Tensor, eps: float) -> T
     return torch.addcmul(bias, centred * scale, weight)
 
 
+def add_product(bias: Tensor, x: Tensor, weight_t: Tensor) -> Tensor:
+    """``bias + x @ weight_t`` for a matrix ``bias`` that is the caller's own: in place in inference, where
+    TorchScript's executor splits an out-of-place ``addmm`` into a matmul and an add (DecomposeOps; measured
+    in a 64 x 30 rollout: 0.67 against 0.39 ms per edge GEMM); out of place under autograd, where in place on
+    a view makes backward clone the whole tensor (CopySlices)."""
+    if bias.requires_grad or x.requires_grad or weight_t.requires_grad:
+        return torch.addmm(bias, x, weight_t)
+    return bias.addmm_(x, weight_t)
+
+
 def relu_layers(inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> tuple[list[nn.Module], int]:
     """Linear + ReLU per size (the last activated too), then LayerNorm; and the output width."""
     layers: list[nn.Module] = []
@@ -108,7 +120,7 @@ class NodeMLP(MLP):
         first = self.net[0]
         # The per-scene term, node rows of it, is the GEMM's bias; 2-D throughout (see EdgeMLP.forward).
         per_scene = nn.functional.linear(globals_, first.weight[:, self.split :], first.bias)
-        h = torch.addmm(per_scene.repeat_interleave(n, dim=0), x.reshape(b * n, x.shape[-1]),
+        h = add_product(per_scene.repeat_interleave(n, dim=0), x.reshape(b * n, x.shape[-1]),
                         first.weight[:, : self.split].t())  # fmt: skip
         for i, layer in enumerate(self.net):
             if i > 0:
@@ -154,32 +166,50 @@ class EdgeMLP(nn.Module):
         per_receiver = self.receiver(nodes) + self.glob(globals_).unsqueeze(1)
         bias = (static.view(b, n, n, width) + per_receiver.unsqueeze(2)).add_(self.sender(nodes).unsqueeze(1))
         dynamic = self.edge.weight[:, self.static_edge :]
-        h = torch.addmm(bias.view(-1, width), edges.reshape(-1, edges.shape[-1]), dynamic.t())
+        h = add_product(bias.view(-1, width), edges.reshape(-1, edges.shape[-1]), dynamic.t())
         h = self.rest(h)
         return h.view(b, n, n, h.shape[-1])
 
 
 class SparseEdgeMLP(EdgeMLP):
-    """:class:`EdgeMLP` over an edge list: the per-node terms are gathered per edge."""
+    """:class:`EdgeMLP` over an edge list: the per-node terms are gathered per edge, and the first layer's
+    edge term is one GEMM over [e0, e_prev] (at the first step, where e_prev is e0, over e0 alone)."""
+
+    def static(self, encoded_edges: Tensor) -> Tensor:
+        """The encoder's edges themselves: :meth:`forward` applies W_e0 to them in its one GEMM, which costs
+        less than a precomputed term added to every step's edge tensor."""
+        return encoded_edges
 
     def forward(  # type: ignore[override]
-        self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, receivers: Tensor, senders: Tensor
+        self,
+        static: Tensor,
+        edges: Tensor,
+        nodes: Tensor,
+        globals_: Tensor,
+        receivers: Tensor,
+        senders: Tensor,
+        first: bool = False,
     ) -> Tensor:
-        """``nodes`` (B, N, F); ``static`` and ``edges`` (E, F); the result (E, F_out)."""
+        """``nodes`` (B, N, F); ``static`` (e0) and ``edges`` (E, F); the result (E, F_out). ``first``: the
+        first processing step, whose ``edges`` are ``static``."""
         b, n = nodes.shape[0], nodes.shape[1]
-        width = static.shape[-1]
-        # Per node, its receiver and sender terms in one GEMM: row i of the (2 B N, F) view is node i//2's
-        # receiver term (i even) or sender term (i odd); the B rows after them are the scenes' global terms.
-        per_node = nn.functional.linear(nodes.reshape(b * n, nodes.shape[-1]),
-                                        torch.cat([self.receiver.weight, self.sender.weight]))  # fmt: skip
-        table = torch.cat([per_node.view(2 * b * n, width), self.glob(globals_)])
-        # Each edge's three terms gathered and summed in one pass (a bag of three rows): half the time of
+        # Per node, its receiver term (with its scene's global term and the layer's bias, added per node,
+        # not per edge) and its sender term: rows [0, B N) and [B N, 2 B N) of one table.
+        flat = nodes.reshape(b * n, nodes.shape[-1])
+        per_scene = nn.functional.linear(globals_, self.glob.weight, self.edge.bias)
+        as_receiver = add_product(per_scene.repeat_interleave(n, dim=0), flat, self.receiver.weight.t())
+        table = torch.cat([as_receiver, nn.functional.linear(flat, self.sender.weight)])
+        # Each edge's two terms gathered and summed in one pass (a bag of two rows): half the time of
         # gathers and adds of whole edge tensors on the planner's batches.
-        scene = torch.div(receivers, n, rounding_mode="floor")
-        bag = torch.stack([2 * receivers, 2 * senders + 1, 2 * b * n + scene], dim=1)
-        bias = nn.functional.embedding_bag(bag, table, mode="sum").add_(static)
-        dynamic = self.edge.weight[:, self.static_edge :]
-        return self.rest(torch.addmm(bias, edges, dynamic.t()))
+        bag = torch.stack([receivers, senders + b * n], dim=1)
+        bias = nn.functional.embedding_bag(bag, table, mode="sum")
+        weight = self.edge.weight
+        if first:  # W [e0, e0] = (W_e0 + W_prev) e0: one GEMM
+            merged = weight[:, : self.static_edge] + weight[:, self.static_edge :]
+            return self.rest(add_product(bias, static, merged.t()))
+        # W [e0, e] as two GEMMs into one output: the concatenation [e0, e] would be another pass.
+        bias = add_product(bias, static, weight[:, : self.static_edge].t())
+        return self.rest(add_product(bias, edges, weight[:, self.static_edge :].t()))
 
 
 class GraphNetBlock(nn.Module):
@@ -208,11 +238,14 @@ class GraphNetBlock(nn.Module):
         node_mask: Tensor,
         receivers: Tensor,
         senders: Tensor,
+        first: bool = False,
     ) -> tuple[Tensor, Tensor, Tensor]:
         """``edges`` is the previous step's edge latent; ``static`` the edge
-        model's precomputed encoder term; ``node_mask`` float (B, N); the
-        dense graph has every edge, so ``receivers`` and ``senders`` are unused."""
-        edges, received = self.edges_and_received(static, edges, nodes, globals_, node_mask, receivers, senders)
+        model's :meth:`~EdgeMLP.static` of the encoder's edges; ``node_mask`` float (B, N); the
+        dense graph has every edge, so ``receivers`` and ``senders`` are unused; ``first``: the
+        first processing step (``edges`` are the encoder's)."""
+        edges, received = self.edges_and_received(static, edges, nodes, globals_, node_mask, receivers, senders,
+                                                  first)  # fmt: skip
         nodes = self.node_model(torch.cat([received, nodes], dim=-1), globals_)
         edge_sum = torch.einsum("brh,br->bh", received, node_mask)
         node_sum = torch.einsum("bnh,bn->bh", nodes, node_mask)
@@ -228,6 +261,7 @@ class GraphNetBlock(nn.Module):
         node_mask: Tensor,
         receivers: Tensor,
         senders: Tensor,
+        first: bool = False,
     ) -> tuple[Tensor, Tensor]:
         """The updated edges and, per node, the sum of the edges it receives (B, N, F)."""
         edges = self.edge_model(static, edges, nodes, globals_)
@@ -249,11 +283,19 @@ class SparseGraphNetBlock(GraphNetBlock):
         node_mask: Tensor,
         receivers: Tensor,
         senders: Tensor,
+        first: bool = False,
     ) -> tuple[Tensor, Tensor]:
-        edges = self.edge_model(static, edges, nodes, globals_, receivers, senders)
+        edges = self.edge_model(static, edges, nodes, globals_, receivers, senders, first)
         b, n = nodes.shape[0], nodes.shape[1]
-        received = torch.zeros(b * n, edges.shape[-1], dtype=edges.dtype, device=edges.device)
-        return edges, received.index_add(0, receivers, edges).view(b, n, edges.shape[-1])
+        if edges.requires_grad:  # training: index_add's backward is one gather
+            received = torch.zeros(b * n, edges.shape[-1], dtype=edges.dtype, device=edges.device)
+            return edges, received.index_add(0, receivers, edges).view(b, n, edges.shape[-1])
+        # A node's received edges are consecutive rows (edges are ordered by receiver): one bag each, the
+        # same sums in the same order as index_add's.
+        counts = torch.bincount(receivers, minlength=b * n)
+        rows = torch.arange(edges.shape[0], device=edges.device)
+        received = nn.functional.embedding_bag(rows, edges, torch.cumsum(counts, 0) - counts, mode="sum")
+        return edges, received.view(b, n, edges.shape[-1])
 
 
 class EncodeProcessDecode(nn.Module):
@@ -288,6 +330,9 @@ class EncodeProcessDecode(nn.Module):
         self.node_decoder = MLP(core_v, config.decoder_node, config.layer_norm)
         self.head = nn.Linear(self.node_decoder.out_features, node_out)
 
+    def check_edges(self, receivers: Tensor) -> None:
+        """Nothing to check: the dense graph has every edge."""
+
     def forward(
         self,
         nodes: Tensor,
@@ -302,6 +347,7 @@ class EncodeProcessDecode(nn.Module):
         ``last_only`` after the last one alone (inference: the loss is what
         takes every step's). ``receivers`` and ``senders`` are the sparse
         net's; the dense graph has every edge."""
+        self.check_edges(receivers)
         mask = node_mask.to(nodes.dtype)
         v0 = self.node_encoder(nodes)
         e0 = self.edge_encoder(edges)
@@ -310,16 +356,20 @@ class EncodeProcessDecode(nn.Module):
         v, e, g = v0, e0, g0
         outputs: list[Tensor] = []
         for step in range(self.steps):
-            v, e, g = self.core(
-                static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), mask, receivers, senders
-            )
+            nodes_in, globals_in = torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1)
+            v, e, g = self.core(static, e, nodes_in, globals_in, mask, receivers, senders, step == 0)
             if not last_only or step == self.steps - 1:
                 outputs.append(self.head(self.node_decoder(v)))
         return outputs
 
 
 class SparseEncodeProcessDecode(EncodeProcessDecode):
-    """:class:`EncodeProcessDecode` over an edge list; the same parameters."""
+    """:class:`EncodeProcessDecode` over an edge list ordered by receiver; the same parameters."""
 
     def __init__(self, node_in: int, edge_in: int, global_in: int, node_out: int, config: ModelConfig) -> None:
         super().__init__(node_in, edge_in, global_in, node_out, config, block=SparseGraphNetBlock)
+
+    def check_edges(self, receivers: Tensor) -> None:
+        """Raise ValueError for edges not ordered by receiver (their sums in inference need it)."""
+        if receivers.shape[0] > 1 and bool((receivers[1:] < receivers[:-1]).any()):
+            raise ValueError("edges must be ordered by receiver (receivers nondecreasing), as graph() lists them")

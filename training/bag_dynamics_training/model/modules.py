@@ -226,12 +226,16 @@ class SceneGraphModel(nn.Module):
         nodes = torch.cat(parts, dim=-1)
 
         mask = torch.cat([torch.ones_like(grasped), scene.sphere_mask], dim=1)
-        difference = positions.unsqueeze(2) - positions.unsqueeze(1)  # [b, receiver, sender]
         receivers = torch.zeros(0, dtype=torch.long, device=keypoints.device)
         senders = receivers
         if self.radius_edges:
             eye = torch.eye(n, dtype=torch.bool, device=keypoints.device)
-            distance2 = difference.square().sum(-1)
+            # Squared distances as x^2 + y^2 + z^2 of three (b, n, n) planes: the same sums as
+            # ``difference.square().sum(-1)`` over (b, n, n, 3), whose reduction over 3 wide rows was the graph
+            # build's slowest op (0.25 ms per 32 scenes). Only the edges' differences are made, from the nodes.
+            coordinates = positions.transpose(1, 2)
+            squares = (coordinates.unsqueeze(3) - coordinates.unsqueeze(2)).square()  # (b, 3, receiver, sender)
+            distance2 = squares[:, 0] + squares[:, 1] + squares[:, 2]
             if self.surface_edges:
                 near = distance2 < (self.edge_radius + radius.unsqueeze(2) + radius.unsqueeze(1)).square()
             else:
@@ -241,9 +245,11 @@ class SceneGraphModel(nn.Module):
             index = near.nonzero()  # (E, 3): scene, receiver, sender; row-major, so deterministic
             receivers = index[:, 0] * n + index[:, 1]
             senders = index[:, 0] * n + index[:, 2]
-            difference = difference.reshape(b * n * n, 3).index_select(0, receivers * n + index[:, 2])
+            flat = positions.reshape(b * n, 3)
+            difference = flat.index_select(0, receivers) - flat.index_select(0, senders)
             pairs = pairs.reshape(n * n, -1).index_select(0, index[:, 1] * n + index[:, 2])
         else:
+            difference = positions.unsqueeze(2) - positions.unsqueeze(1)  # [b, receiver, sender]
             pairs = pairs.expand(b, n, n, pairs.shape[-1])
         edge_parts = [difference, pairs[..., :1]]
         if self.mesh_space:
