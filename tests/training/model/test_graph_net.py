@@ -91,3 +91,44 @@ def test_inference_decodes_the_last_step_alone_and_equals_training_s_last_output
         last = net(nodes, edges, globals_, mask, receivers, senders, True)
     assert len(every) == 3 and len(last) == 1
     torch.testing.assert_close(last[0], every[-1])
+
+
+def _edge_list(b: int, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """A random edge list ordered by receiver, as graph() makes it (some nodes receive nothing)."""
+    g = torch.Generator().manual_seed(seed)
+    index = (torch.rand(b, n, n, generator=g) < 0.4).nonzero()
+    return index[:, 0] * n + index[:, 1], index[:, 0] * n + index[:, 2]
+
+
+def test_sparse_inference_equals_the_training_computation_and_leaves_its_inputs_alone():
+    # Inference sums received edges as bags and adds GEMMs into their own outputs in place; training uses
+    # index_add and out-of-place GEMMs (autograd). Both are one function.
+    torch.manual_seed(5)
+    config = dataclasses.replace(SMALL, processing_steps=3)
+    net = SparseEncodeProcessDecode(6, 5, 4, 3, config)
+    b, n = 3, 6
+    receivers, senders = _edge_list(b, n, 5)
+    nodes, edges, globals_ = torch.randn(b, n, 6), torch.randn(receivers.shape[0], 5), torch.randn(b, 4)
+    mask = torch.ones(b, n, dtype=torch.bool)
+    inputs = (nodes, edges, globals_, mask, receivers, senders)
+    kept = [x.clone() for x in inputs]
+    trained = net(*inputs)  # parameters require grad: the training path
+    assert all(out.requires_grad for out in trained)
+    with torch.inference_mode():
+        inferred = net(*inputs)
+        scripted = torch.jit.script(net)(*inputs)
+    for a, e, s in zip(inferred, trained, scripted, strict=True):
+        torch.testing.assert_close(a, e.detach(), atol=1e-6, rtol=1e-6)
+        torch.testing.assert_close(s, e.detach(), atol=1e-6, rtol=1e-6)
+    for x, y in zip(inputs, kept, strict=True):
+        assert torch.equal(x, y)
+
+
+def test_sparse_net_refuses_edges_not_ordered_by_receiver():
+    import pytest
+
+    net = SparseEncodeProcessDecode(6, 5, 4, 3, SMALL).eval()
+    receivers, senders = torch.tensor([0, 4, 1, 5]), torch.tensor([1, 5, 0, 4])
+    args = (torch.randn(2, 4, 6), torch.randn(4, 5), torch.randn(2, 4), torch.ones(2, 4, dtype=torch.bool))
+    with torch.inference_mode(), pytest.raises(ValueError, match="ordered by receiver"):
+        net(*args, receivers, senders)

@@ -102,21 +102,23 @@ class StackedSparseEdgeMLP(nn.Module):
         return torch.baddbmm(self.edge_bias.unsqueeze(1), encoded_edges,
                              self.edge_weight[:, :, : self.static_edge].transpose(1, 2))  # fmt: skip
 
-    def forward(
-        self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, receivers: Tensor, senders: Tensor
-    ) -> Tensor:
-        """``nodes`` (2, B, N, F); ``static`` and ``edges`` (2, E, F); the result (2, E, F_out)."""
+    @torch.jit.export
+    def bags(self, receivers: Tensor, senders: Tensor, b: int, n: int) -> Tensor:
+        """Each edge's rows in :meth:`forward`'s table, for both models (the second model's rows follow the
+        first's): the same at every processing step, so made once per pass."""
+        scene = torch.div(receivers, n, rounding_mode="floor")
+        bag = torch.stack([2 * receivers, 2 * senders + 1, 2 * b * n + scene], dim=1)
+        return torch.cat([bag, bag + (2 * b * n + b)])
+
+    def forward(self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, bags: Tensor) -> Tensor:
+        """``nodes`` (2, B, N, F); ``static`` and ``edges`` (2, E, F); ``bags`` from :meth:`bags`; the
+        result (2, E, F_out)."""
         b, n = nodes.shape[1], nodes.shape[2]
         width = static.shape[-1]
         per_node = torch.bmm(nodes.reshape(2, b * n, nodes.shape[-1]), self.per_node.transpose(1, 2))
         table = torch.cat([per_node.reshape(2, 2 * b * n, width),
                            torch.bmm(globals_, self.glob.transpose(1, 2))], dim=1)  # fmt: skip
-        rows = table.shape[1]
-        scene = torch.div(receivers, n, rounding_mode="floor")
-        bag = torch.stack([2 * receivers, 2 * senders + 1, 2 * b * n + scene], dim=1)
-        # Both models' bags from one table: the second model's rows follow the first's.
-        bias = nn.functional.embedding_bag(torch.cat([bag, bag + rows]), table.reshape(2 * rows, width),
-                                           mode="sum")  # fmt: skip
+        bias = nn.functional.embedding_bag(bags, table.reshape(-1, width), mode="sum")
         bias = bias.view(2, -1, width).add_(static)
         dynamic = self.edge_weight[:, :, self.static_edge :]
         return self.rest(torch.relu_(torch.baddbmm(bias, edges, dynamic.transpose(1, 2))))
@@ -167,9 +169,10 @@ class PairedNet(nn.Module):
         e0 = self.edge_encoder(e0)
         g0 = self.global_encoder(g0)
         static = self.edge_model.static(e0)
+        bags = self.edge_model.bags(receivers, senders, b, n)
         v, e, g = v0, e0, g0
         for _ in range(self.steps):
-            e = self.edge_model(static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), receivers, senders)
+            e = self.edge_model(static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), bags)
             received = torch.zeros(2, b * n, e.shape[-1], dtype=e.dtype, device=e.device)
             received = received.index_add(1, receivers, e).view(2, b, n, e.shape[-1])
             g_in = torch.cat([g0, g], dim=-1)

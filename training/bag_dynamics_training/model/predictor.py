@@ -210,6 +210,8 @@ class Predictor(nn.Module):
         return torch.cat(kps), torch.cat(sps), torch.cat(kp_moving), torch.cat(sp_moving)
 
     def _chunks(self, s: SceneTensors) -> list[SceneTensors]:
+        if s.keypoints.shape[0] <= self.chunk:  # one chunk: the scene itself, not eleven slices of it
+            return [s]
         parts: list[SceneTensors] = []
         for i in range(0, s.keypoints.shape[0], self.chunk):
             j = min(i + self.chunk, s.keypoints.shape[0])
