@@ -310,8 +310,8 @@ def _is_paired(predictor: torch.jit.ScriptModule) -> bool:
 def load_bundle(path: Path | str, device: str = "cpu", *, optimize: bool = True) -> Bundle:
     """Load and check a bundle. On the CPU the predictor is frozen (same outputs, less overhead per call).
     Not also ``torch.jit.optimize_for_inference``: it splits every ``addmm`` and ``linear`` into a matmul and
-    a separate add of the bias, an extra pass over each edge tensor (measured 1.03-1.04x slower on 64 x 30
-    one-stage rollouts of the default model, the same on a single scene's)."""
+    a separate add of the bias, an extra pass over each edge tensor (measured 1.04x slower on 64 x 30
+    one-stage rollouts of the default model, interleaved; the same on a single scene's)."""
     path = Path(path)
     manifest = read_manifest(path)
     try:
