@@ -46,13 +46,13 @@ def _between(p: torch.Tensor) -> float:
     return float(values[middle - 1 : middle + 1].mean())
 
 
-@pytest.mark.parametrize("scenes", [1, 2])
+@pytest.mark.parametrize("scenes", [1, 2, 3])  # 3: more than PAIRED_SCENES, the nets apart on the stacks' views
 def test_a_paired_predictor_rolls_out_as_the_two_models_apart(scenes):
     models = _models()
     apart = _predictor(copy.deepcopy(models))
     paired = _predictor(copy.deepcopy(models)).pair()
     assert paired.pair1.paired and paired.pair5.paired and not apart.pair1.paired
-    scene = make_scene(scenes, 2, valid=[2, 1][:scenes])
+    scene = make_scene(scenes, 2, valid=[2, 1, 2][:scenes])
     t = scene.tensors()
     trajectory = torch.cumsum(torch.full((scenes, 11, 3), 0.01), dim=1)
     with torch.no_grad():
@@ -120,7 +120,17 @@ def test_the_stacked_layer_norm_is_each_models_own(rows):
         norm.bias.data.normal_()
     x = torch.randn(2, rows, 32)
     with torch.no_grad():
-        got = stacked_layer_norm(x, torch.stack([n.weight for n in norms]), torch.stack([n.bias for n in norms]),
+        weight, bias = (torch.stack([getattr(n, name) for n in norms]).unsqueeze(1) for name in ("weight", "bias"))
+        got = stacked_layer_norm(x, weight, bias,
                                  norms[0].eps, GEMM_NORM_ROWS)  # fmt: skip
         for i, norm in enumerate(norms):
             torch.testing.assert_close(got[i], norm(x[i]), atol=1e-5, rtol=0)
+
+
+def test_a_paired_net_refuses_edges_not_ordered_by_receiver():
+    models = _models()
+    paired = pair(models[0], models[1])
+    nodes, edges, globals_, mask, receivers, senders = models[1].graph(make_scene(1, 2))
+    order = torch.arange(receivers.shape[0]).flip(0)
+    with torch.no_grad(), pytest.raises(ValueError, match="ordered by receiver"):
+        paired(nodes, edges[order], globals_, mask, receivers[order], senders[order])

@@ -350,7 +350,9 @@ class PositionModel(SceneGraphModel):
             return self.velocity_factor * (current - previous)
         k = self.linear_keypoint.shape[0]
         features = linear_features(current, previous, action_start, action_end)
-        keypoints = torch.einsum("bki,kij->bkj", features[:, :k], self.linear_keypoint)
+        # Each keypoint's own map as one batched GEMM over keypoints: the einsum's sums (bitwise), 3x faster
+        # on one scene, where a rollout step's ops cost their dispatch.
+        keypoints = torch.bmm(features[:, :k].transpose(0, 1), self.linear_keypoint).transpose(0, 1)
         spheres = torch.matmul(features[:, k:], self.linear_sphere)
         return torch.cat([keypoints, spheres], dim=1)
 

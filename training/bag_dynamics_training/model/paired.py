@@ -12,7 +12,13 @@ one batched GEMM (``baddbmm``) per layer for the two, half the ops.
 parameters views of the stack, so a saved bundle holds every weight once.
 The stacked computation is the nets' own (the same layers, features and
 sums), not a new model: outputs equal to float rounding (batched GEMM and an
-unfused LayerNorm affine sum in another order).
+unfused LayerNorm affine sum in another order). It follows the sparse net's
+inference (graph_net.py): the edge layer's bias and global term in each
+node's receiver row, an edge's two rows summed as one bag, GEMMs adding into
+that sum in place, received edges summed as bags of consecutive rows (edges
+ordered by receiver, checked), masked sums as batched GEMMs; and every
+weight is kept in the layout its GEMM takes, so a pass makes no views of
+its parameters (on one scene, dispatch is most of the cost).
 """
 
 # No `from __future__ import annotations`: TorchScript reads the class-level attribute annotations as types.
@@ -44,84 +50,92 @@ class StackedMLP(nn.Module):
 
     def __init__(self, weights: list[Tensor], biases: list[Tensor], norm: tuple[Tensor, Tensor, float] | None) -> None:
         super().__init__()
-        self.weights = weights  # (2, out, in) each
-        self.biases = biases  # (2, out) each
+        # Shaped for the batched GEMMs once, not at every call (a transpose and an unsqueeze per layer were a
+        # tenth of a single scene's ops): weights (2, in, out), biases (2, 1, out), norm (2, 1, features).
+        self.weights = weights
+        self.biases = biases
         self.layer_norm = norm is not None
         self.norm_weight, self.norm_bias, self.eps = norm if norm is not None else (torch.ones(0), torch.zeros(0), 0.0)
         self.gemm_rows = GEMM_NORM_ROWS
 
     def forward(self, x: Tensor) -> Tensor:
         for i in range(len(self.weights)):
-            x = torch.relu_(torch.baddbmm(self.biases[i].unsqueeze(1), x, self.weights[i].transpose(1, 2)))
+            x = torch.relu_(torch.baddbmm(self.biases[i], x, self.weights[i]))
         if self.layer_norm:
             x = stacked_layer_norm(x, self.norm_weight, self.norm_bias, self.eps, self.gemm_rows)
         return x
 
 
 def stacked_layer_norm(x: Tensor, weight: Tensor, bias: Tensor, eps: float, gemm_rows: int) -> Tensor:
-    """Each model's LayerNorm over the last dimension of (2, rows, features), as :class:`LayerNorm` computes it."""
+    """Each model's LayerNorm over the last dimension of (2, rows, features), as :class:`LayerNorm` computes it;
+    ``weight`` and ``bias`` (2, 1, features)."""
     if x.shape[1] < gemm_rows:
         normalized = nn.functional.layer_norm(x, [x.shape[-1]], None, None, eps)
-        return torch.addcmul(bias.unsqueeze(1), normalized, weight.unsqueeze(1))
-    return layer_norm_by_gemm(x, weight.unsqueeze(1), bias.unsqueeze(1), eps)
+        return torch.addcmul(bias, normalized, weight)
+    return layer_norm_by_gemm(x, weight, bias, eps)
 
 
 class StackedNodeMLP(nn.Module):
     """:class:`NodeMLP` of two nets: the first layer's global part once per scene."""
 
-    def __init__(self, first_weight: Tensor, first_bias: Tensor, split: int, rest: StackedMLP) -> None:
+    def __init__(self, node_weight: Tensor, global_weight: Tensor, first_bias: Tensor, rest: StackedMLP) -> None:
         super().__init__()
-        self.first_weight, self.first_bias, self.split, self.rest = first_weight, first_bias, split, rest
+        # The first layer's (2, in, out) columns for the node inputs and for the global ones; bias (2, 1, out).
+        self.node_weight, self.global_weight, self.first_bias, self.rest = node_weight, global_weight, first_bias, rest
 
     def forward(self, x: Tensor, globals_: Tensor) -> Tensor:
         """``x`` (2, B, N, F - G) and ``globals_`` (2, B, G) -> (2, B, N, out)."""
         b, n = x.shape[1], x.shape[2]
-        per_scene = torch.baddbmm(self.first_bias.unsqueeze(1), globals_,
-                                  self.first_weight[:, :, self.split :].transpose(1, 2))  # fmt: skip
-        h = torch.baddbmm(per_scene.repeat_interleave(n, dim=1), x.reshape(2, b * n, x.shape[-1]),
-                          self.first_weight[:, :, : self.split].transpose(1, 2))  # fmt: skip
+        per_scene = torch.baddbmm(self.first_bias, globals_, self.global_weight)  # (2, B, out)
+        if b != 1:
+            per_scene = per_scene.repeat_interleave(n, dim=1)
+        # One scene: its (2, 1, out) term broadcasts over the nodes as the GEMM's bias.
+        h = torch.baddbmm(per_scene, x.reshape(2, b * n, x.shape[-1]), self.node_weight)
         h = self.rest(torch.relu_(h))
         return h.view(2, b, n, h.shape[-1])
 
 
 class StackedSparseEdgeMLP(nn.Module):
-    """:class:`~bag_dynamics_training.model.graph_net.SparseEdgeMLP` of two nets over one edge list."""
+    """:class:`~bag_dynamics_training.model.graph_net.SparseEdgeMLP` of two nets over one edge list, computed as
+    it is: the first layer's bias and global term in each node's receiver row, every edge's receiver and sender
+    rows summed as one bag of two, and the edge GEMMs adding into that sum in place."""
 
     def __init__(
-        self, edge_weight: Tensor, edge_bias: Tensor, per_node: Tensor, glob: Tensor, static_edge: int,
+        self, encoded_weight: Tensor, previous_weight: Tensor, bias: Tensor, per_node: Tensor, glob: Tensor,
         rest: StackedMLP,
     ) -> None:  # fmt: skip
         super().__init__()
-        self.edge_weight, self.edge_bias = edge_weight, edge_bias  # (2, W, F_edge), (2, W)
-        self.per_node = per_node  # (2, 2 W, F_node): the receiver rows, then the sender rows
-        self.glob = glob  # (2, W, G)
-        self.static_edge = static_edge
+        # (2, in, out): the first layer's columns for the encoder's edges e0 and the previous step's edges.
+        self.encoded_weight, self.previous_weight = encoded_weight, previous_weight
+        # The first step's previous edges are e0 itself: W_e0 e0 + W_prev e0 = (W_e0 + W_prev) e0, one GEMM.
+        self.first_weight = encoded_weight + previous_weight if encoded_weight.numel() else encoded_weight
+        self.bias = bias  # (2, 1, out)
+        self.per_node = per_node  # (2, F_node, 2 out): each node's receiver term, then its sender term
+        self.glob = glob  # (2, G, out)
         self.rest = rest
-
-    def static(self, encoded_edges: Tensor) -> Tensor:
-        return torch.baddbmm(self.edge_bias.unsqueeze(1), encoded_edges,
-                             self.edge_weight[:, :, : self.static_edge].transpose(1, 2))  # fmt: skip
 
     @torch.jit.export
     def bags(self, receivers: Tensor, senders: Tensor, b: int, n: int) -> Tensor:
-        """Each edge's rows in :meth:`forward`'s table, for both models (the second model's rows follow the
+        """Each edge's two rows in :meth:`forward`'s table, for both models (the second model's rows follow the
         first's): the same at every processing step, so made once per pass."""
-        scene = torch.div(receivers, n, rounding_mode="floor")
-        bag = torch.stack([2 * receivers, 2 * senders + 1, 2 * b * n + scene], dim=1)
-        return torch.cat([bag, bag + (2 * b * n + b)])
+        bag = torch.stack([2 * receivers, 2 * senders + 1], dim=1)
+        return torch.cat([bag, bag + 2 * b * n])
 
-    def forward(self, static: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, bags: Tensor) -> Tensor:
-        """``nodes`` (2, B, N, F); ``static`` and ``edges`` (2, E, F); ``bags`` from :meth:`bags`; the
-        result (2, E, F_out)."""
+    def forward(self, encoded: Tensor, edges: Tensor, nodes: Tensor, globals_: Tensor, bags: Tensor,
+                first: bool) -> Tensor:  # fmt: skip
+        """``nodes`` (2, B, N, F); ``encoded`` (e0) and ``edges`` (2, E, F); ``bags`` from :meth:`bags`;
+        ``first``: the first processing step (``edges`` are ``encoded``). The result (2, E, F_out)."""
         b, n = nodes.shape[1], nodes.shape[2]
-        width = static.shape[-1]
-        per_node = torch.bmm(nodes.reshape(2, b * n, nodes.shape[-1]), self.per_node.transpose(1, 2))
-        table = torch.cat([per_node.reshape(2, 2 * b * n, width),
-                           torch.bmm(globals_, self.glob.transpose(1, 2))], dim=1)  # fmt: skip
-        bias = nn.functional.embedding_bag(bags, table.reshape(-1, width), mode="sum")
-        bias = bias.view(2, -1, width).add_(static)
-        dynamic = self.edge_weight[:, :, self.static_edge :]
-        return self.rest(torch.relu_(torch.baddbmm(bias, edges, dynamic.transpose(1, 2))))
+        width = self.bias.shape[-1]
+        table = torch.bmm(nodes.reshape(2, b * n, nodes.shape[-1]), self.per_node)  # (2, B N, 2 out)
+        per_scene = torch.baddbmm(self.bias, globals_, self.glob)  # (2, B, out)
+        torch.narrow(table.view(2, b, n, 2 * width), 3, 0, width).add_(per_scene.unsqueeze(2))
+        h = nn.functional.embedding_bag(bags, table.view(4 * b * n, width), mode="sum").view(2, -1, width)
+        if first:
+            h = h.baddbmm_(encoded, self.first_weight)
+        else:
+            h = h.baddbmm_(encoded, self.encoded_weight).baddbmm_(edges, self.previous_weight)
+        return self.rest(torch.relu_(h))
 
 
 class PairedNet(nn.Module):
@@ -140,12 +154,12 @@ class PairedNet(nn.Module):
         empty = StackedMLP([], [], None)
         layers = layers or {}
         self.steps = int(layers.get("steps", 0))  # type: ignore[call-overload]
-        self.norms = layers.get("norms", [torch.zeros(0)] * 6)
+        self.norms = layers.get("norms", [torch.zeros(0)] * 6)  # (2, 1, features) each
         self.node_encoder = layers.get("node_encoder", empty)
         self.edge_encoder = layers.get("edge_encoder", empty)
         self.global_encoder = layers.get("global_encoder", empty)
-        self.edge_model = layers.get("edge_model", StackedSparseEdgeMLP(*[torch.zeros(0)] * 4, 0, empty))
-        self.node_model = layers.get("node_model", StackedNodeMLP(torch.zeros(0), torch.zeros(0), 0, empty))
+        self.edge_model = layers.get("edge_model", StackedSparseEdgeMLP(*[torch.zeros(0)] * 5, empty))
+        self.node_model = layers.get("node_model", StackedNodeMLP(*[torch.zeros(0)] * 3, empty))
         self.global_model = layers.get("global_model", empty)
         self.node_decoder = layers.get("node_decoder", empty)
         self.head_weight: Tensor = layers.get("head_weight", torch.zeros(0))  # type: ignore[assignment]
@@ -159,29 +173,37 @@ class PairedNet(nn.Module):
         self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor, receivers: Tensor, senders: Tensor
     ) -> Tensor:
         """Raw graph features (a :meth:`SceneGraphModel.graph`) -> (2, B, N, outputs)."""
+        if receivers.shape[0] > 1 and bool((receivers[1:] < receivers[:-1]).any()):
+            raise ValueError("edges must be ordered by receiver (receivers nondecreasing), as graph() lists them")
         b, n = nodes.shape[0], nodes.shape[1]
         node_mean, node_std, edge_mean, edge_std, global_mean, global_std = self.norms
-        v0 = (nodes.reshape(1, b * n, nodes.shape[-1]) - node_mean.unsqueeze(1)) / node_std.unsqueeze(1)
-        e0 = (edges.unsqueeze(0) - edge_mean.unsqueeze(1)) / edge_std.unsqueeze(1)
-        g0 = (globals_.unsqueeze(0) - global_mean.unsqueeze(1)) / global_std.unsqueeze(1)
-        mask = node_mask.to(nodes.dtype)
+        v0 = (nodes.reshape(1, b * n, nodes.shape[-1]) - node_mean) / node_std
+        e0 = (edges.unsqueeze(0) - edge_mean) / edge_std
+        g0 = (globals_.unsqueeze(0) - global_mean) / global_std
         v0 = self.node_encoder(v0).view(2, b, n, -1)
         e0 = self.edge_encoder(e0)
         g0 = self.global_encoder(g0)
-        static = self.edge_model.static(e0)
+        # Made once per pass. A node's received edges are consecutive rows (edges are ordered by receiver):
+        # one bag each, the second model's after the first's, the same sums as index_add's.
         bags = self.edge_model.bags(receivers, senders, b, n)
+        counts = torch.bincount(receivers, minlength=b * n)
+        starts = torch.cumsum(counts, 0) - counts
+        starts = torch.cat([starts, starts + receivers.shape[0]])
+        rows = torch.arange(2 * receivers.shape[0], device=edges.device)
+        # The masked sums over a scene's nodes as one batched GEMM, (2 B, 1, N) x (2 B, N, F).
+        mask = node_mask.to(nodes.dtype).unsqueeze(0).expand(2, b, n).reshape(2 * b, 1, n)
         v, e, g = v0, e0, g0
-        for _ in range(self.steps):
-            e = self.edge_model(static, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), bags)
-            received = torch.zeros(2, b * n, e.shape[-1], dtype=e.dtype, device=e.device)
-            received = received.index_add(1, receivers, e).view(2, b, n, e.shape[-1])
+        for step in range(self.steps):
+            e = self.edge_model(e0, e, torch.cat([v0, v], dim=-1), torch.cat([g0, g], dim=-1), bags, step == 0)
+            width = e.shape[-1]
+            received = nn.functional.embedding_bag(rows, e.view(-1, width), starts, mode="sum").view(2, b, n, width)
             g_in = torch.cat([g0, g], dim=-1)
             v = self.node_model(torch.cat([received, v0, v], dim=-1), g_in)
-            edge_sum = torch.einsum("pbnh,bn->pbh", received, mask)
-            node_sum = torch.einsum("pbnh,bn->pbh", v, mask)
+            edge_sum = torch.bmm(mask, received.view(2 * b, n, width)).view(2, b, width)
+            node_sum = torch.bmm(mask, v.view(2 * b, n, v.shape[-1])).view(2, b, v.shape[-1])
             g = self.global_model(torch.cat([edge_sum, node_sum, g_in], dim=-1))
-        decoded = self.node_decoder(v.reshape(2, b * n, v.shape[-1]))
-        out = torch.baddbmm(self.head_bias.unsqueeze(1), decoded, self.head_weight.transpose(1, 2))
+        decoded = self.node_decoder(v.view(2, b * n, v.shape[-1]))
+        out = torch.baddbmm(self.head_bias, decoded, self.head_weight)
         return out.view(2, b, n, out.shape[-1])
 
 
@@ -202,25 +224,40 @@ def can_pair(first: SceneGraphModel, second: SceneGraphModel) -> bool:
 
 
 class _Stacker:
-    """Stacks the two nets' tensors and makes each net's own parameter (or buffer) a view of its row."""
+    """Stacks the two nets' tensors in the layouts the stacked layers use and makes each net's own parameter
+    (or buffer) a view of its part of the stack."""
 
     def __init__(self, modules: tuple[nn.Module, nn.Module]) -> None:
         self.modules = modules
 
-    def __call__(self, path: str, rows: int | None = None) -> Tensor:
-        """The two nets' tensor at ``path`` stacked, (2, ...); ``rows``: padded with zero rows to that many."""
+    def _tensors(self, path: str, rows: int | None) -> tuple[list[nn.Module], str, list[Tensor]]:
         where, leaf = path.rsplit(".", 1)
         owners = [module.get_submodule(where) for module in self.modules]
         tensors = [getattr(owner, leaf).detach() for owner in owners]
-        if rows is not None:
+        if rows is not None:  # padded with zero rows to that many
             tensors = [torch.cat([t, t.new_zeros(rows - t.shape[0], *t.shape[1:])]) for t in tensors]
+        return owners, leaf, tensors
+
+    def row(self, path: str, rows: int | None = None) -> Tensor:
+        """The two nets' vector at ``path`` (a bias, a LayerNorm's or a normalizer's) as (2, 1, features)."""
+        owners, leaf, tensors = self._tensors(path, rows)
         stacked = torch.stack(tensors)
         for i, owner in enumerate(owners):
             _bind(owner, leaf, stacked[i, : getattr(owner, leaf).shape[0]])
-        return stacked
+        return stacked.unsqueeze(1)
+
+    def linear(self, path: str, rows: int | None = None) -> Tensor:
+        """The two nets' weight (out, in) at ``path`` as (2, in, out), the right operand of a batched GEMM: a
+        transposed view of the (2, out, in) stack, so that each net's own weight stays as it was (its GEMMs,
+        hence its rounding, in a batch of more scenes than are paired are the same as unpaired)."""
+        owners, leaf, tensors = self._tensors(path, rows)
+        stacked = torch.stack(tensors)
+        for i, owner in enumerate(owners):
+            _bind(owner, leaf, stacked[i, : getattr(owner, leaf).shape[0]])
+        return stacked.transpose(1, 2)
 
     def joined(self, paths: tuple[str, str]) -> Tensor:
-        """Two weights of each net one above the other ((2, rows_a + rows_b, ...)), both nets' views of it."""
+        """Two weights (out_a, in), (out_b, in) of each net side by side as (2, in, out_a + out_b) (a view)."""
         parts = [[m.get_submodule(p.rsplit(".", 1)[0]).weight.detach() for p in paths] for m in self.modules]
         stacked = torch.stack([torch.cat(p) for p in parts])
         for i, module in enumerate(self.modules):
@@ -228,7 +265,7 @@ class _Stacker:
             for path, t in zip(paths, parts[i], strict=True):
                 _bind(module.get_submodule(path.rsplit(".", 1)[0]), "weight", stacked[i, start : start + t.shape[0]])
                 start += t.shape[0]
-        return stacked
+        return stacked.transpose(1, 2)
 
 
 def _bind(owner: nn.Module, leaf: str, view: Tensor) -> None:
@@ -243,12 +280,12 @@ def _mlp(stack: _Stacker, path: str, module: nn.Module, skip_first: bool = False
     linears, norm = _linears(module)
     names = {id(m): name for name, m in module.named_children()}
     chosen = linears[1:] if skip_first else linears
-    weights = [stack(f"{path}.{names[id(m)]}.weight") for m in chosen]
-    biases = [stack(f"{path}.{names[id(m)]}.bias") for m in chosen]
+    weights = [stack.linear(f"{path}.{names[id(m)]}.weight") for m in chosen]
+    biases = [stack.row(f"{path}.{names[id(m)]}.bias") for m in chosen]
     if norm is None:
         return StackedMLP(weights, biases, None)
     where = f"{path}.{names[id(norm)]}"
-    return StackedMLP(weights, biases, (stack(f"{where}.weight"), stack(f"{where}.bias"), float(norm.eps)))
+    return StackedMLP(weights, biases, (stack.row(f"{where}.weight"), stack.row(f"{where}.bias"), float(norm.eps)))
 
 
 def pair(first: SceneGraphModel, second: SceneGraphModel) -> PairedNet:
@@ -257,20 +294,22 @@ def pair(first: SceneGraphModel, second: SceneGraphModel) -> PairedNet:
         raise ValueError("only two sparse nets of one architecture pair")
     models = (first, second)
     stack = _Stacker(models)
-    norms = [stack(f"{name}_norm.{stat}") for name in ("node", "edge", "global") for stat in ("mean", "std")]
+    norms = [stack.row(f"{name}_norm.{stat}") for name in ("node", "edge", "global") for stat in ("mean", "std")]
     net = first.net
     core = net.core
     edge: EdgeMLP = core.edge_model
     node: NodeMLP = core.node_model
     assert isinstance(net.node_encoder, MLP) and isinstance(node, NodeMLP)
+    edge_weight = stack.linear("net.core.edge_model.edge.weight")  # (2, e0 + previous, out)
     edge_model = StackedSparseEdgeMLP(
-        stack("net.core.edge_model.edge.weight"), stack("net.core.edge_model.edge.bias"),
+        edge_weight[:, : edge.static_edge], edge_weight[:, edge.static_edge :],
+        stack.row("net.core.edge_model.edge.bias"),
         stack.joined(("net.core.edge_model.receiver.weight", "net.core.edge_model.sender.weight")),
-        stack("net.core.edge_model.glob.weight"), edge.static_edge,
-        _mlp(stack, "net.core.edge_model.rest", edge.rest),
+        stack.linear("net.core.edge_model.glob.weight"), _mlp(stack, "net.core.edge_model.rest", edge.rest),
     )  # fmt: skip
+    node_weight = stack.linear("net.core.node_model.net.0.weight")  # (2, node inputs + globals, out)
     node_model = StackedNodeMLP(
-        stack("net.core.node_model.net.0.weight"), stack("net.core.node_model.net.0.bias"), node.split,
+        node_weight[:, : node.split], node_weight[:, node.split :], stack.row("net.core.node_model.net.0.bias"),
         _mlp(stack, "net.core.node_model.net", node.net, skip_first=True),
     )  # fmt: skip
     rows = max(m.net.head.weight.shape[0] for m in models)
@@ -282,13 +321,14 @@ def pair(first: SceneGraphModel, second: SceneGraphModel) -> PairedNet:
         "edge_model": edge_model, "node_model": node_model,
         "global_model": _mlp(stack, "net.core.global_model.net", core.global_model.net),
         "node_decoder": _mlp(stack, "net.node_decoder.net", net.node_decoder.net),
-        "head_weight": stack("net.head.weight", rows), "head_bias": stack("net.head.bias", rows),
+        "head_weight": stack.linear("net.head.weight", rows), "head_bias": stack.row("net.head.bias", rows),
     })  # fmt: skip
 
 
 # The stacked classes' tensors that are neither parameters nor buffers (TorchScript attributes).
-TENSOR_ATTRIBUTES = ("norm_weight", "norm_bias", "first_weight", "first_bias", "edge_weight", "edge_bias",
-                     "per_node", "glob", "head_weight", "head_bias")  # fmt: skip
+TENSOR_ATTRIBUTES = ("norm_weight", "norm_bias", "node_weight", "global_weight", "first_bias", "encoded_weight",
+                     "previous_weight", "first_weight", "bias", "per_node", "glob", "head_weight",
+                     "head_bias")  # fmt: skip
 LIST_ATTRIBUTES = ("weights", "biases", "norms")
 
 
