@@ -234,13 +234,14 @@ def test_mesh_space_features_by_hand():
                           previous_keypoints=scene.previous_keypoints[:, :1])  # fmt: skip
     with pytest.raises(ValueError, match="the rest template has 2 keypoints, the scene 1"):
         model.graph(other.tensors())
-    # A rollout makes the static part once: scenes of the same nodes take it, a scene of others is refused.
-    static = model.static_graph(scene.connectivity, 2, 1, scene.keypoints)
+    # A rollout makes the static part once: its moved scenes take it, a scene of other nodes is refused.
+    static = model.static_graph(scene.tensors())
     moved = scene.replace(keypoints=scene.keypoints + 0.5)
     for got, want in zip(model.graph_with(moved.tensors(), static), model.graph(moved.tensors()), strict=True):
-        torch.testing.assert_close(got, want)
-    with pytest.raises(ValueError, match="the static graph has 4 nodes, the scene 3"):
-        model.graph_with(scene.tensors(), model.static_graph(scene.connectivity, 2, 2, scene.keypoints))
+        torch.testing.assert_close(got, want, atol=0, rtol=0)
+    two = make_scene(1, 2, keypoints=2)
+    with pytest.raises(ValueError, match="the static graph is of 1 scenes of 4 nodes, the scene of 1 of 3"):
+        model.graph_with(scene.tensors(), model.static_graph(two.tensors()))
 
 
 def test_mesh_space_tells_keypoints_apart():

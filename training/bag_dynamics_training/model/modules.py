@@ -37,6 +37,7 @@ returned in the input frame.
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import NamedTuple
 
 import torch
 from torch import Tensor, nn
@@ -44,6 +45,16 @@ from torch import Tensor, nn
 from bag_dynamics_training.model.config import ModelConfig
 from bag_dynamics_training.model.graph_net import EncodeProcessDecode, SparseEncodeProcessDecode
 from bag_dynamics_training.scene import SceneTensors
+
+# The parts of a scene's graph that a rollout does not change (:meth:`SceneGraphModel.static_graph`), B scenes
+# of N nodes: node_fixed (B, N, 2) each node's radius and free flag; node_static (B, N, 4) its rest-template
+# position and keypoint flag with mesh_space (else (B, N, 0)); pairs (N, N, P) per [receiver, sender] the
+# connection flag and the template offset and its norm; mask (B, N) the node mask. Radius graphs also:
+# candidates (B, N, N) the pairs an edge may join (no self edges, no padded node), connected (N, N) the physical
+# connections, and with edge_distance surface reach2 (B, N, N) the squared centre distance below which two
+# nodes' surfaces are closer than edge_radius; empty where unused. (The functional form, as SceneTensors.)
+GRAPH_STATIC_FIELDS = ("node_fixed", "node_static", "pairs", "mask", "candidates", "connected", "reach2")
+StaticGraph = NamedTuple("StaticGraph", [(name, Tensor) for name in GRAPH_STATIC_FIELDS])
 
 NODE_FEATURES = 5
 HISTORY_FEATURES = 3
@@ -170,17 +181,15 @@ class SceneGraphModel(nn.Module):
         node mask (B, N), receivers, senders). Full graph: edges (B, N, N,
         F_edge), no indices (empty). Radius graph: edges (E, F_edge) and their
         receivers and senders (E,), indices into the flattened nodes (B * N)."""
-        k, m = scene.keypoints.shape[1], scene.spheres.shape[1]
-        return self.graph_with(scene, self.static_graph(scene.connectivity, k, m, scene.keypoints))
+        return self.graph_with(scene, self.static_graph(scene))
 
     @torch.jit.export
-    def static_graph(self, connectivity: Tensor, k: int, m: int, like: Tensor) -> tuple[Tensor, Tensor]:
-        """The features that come from the keypoint connectivity and the rest
-        template alone, the same for every scene and step of a rollout: per
-        node (N, 4) the template position and a keypoint flag (N, 0 without
-        mesh_space); per pair [receiver, sender] (N, N, P) the connection flag
-        and, with mesh_space, the template offset and its norm. ``like``: a
-        tensor of the scene's dtype and device."""
+    def static_graph(self, scene: SceneTensors) -> StaticGraph:
+        """The parts of the scene's graph that come from what a rollout does not change (the keypoint
+        connectivity, the rest template, the grasp flags, the spheres' radii and mask), made once per rollout
+        instead of at every step: a :data:`StaticGraph`."""
+        keypoints, spheres, like = scene.keypoints, scene.spheres, scene.keypoints
+        b, k, m = keypoints.shape[0], keypoints.shape[1], spheres.shape[1]
         n = k + m
         template = torch.zeros(n, 3, dtype=like.dtype, device=like.device)
         node_static = torch.zeros(n, 0, dtype=like.dtype, device=like.device)
@@ -192,44 +201,57 @@ class SceneGraphModel(nn.Module):
             is_keypoint[:k] = 1.0
             node_static = torch.cat([template, is_keypoint], dim=-1)
         connected = torch.zeros(n, n, dtype=like.dtype, device=like.device)
-        connected[:k, :k] = connectivity.to(like.dtype)
+        connected[:k, :k] = scene.connectivity.to(like.dtype)
         pair_parts = [connected.unsqueeze(-1)]
         if self.mesh_space:
             both = torch.zeros(n, n, 1, dtype=like.dtype, device=like.device)
             both[:k, :k] = 1.0
             mesh = (template.unsqueeze(1) - template.unsqueeze(0)) * both
             pair_parts += [mesh, torch.linalg.vector_norm(mesh, dim=-1, keepdim=True)]
-        return node_static, torch.cat(pair_parts, dim=-1)
+        pairs = torch.cat(pair_parts, dim=-1)
+        radius = torch.cat([torch.full_like(keypoints[..., 0], self.keypoint_radius), scene.sphere_radii], dim=1)
+        flag = torch.cat([1.0 - scene.grasped.to(like.dtype), torch.ones_like(scene.sphere_radii)], dim=1)
+        mask = torch.cat([torch.ones_like(scene.grasped), scene.sphere_mask], dim=1)
+        candidates = torch.zeros(0, dtype=torch.bool, device=like.device)
+        physical = candidates
+        reach2 = torch.zeros(0, dtype=like.dtype, device=like.device)
+        if self.radius_edges:
+            eye = torch.eye(n, dtype=torch.bool, device=like.device)
+            candidates = ~eye & mask.unsqueeze(2) & mask.unsqueeze(1)
+            physical = pairs[..., 0] > 0
+            if self.surface_edges:
+                reach2 = (self.edge_radius + radius.unsqueeze(2) + radius.unsqueeze(1)).square()
+        return StaticGraph(
+            torch.stack([radius, flag], dim=-1), node_static.expand(b, n, node_static.shape[-1]), pairs, mask,
+            candidates, physical, reach2,
+        )  # fmt: skip
 
     @torch.jit.export
     def graph_with(
-        self, scene: SceneTensors, static: tuple[Tensor, Tensor]
+        self, scene: SceneTensors, static: StaticGraph
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
-        """:meth:`graph` with its :meth:`static_graph` part made already (once per rollout)."""
-        node_static, pairs = static
-        keypoints, grasped, spheres, sphere_radii = scene.keypoints, scene.grasped, scene.spheres, scene.sphere_radii
+        """:meth:`graph` with its :meth:`static_graph` made already (once per rollout, for its scenes)."""
+        keypoints, spheres = scene.keypoints, scene.spheres
         action_start, action_end = scene.action_start, scene.action_end
         b = keypoints.shape[0]
         n = keypoints.shape[1] + spheres.shape[1]
-        if node_static.shape[0] != n or pairs.shape[0] != n:
-            raise ValueError(f"the static graph has {pairs.shape[0]} nodes, the scene {n}")
+        if static.node_fixed.shape[0] != b or static.node_fixed.shape[1] != n:
+            raise ValueError(f"the static graph is of {static.node_fixed.shape[0]} scenes of "
+                             f"{static.node_fixed.shape[1]} nodes, the scene of {b} of {n}")  # fmt: skip
+        pairs = static.pairs
         origin = action_start.unsqueeze(1)
         current = torch.cat([keypoints, spheres], dim=1)
         positions = current - origin
-        radius = torch.cat([torch.full_like(keypoints[..., 0], self.keypoint_radius), sphere_radii], dim=1)
-        flag = torch.cat([1.0 - grasped.to(keypoints.dtype), torch.ones_like(sphere_radii)], dim=1)
-        parts = [positions, radius.unsqueeze(-1), flag.unsqueeze(-1)]
+        parts = [positions, static.node_fixed]
         if self.motion_history:
             parts.append(current - torch.cat([scene.previous_keypoints, scene.previous_spheres], dim=1))
         if self.mesh_space:
-            parts.append(node_static.expand(b, n, node_static.shape[-1]))
+            parts.append(static.node_static)
         nodes = torch.cat(parts, dim=-1)
 
-        mask = torch.cat([torch.ones_like(grasped), scene.sphere_mask], dim=1)
         receivers = torch.zeros(0, dtype=torch.long, device=keypoints.device)
         senders = receivers
         if self.radius_edges:
-            eye = torch.eye(n, dtype=torch.bool, device=keypoints.device)
             # Squared distances as x^2 + y^2 + z^2 of three (b, n, n) planes: the same sums as
             # ``difference.square().sum(-1)`` over (b, n, n, 3), whose reduction over 3 wide rows was the graph
             # build's slowest op (0.25 ms per 32 scenes). Only the edges' differences are made, from the nodes.
@@ -237,11 +259,10 @@ class SceneGraphModel(nn.Module):
             squares = (coordinates.unsqueeze(3) - coordinates.unsqueeze(2)).square()  # (b, 3, receiver, sender)
             distance2 = squares[:, 0] + squares[:, 1] + squares[:, 2]
             if self.surface_edges:
-                near = distance2 < (self.edge_radius + radius.unsqueeze(2) + radius.unsqueeze(1)).square()
+                near = distance2 < static.reach2
             else:
                 near = distance2 < self.edge_radius**2
-            near = near | (pairs[..., 0] > 0)
-            near = near & ~eye & mask.unsqueeze(2) & mask.unsqueeze(1)
+            near = (near | static.connected) & static.candidates
             index = near.nonzero()  # (E, 3): scene, receiver, sender; row-major, so deterministic
             receivers = index[:, 0] * n + index[:, 1]
             senders = index[:, 0] * n + index[:, 2]
@@ -257,7 +278,7 @@ class SceneGraphModel(nn.Module):
         edges = torch.cat(edge_parts, dim=-1)
 
         globals_ = torch.cat([action_end - action_start, scene.action_radius.unsqueeze(-1)], dim=-1)
-        return nodes, edges, globals_, mask, receivers, senders
+        return nodes, edges, globals_, static.mask, receivers, senders
 
     @torch.jit.export
     def step_outputs(self, scene: SceneTensors) -> list[Tensor]:

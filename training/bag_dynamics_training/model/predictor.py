@@ -33,7 +33,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from bag_dynamics_training.model.modules import ActivityModel, PositionModel
+from bag_dynamics_training.model.modules import ActivityModel, PositionModel, StaticGraph
 from bag_dynamics_training.model.paired import PairedNet, can_pair, pair
 from bag_dynamics_training.scene import SceneTensors
 
@@ -118,19 +118,21 @@ class Predictor(nn.Module):
             keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, action_start, action_end,
             action_radius, previous_keypoints, previous_spheres,
         )  # fmt: skip
-        return self._step(mode, horizon, scene, self._static(horizon, connectivity, keypoints, spheres))
+        return self._step(mode, horizon, scene, self._static(horizon, scene))
 
-    def _static(self, horizon: int, connectivity: Tensor, keypoints: Tensor, spheres: Tensor) -> tuple[Tensor, Tensor]:
-        """The static graph part of the PPM at ``horizon``: made once per call, not once per step."""
-        k, m = keypoints.shape[1], spheres.shape[1]
-        if horizon == 1:
-            return self.ppm1.static_graph(connectivity, k, m, keypoints)
-        return self.ppm5.static_graph(connectivity, k, m, keypoints)
+    def _static(self, horizon: int, scene: SceneTensors) -> list[StaticGraph]:
+        """The static graph of the PPM at ``horizon``, per chunk of ``scene`` (:meth:`_chunks`): what a rollout
+        does not change, made once per call, not once per step."""
+        statics: list[StaticGraph] = []
+        for part in self._chunks(scene):
+            if horizon == 1:
+                statics.append(self.ppm1.static_graph(part))
+            else:
+                statics.append(self.ppm5.static_graph(part))
+        return statics
 
-    def _step(
-        self, mode: int, horizon: int, scene: SceneTensors, static: tuple[Tensor, Tensor]
-    ) -> tuple[Tensor, Tensor]:
-        """``static``: the static graph of the PPM at ``horizon``."""
+    def _step(self, mode: int, horizon: int, scene: SceneTensors, static: list[StaticGraph]) -> tuple[Tensor, Tensor]:
+        """``static``: the static graphs of the PPM at ``horizon`` for the scene's chunks (:meth:`_static`)."""
         if horizon != 1 and horizon != self.long_horizon:
             raise ValueError(f"horizon must be 1 or 5, got {horizon}")
         if mode == self.one_stage:
@@ -147,16 +149,16 @@ class Predictor(nn.Module):
         sp = torch.where((sp_moving > threshold).unsqueeze(-1), sp, scene.spheres)
         return kp, sp
 
-    def _run_ppm(self, horizon: int, scene: SceneTensors, static: tuple[Tensor, Tensor]) -> tuple[Tensor, Tensor]:
+    def _run_ppm(self, horizon: int, scene: SceneTensors, static: list[StaticGraph]) -> tuple[Tensor, Tensor]:
         """The PPM at ``horizon`` over the scene, chunk by chunk."""
         kps: list[Tensor] = []
         sps: list[Tensor] = []
-        for part in self._chunks(scene):
+        for i, part in enumerate(self._chunks(scene)):
             # TorchScript calls submodules by attribute only, hence one branch per module.
             if horizon == 1:
-                kp, sp = self.ppm1(part, self.ppm1.graph_with(part, static))
+                kp, sp = self.ppm1(part, self.ppm1.graph_with(part, static[i]))
             else:
-                kp, sp = self.ppm5(part, self.ppm5.graph_with(part, static))
+                kp, sp = self.ppm5(part, self.ppm5.graph_with(part, static[i]))
             kps.append(kp)
             sps.append(sp)
         return torch.cat(kps), torch.cat(sps)
@@ -175,16 +177,16 @@ class Predictor(nn.Module):
         return torch.cat(kps), torch.cat(sps)
 
     def _run_both(
-        self, horizon: int, scene: SceneTensors, static: tuple[Tensor, Tensor]
+        self, horizon: int, scene: SceneTensors, static: list[StaticGraph]
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """PPM positions and APM probabilities at ``horizon`` from one graph per chunk."""
         kps: list[Tensor] = []
         sps: list[Tensor] = []
         kp_moving: list[Tensor] = []
         sp_moving: list[Tensor] = []
-        for part in self._chunks(scene):
+        for i, part in enumerate(self._chunks(scene)):
             if horizon == 1:
-                graph = self.ppm1.graph_with(part, static)
+                graph = self.ppm1.graph_with(part, static[i])
                 if self.pair1.paired and part.keypoints.shape[0] <= self.paired_scenes:
                     nodes, edges, globals_, mask, receivers, senders = graph
                     out = self.pair1(nodes, edges, globals_, mask, receivers, senders)
@@ -194,7 +196,7 @@ class Predictor(nn.Module):
                     kp, sp = self.ppm1(part, graph)
                     kpm, spm = self.apm1(part, graph)
             else:
-                graph = self.ppm5.graph_with(part, static)
+                graph = self.ppm5.graph_with(part, static[i])
                 if self.pair5.paired and part.keypoints.shape[0] <= self.paired_scenes:
                     nodes, edges, globals_, mask, receivers, senders = graph
                     out = self.pair5(nodes, edges, globals_, mask, receivers, senders)
@@ -247,8 +249,12 @@ class Predictor(nn.Module):
             raise ValueError("trajectory must have shape (B, T + 1, 3)")
         if trajectory.shape[1] < steps + 1:
             raise ValueError(f"a {steps}-step rollout needs {steps + 1} trajectory points, got {trajectory.shape[1]}")
-        static1 = self._static(1, connectivity, keypoints, spheres)
-        static5 = self._static(self.long_horizon, connectivity, keypoints, spheres)
+        # Grasp flags, radii and masks stay as given: the static graphs hold for every step.
+        start = SceneTensors(
+            keypoints, grasped, connectivity, spheres, sphere_radii, sphere_mask, trajectory[:, 0],
+            trajectory[:, 1], action_radius, previous_keypoints, previous_spheres,
+        )  # fmt: skip
+        static1 = self._static(1, start)
         kp_out: list[Tensor] = []
         sp_out: list[Tensor] = []
         if mode == self.one_stage or mode == self.two_stage:
@@ -262,6 +268,7 @@ class Predictor(nn.Module):
                 kp_out.append(kp)
                 sp_out.append(sp)
         elif mode == self.mixed_horizon:
+            static5 = self._static(self.long_horizon, start)
             anchor_kp, anchor_sp = keypoints, spheres
             anchor_prev_kp, anchor_prev_sp = previous_keypoints, previous_spheres
             for a in range(0, steps, self.long_horizon):
