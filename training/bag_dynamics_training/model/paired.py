@@ -107,8 +107,6 @@ class StackedSparseEdgeMLP(nn.Module):
         super().__init__()
         # (2, in, out): the first layer's columns for the encoder's edges e0 and the previous step's edges.
         self.encoded_weight, self.previous_weight = encoded_weight, previous_weight
-        # The first step's previous edges are e0 itself: W_e0 e0 + W_prev e0 = (W_e0 + W_prev) e0, one GEMM.
-        self.first_weight = encoded_weight + previous_weight if encoded_weight.numel() else encoded_weight
         self.bias = bias  # (2, 1, out)
         self.per_node = per_node  # (2, F_node, 2 out): each node's receiver term, then its sender term
         self.glob = glob  # (2, G, out)
@@ -131,8 +129,8 @@ class StackedSparseEdgeMLP(nn.Module):
         per_scene = torch.baddbmm(self.bias, globals_, self.glob)  # (2, B, out)
         torch.narrow(table.view(2, b, n, 2 * width), 3, 0, width).add_(per_scene.unsqueeze(2))
         h = nn.functional.embedding_bag(bags, table.view(4 * b * n, width), mode="sum").view(2, -1, width)
-        if first:
-            h = h.baddbmm_(encoded, self.first_weight)
+        if first:  # the previous edges are e0 itself: (W_e0 + W_prev) e0, one GEMM (the sum a constant when frozen)
+            h = h.baddbmm_(encoded, self.encoded_weight + self.previous_weight)
         else:
             h = h.baddbmm_(encoded, self.encoded_weight).baddbmm_(edges, self.previous_weight)
         return self.rest(torch.relu_(h))
@@ -327,7 +325,7 @@ def pair(first: SceneGraphModel, second: SceneGraphModel) -> PairedNet:
 
 # The stacked classes' tensors that are neither parameters nor buffers (TorchScript attributes).
 TENSOR_ATTRIBUTES = ("norm_weight", "norm_bias", "node_weight", "global_weight", "first_bias", "encoded_weight",
-                     "previous_weight", "first_weight", "bias", "per_node", "glob", "head_weight",
+                     "previous_weight", "bias", "per_node", "glob", "head_weight",
                      "head_bias")  # fmt: skip
 LIST_ATTRIBUTES = ("weights", "biases", "norms")
 
