@@ -11,6 +11,7 @@ managed node: transitions and signals cancel predictions in flight, which answer
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Callable
 from typing import Any
@@ -283,6 +284,9 @@ def main(args: list[str] | None = None) -> None:
         keep_freed_memory()
         if node.autostart and not signals.stopping.is_set():
             node.start()
+        # Process-wide as well: what start-up made (torch, rclpy, the model) stays out of the collector's full
+        # passes, which otherwise scan it all again every few responses of thousands of Poses.
+        gc.freeze()
 
     executor = MultiThreadedExecutor(num_threads=node.workers + 3)  # services, intake, topic, transitions
     executor.add_node(node)
