@@ -76,6 +76,19 @@ def add_product(bias: Tensor, x: Tensor, weight_t: Tensor) -> Tensor:
     return bias.addmm_(x, weight_t)
 
 
+def check_receiver_order(receivers: Tensor) -> None:
+    """Raise ValueError for edges not ordered by receiver: their sums in inference need it."""
+    if receivers.shape[0] > 1 and bool((receivers[1:] < receivers[:-1]).any()):
+        raise ValueError("edges must be ordered by receiver (receivers nondecreasing), as graph() lists them")
+
+
+def receiver_starts(receivers: Tensor, nodes: int) -> Tensor:
+    """The first row of each of ``nodes`` nodes' received edges (edges ordered by receiver): the offsets of
+    their bags of consecutive rows, an empty bag where a node receives none."""
+    counts = torch.bincount(receivers, minlength=nodes)
+    return torch.cumsum(counts, 0) - counts
+
+
 def relu_layers(inputs: int, sizes: tuple[int, ...], layer_norm: bool) -> tuple[list[nn.Module], int]:
     """Linear + ReLU per size (the last activated too), then LayerNorm; and the output width."""
     layers: list[nn.Module] = []
@@ -292,9 +305,8 @@ class SparseGraphNetBlock(GraphNetBlock):
             return edges, received.index_add(0, receivers, edges).view(b, n, edges.shape[-1])
         # A node's received edges are consecutive rows (edges are ordered by receiver): one bag each, the
         # same sums in the same order as index_add's.
-        counts = torch.bincount(receivers, minlength=b * n)
         rows = torch.arange(edges.shape[0], device=edges.device)
-        received = nn.functional.embedding_bag(rows, edges, torch.cumsum(counts, 0) - counts, mode="sum")
+        received = nn.functional.embedding_bag(rows, edges, receiver_starts(receivers, b * n), mode="sum")
         return edges, received.view(b, n, edges.shape[-1])
 
 
@@ -371,5 +383,4 @@ class SparseEncodeProcessDecode(EncodeProcessDecode):
 
     def check_edges(self, receivers: Tensor) -> None:
         """Raise ValueError for edges not ordered by receiver (their sums in inference need it)."""
-        if receivers.shape[0] > 1 and bool((receivers[1:] < receivers[:-1]).any()):
-            raise ValueError("edges must be ordered by receiver (receivers nondecreasing), as graph() lists them")
+        check_receiver_order(receivers)

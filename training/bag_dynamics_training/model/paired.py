@@ -32,7 +32,9 @@ from bag_dynamics_training.model.graph_net import (
     LayerNorm,
     NodeMLP,
     SparseEncodeProcessDecode,
+    check_receiver_order,
     layer_norm_by_gemm,
+    receiver_starts,
 )
 from bag_dynamics_training.model.modules import SceneGraphModel
 
@@ -171,8 +173,7 @@ class PairedNet(nn.Module):
         self, nodes: Tensor, edges: Tensor, globals_: Tensor, node_mask: Tensor, receivers: Tensor, senders: Tensor
     ) -> Tensor:
         """Raw graph features (a :meth:`SceneGraphModel.graph`) -> (2, B, N, outputs)."""
-        if receivers.shape[0] > 1 and bool((receivers[1:] < receivers[:-1]).any()):
-            raise ValueError("edges must be ordered by receiver (receivers nondecreasing), as graph() lists them")
+        check_receiver_order(receivers)
         b, n = nodes.shape[0], nodes.shape[1]
         node_mean, node_std, edge_mean, edge_std, global_mean, global_std = self.norms
         v0 = (nodes.reshape(1, b * n, nodes.shape[-1]) - node_mean) / node_std
@@ -184,8 +185,7 @@ class PairedNet(nn.Module):
         # Made once per pass. A node's received edges are consecutive rows (edges are ordered by receiver):
         # one bag each, the second model's after the first's, the same sums as index_add's.
         bags = self.edge_model.bags(receivers, senders, b, n)
-        counts = torch.bincount(receivers, minlength=b * n)
-        starts = torch.cumsum(counts, 0) - counts
+        starts = receiver_starts(receivers, b * n)
         starts = torch.cat([starts, starts + receivers.shape[0]])
         rows = torch.arange(2 * receivers.shape[0], device=edges.device)
         # The masked sums over a scene's nodes as one batched GEMM, (2 B, 1, N) x (2 B, N, F).
