@@ -303,8 +303,10 @@ def read_manifest(path: Path | str) -> dict[str, Any]:
 
 
 def _is_paired(predictor: torch.jit.ScriptModule) -> bool:
-    """Whether a scripted predictor runs an APM and PPM paired (bundles before pairing have no pair1)."""
-    return any(predictor._c.hasattr(name) and getattr(predictor, name).paired for name in ("pair1", "pair5"))
+    """Whether a scripted predictor runs nets stacked (bundles before pairing have no pair1, before anchor stacks
+    no anchor_a)."""
+    names = ("pair1", "pair5", "anchor_a", "anchor_b")
+    return any(predictor._c.hasattr(name) and getattr(predictor, name).paired for name in names)
 
 
 def load_bundle(path: Path | str, device: str = "cpu", *, optimize: bool = True) -> Bundle:

@@ -232,7 +232,7 @@ class SceneGraphModel(nn.Module):
     ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Tensor]:
         """:meth:`graph` with its :meth:`static_graph` made already (once per rollout, for its scenes)."""
         keypoints, spheres = scene.keypoints, scene.spheres
-        action_start, action_end = scene.action_start, scene.action_end
+        action_start = scene.action_start
         b = keypoints.shape[0]
         n = keypoints.shape[1] + spheres.shape[1]
         if static.node_fixed.shape[0] != b or static.node_fixed.shape[1] != n:
@@ -277,8 +277,13 @@ class SceneGraphModel(nn.Module):
             edge_parts += [pairs[..., 1:], torch.linalg.vector_norm(difference, dim=-1, keepdim=True)]
         edges = torch.cat(edge_parts, dim=-1)
 
-        globals_ = torch.cat([action_end - action_start, scene.action_radius.unsqueeze(-1)], dim=-1)
-        return nodes, edges, globals_, static.mask, receivers, senders
+        return nodes, edges, self.globals_of(scene), static.mask, receivers, senders
+
+    @torch.jit.export
+    def globals_of(self, scene: SceneTensors) -> Tensor:
+        """The graph's global features (B, 4): the action's displacement over the step and its radius. They
+        alone differ between the graphs of the h=1 and the h=5 step from one state (predictor.py's anchors)."""
+        return torch.cat([scene.action_end - scene.action_start, scene.action_radius.unsqueeze(-1)], dim=-1)
 
     @torch.jit.export
     def step_outputs(self, scene: SceneTensors) -> list[Tensor]:

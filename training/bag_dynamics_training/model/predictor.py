@@ -10,7 +10,10 @@ TorchScript module, the only thing the ROS node calls. Modes (the values of
 * TWO_STAGE (2): APM + PPM h=1 chained: PPM positions are applied only to the
   nodes APM classifies as moving, the others keep their positions;
 * MIXED_HORIZON (3): two-stage h=5 chained to the anchors (frames 5, 10, ...),
-  two-stage h=1 from the last anchor for the frames between.
+  two-stage h=1 from the last anchor for the frames between. The h=5 step
+  and the first h=1 step from an anchor start from one state, so they share
+  their graph (but for its globals: each horizon's action): where the four
+  nets stack, the two steps run as one stacked pass (``anchor_kind``).
 
 A rollout takes the controlled object's planned positions ``trajectory``
 (B, >= T + 1, 3): its position now and after each of the T steps, and the
@@ -46,6 +49,12 @@ LONG_HORIZON = 5
 # bundle, 30-step mixed-horizon rollouts: 1.17x on one scene, 1.07x on 2, even at 4 to 8, 0.9x on 16,
 # where the two models' separate GEMMs beat the batched ones).
 PAIRED_SCENES = 2
+# How an anchor's h=1 and h=5 steps run: apart (NO_ANCHOR_STACK), all four nets as one stack in the order
+# apm1, ppm1, apm5, ppm5 (ANCHOR_QUAD; pair1 and pair5 are its halves), or the two APMs as one stack and the two
+# PPMs as another (ANCHOR_BY_MODULE: an APM and a PPM of different widths, which do not pair).
+NO_ANCHOR_STACK = 0
+ANCHOR_QUAD = 1
+ANCHOR_BY_MODULE = 2
 
 
 class Predictor(nn.Module):
@@ -71,9 +80,14 @@ class Predictor(nn.Module):
         # A two-stage step builds one graph for its APM and PPM where both would build the same.
         self.shared_graph_h1 = apm1.builds_the_graph_of(ppm1)
         self.shared_graph_h5 = apm5.builds_the_graph_of(ppm5)
-        # Unpaired until pair(): the APM and PPM of a horizon as one stacked pass (paired.py).
+        # Unpaired until pair(): the APM and PPM of a horizon as one stacked pass (paired.py), and an anchor's
+        # two steps' nets as one (anchor_a) or two (anchor_b too) stacks.
         self.pair1 = PairedNet.none()
         self.pair5 = PairedNet.none()
+        self.anchor_a = PairedNet.none()
+        self.anchor_b = PairedNet.none()
+        self.anchor_kind = NO_ANCHOR_STACK
+        self.anchor_quad = ANCHOR_QUAD
         self.paired_scenes = PAIRED_SCENES
         # Scenes are run in chunks of this many: a chunk's edge tensors stay in
         # cache, which made a batch of 32 about 1.7x cheaper per scene here.
@@ -87,9 +101,20 @@ class Predictor(nn.Module):
     def pair(self) -> Predictor:
         """Run each horizon's APM and PPM as one stacked pass where they share the graph and the
         architecture (:func:`~bag_dynamics_training.model.paired.can_pair`): half the ops of a
-        two-stage step, the same outputs to float rounding. Their parameters become views of the
-        stacks (a saved predictor holds each weight once), so pair a predictor of its own modules,
-        not of modules still being trained. Returns ``self``."""
+        two-stage step, the same outputs to float rounding; and where all four share the graph, a
+        mixed-horizon anchor's h=1 and h=5 steps as one pass of four nets (or two of two: the APMs, the
+        PPMs). Their parameters become views of the stacks (a saved predictor holds each weight once),
+        so pair a predictor of its own modules, not of modules still being trained. Returns ``self``."""
+        one_graph = self.shared_graph_h1 and self.shared_graph_h5 and self.ppm1.builds_the_graph_of(self.ppm5)
+        if one_graph and all(can_pair(self.apm1, m) for m in (self.ppm1, self.apm5, self.ppm5)):
+            self.anchor_a = pair(self.apm1, self.ppm1, self.apm5, self.ppm5)
+            self.anchor_kind = ANCHOR_QUAD
+            self.pair1, self.pair5 = self.anchor_a.sliced(0, 2), self.anchor_a.sliced(2, 4)
+            return self
+        if one_graph and can_pair(self.apm1, self.apm5) and can_pair(self.ppm1, self.ppm5):
+            self.anchor_a, self.anchor_b = pair(self.apm1, self.apm5), pair(self.ppm1, self.ppm5)
+            self.anchor_kind = ANCHOR_BY_MODULE
+            return self
         if self.shared_graph_h1 and can_pair(self.apm1, self.ppm1):
             self.pair1 = pair(self.apm1, self.ppm1)
         if self.shared_graph_h5 and can_pair(self.apm5, self.ppm5):
@@ -144,10 +169,42 @@ class Predictor(nn.Module):
         else:
             kp, sp = self._run_ppm(horizon, scene, static)
             kp_moving, sp_moving = self._run_apm(horizon, scene)
+        return self._gate(horizon, scene, kp, sp, kp_moving, sp_moving)
+
+    def _gate(
+        self, horizon: int, scene: SceneTensors, kp: Tensor, sp: Tensor, kp_moving: Tensor, sp_moving: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """The two-stage step: the PPM's positions where the APM says a node moves, its positions now elsewhere."""
         threshold = self.moving_threshold if horizon == 1 else self.moving_threshold_h5
         kp = torch.where((kp_moving > threshold).unsqueeze(-1), kp, scene.keypoints)
         sp = torch.where((sp_moving > threshold).unsqueeze(-1), sp, scene.spheres)
         return kp, sp
+
+    def _anchor_steps(
+        self, scene1: SceneTensors, scene5: SceneTensors, static1: list[StaticGraph]
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """The two-stage h=1 step of ``scene1`` and h=5 step of ``scene5``, one state (an anchor) with each
+        horizon's action, as stacked passes over their one graph (``anchor_kind`` set; one chunk): (keypoints,
+        spheres) after one step, then after five."""
+        graph = self.ppm1.graph_with(scene1, static1[0])
+        nodes, edges, globals1, mask, receivers, senders = graph
+        globals5 = self.ppm5.globals_of(scene5)
+        if self.anchor_kind == self.anchor_quad:
+            out = self.anchor_a(nodes, edges, torch.stack([globals1, globals1, globals5, globals5]), mask,
+                                receivers, senders)  # fmt: skip
+            apm1_out, ppm1_out, apm5_out, ppm5_out = out[0, :, :, :2], out[1], out[2, :, :, :2], out[3]
+        else:
+            both = torch.stack([globals1, globals5])
+            apms = self.anchor_a(nodes, edges, both, mask, receivers, senders)
+            ppms = self.anchor_b(nodes, edges, both, mask, receivers, senders)
+            apm1_out, ppm1_out, apm5_out, ppm5_out = apms[0, :, :, :2], ppms[0], apms[1, :, :, :2], ppms[1]
+        kp1, sp1 = self.ppm1.from_output(scene1, ppm1_out)
+        kpm1, spm1 = self.apm1.from_output(scene1, apm1_out)
+        kp5, sp5 = self.ppm5.from_output(scene5, ppm5_out)
+        kpm5, spm5 = self.apm5.from_output(scene5, apm5_out)
+        kp1, sp1 = self._gate(1, scene1, kp1, sp1, kpm1, spm1)
+        kp5, sp5 = self._gate(self.long_horizon, scene5, kp5, sp5, kpm5, spm5)
+        return kp1, sp1, kp5, sp5
 
     def _run_ppm(self, horizon: int, scene: SceneTensors, static: list[StaticGraph]) -> tuple[Tensor, Tensor]:
         """The PPM at ``horizon`` over the scene, chunk by chunk."""
@@ -161,6 +218,8 @@ class Predictor(nn.Module):
                 kp, sp = self.ppm5(part, self.ppm5.graph_with(part, static[i]))
             kps.append(kp)
             sps.append(sp)
+        if len(kps) == 1:  # one chunk: its tensors, not copies (a step's four copies were 2% of one scene's)
+            return kps[0], sps[0]
         return torch.cat(kps), torch.cat(sps)
 
     def _run_apm(self, horizon: int, scene: SceneTensors) -> tuple[Tensor, Tensor]:
@@ -174,6 +233,8 @@ class Predictor(nn.Module):
                 kp, sp = self.apm5(part)
             kps.append(kp)
             sps.append(sp)
+        if len(kps) == 1:  # one chunk: its tensors, not copies (a step's four copies were 2% of one scene's)
+            return kps[0], sps[0]
         return torch.cat(kps), torch.cat(sps)
 
     def _run_both(
@@ -209,6 +270,8 @@ class Predictor(nn.Module):
             sps.append(sp)
             kp_moving.append(kpm)
             sp_moving.append(spm)
+        if len(kps) == 1:
+            return kps[0], sps[0], kp_moving[0], sp_moving[0]
         return torch.cat(kps), torch.cat(sps), torch.cat(kp_moving), torch.cat(sp_moving)
 
     def _chunks(self, s: SceneTensors) -> list[SceneTensors]:
@@ -268,29 +331,41 @@ class Predictor(nn.Module):
                 kp_out.append(kp)
                 sp_out.append(sp)
         elif mode == self.mixed_horizon:
-            static5 = self._static(self.long_horizon, start)
+            # An anchor's two steps as stacked passes, on the scenes of one chunk that pairs.
+            stacked = self.anchor_kind != 0 and keypoints.shape[0] <= min(self.paired_scenes, self.chunk)
+            static5 = static1 if stacked else self._static(self.long_horizon, start)
             anchor_kp, anchor_sp = keypoints, spheres
             anchor_prev_kp, anchor_prev_sp = previous_keypoints, previous_spheres
             for a in range(0, steps, self.long_horizon):
                 kp, sp, prev_kp, prev_sp = anchor_kp, anchor_sp, anchor_prev_kp, anchor_prev_sp
+                has_anchor = a + self.long_horizon <= steps
+                next5_kp, next5_sp = anchor_kp, anchor_sp
                 for t in range(a, min(a + self.long_horizon - 1, steps)):
-                    next_kp, next_sp = self._step(self.two_stage, 1, SceneTensors(
+                    scene1 = SceneTensors(
                         kp, grasped, connectivity, sp, sphere_radii, sphere_mask,
                         trajectory[:, t], trajectory[:, t + 1], action_radius, prev_kp, prev_sp,
-                    ), static1)  # fmt: skip
+                    )  # fmt: skip
+                    if stacked and has_anchor and t == a:
+                        next_kp, next_sp, next5_kp, next5_sp = self._anchor_steps(scene1, SceneTensors(
+                            anchor_kp, grasped, connectivity, anchor_sp, sphere_radii, sphere_mask, trajectory[:, a],
+                            trajectory[:, a + self.long_horizon], action_radius, anchor_prev_kp, anchor_prev_sp,
+                        ), static1)  # fmt: skip
+                    else:
+                        next_kp, next_sp = self._step(self.two_stage, 1, scene1, static1)
                     prev_kp, prev_sp, kp, sp = kp, sp, next_kp, next_sp
                     kp_out.append(kp)
                     sp_out.append(sp)
-                if a + self.long_horizon <= steps:
-                    next_kp, next_sp = self._step(self.two_stage, self.long_horizon, SceneTensors(
-                        anchor_kp, grasped, connectivity, anchor_sp, sphere_radii, sphere_mask, trajectory[:, a],
-                        trajectory[:, a + self.long_horizon], action_radius, anchor_prev_kp, anchor_prev_sp,
-                    ), static5)  # fmt: skip
+                if has_anchor:
+                    if not stacked:
+                        next5_kp, next5_sp = self._step(self.two_stage, self.long_horizon, SceneTensors(
+                            anchor_kp, grasped, connectivity, anchor_sp, sphere_radii, sphere_mask, trajectory[:, a],
+                            trajectory[:, a + self.long_horizon], action_radius, anchor_prev_kp, anchor_prev_sp,
+                        ), static5)  # fmt: skip
                     # The anchor's history: the h=1 chain's last step, moved to the anchor. The chain's last
                     # frame itself would mix two predictions: where they disagree, the anchor's velocity input
                     # is their gap, and the next h=5 step extrapolates it (task 9: 123 mm at 60 steps, 27 so).
-                    anchor_prev_kp, anchor_prev_sp = next_kp - (kp - prev_kp), next_sp - (sp - prev_sp)
-                    anchor_kp, anchor_sp = next_kp, next_sp
+                    anchor_prev_kp, anchor_prev_sp = next5_kp - (kp - prev_kp), next5_sp - (sp - prev_sp)
+                    anchor_kp, anchor_sp = next5_kp, next5_sp
                     kp_out.append(anchor_kp)
                     sp_out.append(anchor_sp)
         else:
