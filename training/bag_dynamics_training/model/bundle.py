@@ -343,6 +343,7 @@ def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
     manifest = read_manifest(source)
     if out.exists():
         raise BundleError(f"{out}: already exists")
+    source_digest = manifest["files"][PREDICTOR_FILE]
     modules, _ = eager_modules(source)
     thresholds = manifest.get("apm_thresholds", {})
     spec = KeypointSpec.from_dict(manifest["keypoint_spec"], f"{source / MANIFEST}: keypoint_spec")
@@ -354,7 +355,7 @@ def rebuild_bundle(source: Path | str, out: Path | str) -> Path:
         versions = {"bag_dynamics_training": bag_dynamics_training.__version__, "torch": torch.__version__,
                     "python": platform.python_version()}  # fmt: skip
         manifest["versions"] = {**manifest.get("versions", {}), **versions}
-        manifest["rebuilt_from"] = {"sha256": read_manifest(source)["files"][PREDICTOR_FILE]}
+        manifest["rebuilt_from"] = {"sha256": source_digest}
         (staging / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return out
 
