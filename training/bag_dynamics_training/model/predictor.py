@@ -339,6 +339,11 @@ class Predictor(nn.Module):
             for a in range(0, steps, self.long_horizon):
                 kp, sp, prev_kp, prev_sp = anchor_kp, anchor_sp, anchor_prev_kp, anchor_prev_sp
                 has_anchor = a + self.long_horizon <= steps
+                # The h=5 step from the anchor (a last, shorter segment has none: its scene goes unused).
+                scene5 = SceneTensors(
+                    anchor_kp, grasped, connectivity, anchor_sp, sphere_radii, sphere_mask, trajectory[:, a],
+                    trajectory[:, min(a + self.long_horizon, steps)], action_radius, anchor_prev_kp, anchor_prev_sp,
+                )  # fmt: skip
                 next5_kp, next5_sp = anchor_kp, anchor_sp
                 for t in range(a, min(a + self.long_horizon - 1, steps)):
                     scene1 = SceneTensors(
@@ -346,10 +351,7 @@ class Predictor(nn.Module):
                         trajectory[:, t], trajectory[:, t + 1], action_radius, prev_kp, prev_sp,
                     )  # fmt: skip
                     if stacked and has_anchor and t == a:
-                        next_kp, next_sp, next5_kp, next5_sp = self._anchor_steps(scene1, SceneTensors(
-                            anchor_kp, grasped, connectivity, anchor_sp, sphere_radii, sphere_mask, trajectory[:, a],
-                            trajectory[:, a + self.long_horizon], action_radius, anchor_prev_kp, anchor_prev_sp,
-                        ), static1)  # fmt: skip
+                        next_kp, next_sp, next5_kp, next5_sp = self._anchor_steps(scene1, scene5, static1)
                     else:
                         next_kp, next_sp = self._step(self.two_stage, 1, scene1, static1)
                     prev_kp, prev_sp, kp, sp = kp, sp, next_kp, next_sp
@@ -357,10 +359,7 @@ class Predictor(nn.Module):
                     sp_out.append(sp)
                 if has_anchor:
                     if not stacked:
-                        next5_kp, next5_sp = self._step(self.two_stage, self.long_horizon, SceneTensors(
-                            anchor_kp, grasped, connectivity, anchor_sp, sphere_radii, sphere_mask, trajectory[:, a],
-                            trajectory[:, a + self.long_horizon], action_radius, anchor_prev_kp, anchor_prev_sp,
-                        ), static5)  # fmt: skip
+                        next5_kp, next5_sp = self._step(self.two_stage, self.long_horizon, scene5, static5)
                     # The anchor's history: the h=1 chain's last step, moved to the anchor. The chain's last
                     # frame itself would mix two predictions: where they disagree, the anchor's velocity input
                     # is their gap, and the next h=5 step extrapolates it (task 9: 123 mm at 60 steps, 27 so).
