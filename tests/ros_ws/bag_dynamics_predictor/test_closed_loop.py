@@ -160,6 +160,11 @@ def test_an_opening_is_planned_from_where_the_world_says_the_handle_is(opening, 
         deadline = time.monotonic() + 10
         while len(actions) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
+        # Under load the second decision may come before the world has taken the first opening (the planner
+        # counts frames that were on their way when it decided): its execution shows in the world's frames.
+        deadline = time.monotonic() + 20
+        while actions and _moved(handle, actions[0]) is None and time.monotonic() < deadline:
+            time.sleep(0.05)
     finally:
         executor.shutdown()
         spinning.join(timeout=10)
@@ -177,16 +182,31 @@ def test_an_opening_is_planned_from_where_the_world_says_the_handle_is(opening, 
             np.testing.assert_allclose(start, handle[stamp], atol=1e-6)
             checked += 1
     assert checked, "no decision's frame reached the observer"
-    # The world executed the first opening: the second starts on its line, at least a step along it.
+    # The world executed the first opening: after the first decision's frame the handle left its start along
+    # the opening's line, by at least a step.
     along = np.array([[p.x, p.y, p.z] for p in first.positions])
-    start = np.array([second.positions[0].x, second.positions[0].y, second.positions[0].z])
     step = np.linalg.norm(along[1] - along[0])
+    moved = _moved(handle, first)
+    assert moved is not None, f"the handle did not move by a step from {along[0]} in {len(handle)} frames"
     direction = (along[-1] - along[0]) / np.linalg.norm(along[-1] - along[0])
-    progress = float(np.dot(start - along[0], direction))
-    off_line = np.linalg.norm(start - along[0] - progress * direction)
-    assert progress >= step and off_line < 0.25 * progress, (progress, off_line, step)
+    progress = float(np.dot(moved - along[0], direction))
+    off_line = np.linalg.norm(moved - along[0] - progress * direction)
+    assert progress >= step * (1 - 1e-3) and off_line < 0.25 * progress, (progress, off_line, step)
     # At the dataset's speeds: 4-10 cm over a 6 s episode.
     assert 0.04 / 60 - 1e-9 <= step <= 0.1 / 60 + 1e-9
+
+
+def _moved(handle: dict, action) -> np.ndarray | None:
+    """Where the world first showed the handle a step or more from ``action``'s start, in a frame stamped
+    after the action's; None before it did. ``handle``: stamp -> position, filled as frames come."""
+    start = np.array([action.positions[0].x, action.positions[0].y, action.positions[0].z])
+    second = np.array([action.positions[1].x, action.positions[1].y, action.positions[1].z])
+    step = np.linalg.norm(second - start)
+    after = (action.header.stamp.sec, action.header.stamp.nanosec)
+    for stamp, position in sorted(list(handle.items())):  # a copy: the observer's thread adds frames
+        if stamp > after and np.linalg.norm(position - start) >= step * (1 - 1e-3):
+            return position
+    return None
 
 
 class DroppedError(Exception):
