@@ -60,11 +60,17 @@ def test_a_patience_other_than_the_zoos_is_a_recipe_change(tmp_path):
     assert recipe_changes(tmp_path, 3) == {"patience": 20}
 
 
-@pytest.mark.parametrize("index", [1, 4])
+@pytest.mark.parametrize("index", [4, 5])
 def test_committed_recipe_changes_are_what_their_manifests_say(index):
-    """Tasks 1 and 4 have double-width PPMs (their ablations chose them)."""
+    """Tasks 4 and 5 have double-width PPMs (their ablations chose them)."""
     changes = recipe_changes(ROOT, index)
     assert changes["core_node"] == [128, 64] and changes["encoder_node"] == [64, 64], changes
+
+
+def test_committed_task_1_has_the_default_widths_with_its_recipes_settings():
+    # Its ablation's double-width PPMs were replaced by the default widths at the full budget (models/task1/HISTORY.md).
+    assert recipe_changes(ROOT, 1) == {"first_step_weight": 32.0, "edge_radius": 0.125}
+    assert "task 1 (first_step_weight 32.0, edge_radius 0.125)" in (ROOT / MODELS / "README.md").read_text()
 
 
 def test_committed_task_13_weighs_its_first_step_32_and_the_summary_says_so():
