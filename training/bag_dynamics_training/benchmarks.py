@@ -233,7 +233,7 @@ def _model_figures(
                   f"({100 * b * pass_flops / ms / 1e6 / peak:.0f}% of GEMM peak)")  # fmt: skip
         ms = times["60-step mixed-horizon rollout"] = _median_ms(rollout(scene(1), MIXED_HORIZON, 60),
                                                                  max(3, repeats // 4))  # fmt: skip
-        print(f"  60-step mixed-horizon rollout, 1 scene (120 passes): {ms:8.1f} ms")
+        print(f"  60-step mixed-horizon rollout, 1 scene (120 net evaluations): {ms:8.1f} ms")
         for b in candidates:
             many = scene(b)
             for steps in PLANNER_STEPS:
