@@ -35,6 +35,7 @@ class WorldClient:
         import rclpy
         from bag_dynamics_msgs.msg import Action
         from bag_dynamics_msgs.srv import ResetWorld
+        from geometry_msgs.msg import PointStamped
         from rclpy.executors import SingleThreadedExecutor
         from rosgraph_msgs.msg import Clock
         from sensor_msgs.msg import PointCloud2
@@ -42,10 +43,12 @@ class WorldClient:
         self.node = rclpy.create_node("bag_world_test_client", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
-        self.keypoints, self.spheres, self.clock = [], [], []
+        self.keypoints, self.spheres, self.clock, self.controlled = [], [], [], []
         subs = [self.node.create_subscription(PointCloud2, f"{NAMESPACE}/keypoints", self.keypoints.append, 50),
                 self.node.create_subscription(PointCloud2, f"{NAMESPACE}/spheres", self.spheres.append, 50),
-                self.node.create_subscription(Clock, "/clock", self.clock.append, 50)]  # fmt: skip
+                self.node.create_subscription(Clock, "/clock", self.clock.append, 50),
+                self.node.create_subscription(PointStamped, f"{NAMESPACE}/controlled", self.controlled.append,
+                                              50)]  # fmt: skip
         self.actions = self.node.create_publisher(Action, f"{NAMESPACE}/action", 10)
         self.reset = self.node.create_client(ResetWorld, f"{NAMESPACE}/reset_world")
         assert self.reset.wait_for_service(timeout_sec=30), "reset_world is not offered"
@@ -151,6 +154,43 @@ def test_a_push_moves_the_bag_and_a_reset_brings_the_seed_back(push_action, clie
     expected = LiveWorld(task(1), SimSettings(shape=BagShape(spacing=SPACING)), SEED).frame.keypoints
     np.testing.assert_allclose(_keypoints(first), expected, atol=1e-6)
     assert _seconds(answer.stamp) > _seconds(client.keypoints[0].header.stamp)  # the clock never runs back
+
+
+def _frame(stamp) -> int:
+    return round(_seconds(stamp) / 0.1)
+
+
+def test_an_action_runs_on_its_own_timeline_and_a_past_or_future_one_is_refused(push_action, client, world):
+    from builtin_interfaces.msg import Time
+
+    def stamped(action, frame: int):
+        out = copy.deepcopy(action)
+        out.header.stamp = Time(sec=frame // 10, nanosec=(frame % 10) * 100_000_000)
+        return out
+
+    latest = _frame(client.frames(8)[-1].header.stamp)  # the world is at this frame or later
+    # Its last position (two steps after its stamp) is for a frame before the latest: nothing left to do.
+    past = stamped(push_action, latest - 5)
+    past.positions = past.positions[:3]
+    client.actions.publish(past)
+    wait_for_line(world, "nothing of it is left to execute", timeout=30)
+    client.actions.publish(stamped(push_action, 10 * 1_700_000_000))  # wall-clock time: another clock's
+    wait_for_line(world, "after the world's next frame", timeout=30)
+    # Stamped three frames before the latest, as a planner's action is by the time it arrives: frame t shows
+    # the effector at positions[t - start], not at positions[1] in the frame after the action came.
+    client.spin_until(lambda: False, timeout=0.5)  # the frames queued while the world was logging
+    latest = _frame(client.controlled[-1].header.stamp)
+    start = latest - 3
+    client.actions.publish(stamped(push_action, start))
+    assert client.spin_until(lambda: _frame(client.controlled[-1].header.stamp) >= latest + 10, timeout=60)
+    along = np.array([[p.x, p.y, p.z] for p in push_action.positions])
+    # Half a second after it was sent the world has it (DDS takes milliseconds here, a frame 0.1 s or more).
+    after = [(_frame(m.header.stamp), np.array([m.point.x, m.point.y, m.point.z])) for m in client.controlled]
+    after = [(frame, position) for frame, position in after if frame >= latest + 5]
+    assert len(after) >= 5, after
+    for frame, position in after:
+        assert frame - start < len(along), (frame, start)
+        np.testing.assert_allclose(position, along[frame - start], atol=1e-6, err_msg=f"frame {frame}")
 
 
 @pytest.mark.dds

@@ -94,14 +94,14 @@ def test_the_planner_decides_the_world_executes_and_the_planner_replans(scene, p
     assert len(actions) >= 3, f"the planner published {len(actions)} actions"
     first, second = actions[0], actions[1]
     assert len(first.positions) == HORIZON + 1 and first.controlled_object == Action.CONTROLLED_SPHERE_EFFECTOR
-    # A replan continues from where the chosen push has brought the effector: about REPLAN steps along it.
-    start = np.array([[p.x, p.y, p.z] for p in second.positions[:1]])[0]
-    along = np.array([[p.x, p.y, p.z] for p in first.positions])
-    step = np.linalg.norm(along[1] - along[0])
-    assert np.linalg.norm(start - along[REPLAN]) <= 2 * step + 1e-6
-    # The predictions came from the clouds the world published: stamped on its clock, 0.1 s apart or more.
+    # The predictions came from the clouds the world published: stamped on its clock, REPLAN frames apart or more.
     stamps = [a.header.stamp.sec + a.header.stamp.nanosec * 1e-9 for a in actions[:3]]
     assert stamps[0] > 0 and all(b - a >= REPLAN * 0.1 - 1e-6 for a, b in itertools.pairwise(stamps))
+    # A replan continues from where the chosen push has brought the effector by the replan's frame: the world
+    # follows an action from its stamp (the clouds it was planned from), and holds its last position after it.
+    start = np.array([[p.x, p.y, p.z] for p in second.positions[:1]])[0]
+    along = np.array([[p.x, p.y, p.z] for p in first.positions])
+    np.testing.assert_allclose(start, along[min(round((stamps[1] - stamps[0]) / 0.1), HORIZON)], atol=1e-6)
     # For a viewer, each decision's predicted final shape and the goal, stamped with its clouds (the
     # decision's action's stamp): the planned shape is one a logged decision cost was computed from.
     # (The observer may miss a decision's first messages while DDS matches: pair by stamp, not by order.)
@@ -160,8 +160,8 @@ def test_an_opening_is_planned_from_where_the_world_says_the_handle_is(opening, 
         deadline = time.monotonic() + 10
         while len(actions) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
-        # Under load the second decision may come before the world has taken the first opening (the planner
-        # counts frames that were on their way when it decided): its execution shows in the world's frames.
+        # Under load the second decision may come before the world has taken the first opening (one that took
+        # longer than REPLAN frames is due as soon as it is made): its execution shows in the world's frames.
         deadline = time.monotonic() + 20
         while actions and _moved(handle, actions[0]) is None and time.monotonic() < deadline:
             time.sleep(0.05)

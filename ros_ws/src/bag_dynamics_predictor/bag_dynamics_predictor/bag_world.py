@@ -11,10 +11,16 @@ PointStamped: the effector, or the left handle as the dataset takes it, what a
 robot reports of its gripper), with the same stamp; that time it also
 publishes on ``/clock`` (start the
 other nodes with ``use_sim_time``). It takes the same ``Action`` messages the
-predictor does and executes them: the controlled object moves to
-``positions[1]``, ``positions[2]``, ... one per frame; a new action replaces
-the rest of the previous one (receding horizon); without one it stays. For a
-pushing task an action whose ``positions[0]`` is away from the effector
+predictor does and executes them on their own timeline: ``positions[k]`` is
+where the controlled object is in the frame ``k`` time steps after the
+action's stamp. An action stamped before the current frame, as a planner's is
+by the time it arrives (stamped with the clouds it was planned from), is
+followed from where its timeline is now, as a ROS trajectory controller drops
+the points already past; an unstamped one starts at the current frame; one
+whose last position is already past, or stamped after the next frame (another
+clock's time), is refused. A new action replaces the
+rest of the previous one (receding horizon); without one the object stays.
+For a pushing task an action whose position now is away from the effector
 places it there first (where the push starts). ``reset_world`` (ResetWorld)
 sets up a seed's scene at rest.
 
@@ -46,15 +52,21 @@ from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cl
 
 CONTROLLED = {Controlled.SPHERE_EFFECTOR: Action.CONTROLLED_SPHERE_EFFECTOR,
               Controlled.LEFT_HANDLE: Action.CONTROLLED_LEFT_HANDLE}  # fmt: skip
-# m: an action starting further from the effector places it there first; a replan that continues the push
-# starts within a step or so of where the effector is.
+# m: an action whose position now is further from the effector places it there first; a replan that continues
+# the push is, on its timeline, where the effector is.
 PLACE_DISTANCE = 0.02
+STEP_NS = round(TIME_STEP * 1e9)
 
 
 def stamp(ticks: int) -> Time:
     """Return the simulated time of frame ``ticks`` since the node started."""
-    nanoseconds = ticks * round(TIME_STEP * 1e9)
+    nanoseconds = ticks * STEP_NS
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
+
+
+def frame_of(time: Time) -> int:
+    """Return the frame (``ticks``) nearest to ``time`` on the world's clock."""
+    return round((time.sec * 1_000_000_000 + time.nanosec) / STEP_NS)
 
 
 class BagWorldNode(Node):
@@ -76,7 +88,8 @@ class BagWorldNode(Node):
         settings = SimSettings(shape=BagShape(spacing=spacing)) if spacing else SimSettings()
         self.world = LiveWorld(self.task, settings, seed)
         self.ticks = 1  # frames published since the start: the clock (it never runs back)
-        self.targets: list[np.ndarray] = []
+        # The action being executed: the frame its positions[0] belongs to, and its positions (N, 3).
+        self.plan: tuple[int, np.ndarray] | None = None
         self.failures = 0
         self.keypoints_pub = self.create_publisher(PointCloud2, "keypoints", 10)
         self.spheres_pub = self.create_publisher(PointCloud2, "spheres", 10)
@@ -103,36 +116,51 @@ class BagWorldNode(Node):
 
     def on_tick(self) -> None:
         """Advance one frame towards the next commanded position and publish it."""
-        target = self.targets.pop(0) if self.targets else None
+        target = self.target(self.ticks + 1)
         try:
             self.world.step(target)
         except PhysicsError as error:
             self.failures += 1
             self.get_logger().error(f"the simulation failed ({error}): reset to seed {self.world.seed}")
             self.world.reset(self.world.seed)
-            self.targets.clear()
+            self.plan = None
         self.ticks += 1
         self.publish()
 
+    def target(self, ticks: int) -> np.ndarray | None:
+        """Where the action puts the controlled object in frame ``ticks``; None: where it is (no action, or
+        the action has not started or has ended)."""
+        if self.plan is None:
+            return None
+        start, positions = self.plan
+        k = ticks - start
+        if k >= len(positions):
+            self.plan = None
+            return None
+        return positions[k] if k >= 0 else None
+
     def on_action(self, action: Action) -> None:
-        """Check an action against the task and the time step; queue its positions after the first."""
+        """Check an action against the task and the time step; follow it from where its timeline is now."""
         positions = np.array([[p.x, p.y, p.z] for p in action.positions], np.float64).reshape(-1, 3)
-        problem = self.check(action, positions)
+        unstamped = action.header.stamp.sec == 0 and action.header.stamp.nanosec == 0
+        start = self.ticks if unstamped else frame_of(action.header.stamp)
+        problem = self.check(action, positions, start)
         if problem:
             self.get_logger().warning(f"action refused: {problem}")
             return
         positions = positions.astype(np.float32)
+        now = positions[min(max(self.ticks - start, 0), len(positions) - 1)]
         if self.world.pushing and (
-            not self.world.placed or np.linalg.norm(positions[0] - self.world.frame.controlled) > PLACE_DISTANCE
+            not self.world.placed or np.linalg.norm(now - self.world.frame.controlled) > PLACE_DISTANCE
         ):
-            self.world.place(positions[0])
-        self.targets = list(positions[1:])
-        self.get_logger().debug(
-            f"action accepted: {len(self.targets)} steps from {positions[0].tolist()} to {positions[-1].tolist()}"
-        )
+            self.world.place(now)
+        self.plan = (start, positions)
+        self.get_logger().debug(f"action accepted: {len(positions) - 1} steps from frame {start} ({self.ticks - start} "
+                                f"past), {positions[0].tolist()} to {positions[-1].tolist()}")  # fmt: skip
 
-    def check(self, action: Action, positions: np.ndarray) -> str:
-        """Say what is wrong with an action, its positions parsed (N, 3), for this world ('' when nothing is)."""
+    def check(self, action: Action, positions: np.ndarray, start: int) -> str:
+        """Say what is wrong with an action, its positions parsed (N, 3), for this world ('' when nothing is);
+        ``start``: the frame of its positions[0]."""
         expected = CONTROLLED[self.task.controlled]
         if action.controlled_object != expected:
             return f"controlled_object is {action.controlled_object}, task {self.task.index} moves {expected}"
@@ -144,6 +172,21 @@ class BagWorldNode(Node):
             return f"positions has {len(positions)} point(s): an action needs where it is and a next one"
         if not np.isfinite(positions).all() or np.abs(positions).max() > 3.0:
             return "positions must be finite and within 3 m of the world's origin"
+        if start > self.ticks + 1:
+            at, now = stamp(start), stamp(self.ticks)
+            return (
+                f"header.stamp is {at.sec}.{at.nanosec:09d} s, after the world's next frame (it is at "
+                f"{now.sec}.{now.nanosec:09d} s): stamp an action on the world's clock (sim time) with the clouds "
+                "it was planned from, or leave it 0 to start now"
+            )
+        if start + len(positions) - 1 <= self.ticks:
+            end = stamp(start + len(positions) - 1)
+            now = stamp(self.ticks)
+            return (
+                f"its last position is for {end.sec}.{end.nanosec:09d} s (header.stamp plus "
+                f"{len(positions) - 1} time steps), the world is at {now.sec}.{now.nanosec:09d} s: "
+                "nothing of it is left to execute"
+            )
         return ""
 
     def on_reset(self, request: ResetWorld.Request, response: ResetWorld.Response) -> ResetWorld.Response:
@@ -156,7 +199,7 @@ class BagWorldNode(Node):
         except BagDynamicsError as error:
             response.success, response.message = False, f"cannot set up seed {request.seed}: {error}"
             return response
-        self.targets.clear()
+        self.plan = None
         self.ticks += 1
         self.publish()
         response.success, response.message, response.stamp = True, f"seed {request.seed}", stamp(self.ticks)

@@ -4,7 +4,9 @@
 A receding-horizon planner over ROS 2: the predictor node's ``predict_rollouts`` in a loop.
 
 It watches the keypoint and sphere clouds (``bag_world``'s, or a robot's
-perception), and every ``replan_every`` frames asks the predictor node for
+perception), and ``replan_every`` frames after the one it last planned from
+(counted by the clouds' stamps: the world or a robot follows an action's
+timeline from its stamp, so frames that came while it planned count) asks the predictor node for
 ``candidates`` rollouts of ``horizon`` steps, chooses the candidate whose
 predicted final keypoints lie nearest the goal shape (mean distance, the
 planning example's cost) and publishes it as the ``action`` the world or the
@@ -46,6 +48,8 @@ from bag_dynamics_predictor.planner_actions import Seen, choices_for
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
 from bag_dynamics_predictor.requests import action_message
 from bag_dynamics_predictor.rollout_adapter import RequestError, pose_array, rollout_arrays
+
+STEP_NS = round(TIME_STEP * 1e9)
 
 
 class PlannerNode(Node):
@@ -91,7 +95,8 @@ class PlannerNode(Node):
         self.controlled: PointStamped | None = None  # the latest reported position of the controlled object
         self.current: object | None = None  # the action being executed (a Push or an Opening)
         self.like: object | None = None  # the decision's first candidate, which CEM's samples are made like
-        self.since = 0  # frames since it started
+        self.started = 0  # ns: the stamp of the clouds the current action was planned from (its positions[0])
+        self.since = 0  # the current action's time steps up to the latest frame, by the stamps
         self.pending: Future | None = None
         self.asked = 0.0  # time.monotonic() of the pending call
         self.unanswered = 0
@@ -117,8 +122,12 @@ class PlannerNode(Node):
     def on_keypoints(self, cloud: PointCloud2) -> None:
         """Count the frame; plan if its spheres are in (:meth:`maybe_plan`)."""
         self._keep(self.keypoints, cloud)
-        self.since += 1
+        self.since = self._steps_to(cloud)
         self.maybe_plan()
+
+    def _steps_to(self, cloud: PointCloud2) -> int:
+        """The current action's time steps from its start to ``cloud``'s frame."""
+        return round((_nanoseconds(cloud.header.stamp) - self.started) / STEP_NS)
 
     def on_spheres(self, cloud: PointCloud2) -> None:
         self._keep(self.spheres, cloud)
@@ -156,7 +165,9 @@ class PlannerNode(Node):
             if self.current is None:
                 actions, project = self.choices.first(self.rng, seen, self.candidates, self.horizon)
             else:
-                actions, project = self.choices.continued(self.rng, self.current, self.since, seen, self.candidates,
+                # Past its last position the action holds it: the world (or robot) stops there.
+                done = min(self.since, self.horizon)
+                actions, project = self.choices.continued(self.rng, self.current, done, seen, self.candidates,
                                                           self.horizon)  # fmt: skip
         except ValueError as error:  # a frame it cannot plan from (an opening without both handles seen)
             self.get_logger().warning(f"no plan from the clouds of {keypoints.header.stamp.sec} s: {error}",
@@ -220,8 +231,9 @@ class PlannerNode(Node):
                 return
             result = self.search.result
             best, cost, calls = self.choices.of(result.best, self.like), result.cost, result.calls
-        self.current, self.since = best, 0
         header = self.clouds[0].header
+        self.current, self.started = best, _nanoseconds(header.stamp)
+        self.since = self._steps_to(self.keypoints[-1])
         self.actions.publish(self.action(best, self.clouds[0]))
         if self.best_seen[1] is not None:
             self.planned_pub.publish(pose_array(self.best_seen[1], header))
@@ -231,6 +243,10 @@ class PlannerNode(Node):
         self.get_logger().info(f"decision {self.decisions} (clouds of {at} s): the best of {calls} candidates "
                                f"({self.cem_iterations} iteration(s)), predicted cost {cost * 1000:.1f} mm (median "
                                f"of the last {len(costs)} {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
+
+
+def _nanoseconds(stamp: object) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def main(args: list[str] | None = None) -> None:
