@@ -128,8 +128,11 @@ class BagWorldNode(Node):
         self.publish()
 
     def target(self, ticks: int) -> np.ndarray | None:
-        """Where the action puts the controlled object in frame ``ticks``; None: where it is (no action, or
-        the action has not started or has ended)."""
+        """
+        Return where the action puts the controlled object in frame ``ticks``.
+
+        None: where it is (no action, or the action has not started or has ended).
+        """
         if self.plan is None:
             return None
         start, positions = self.plan
@@ -159,8 +162,11 @@ class BagWorldNode(Node):
                                 f"past), {positions[0].tolist()} to {positions[-1].tolist()}")  # fmt: skip
 
     def check(self, action: Action, positions: np.ndarray, start: int) -> str:
-        """Say what is wrong with an action, its positions parsed (N, 3), for this world ('' when nothing is);
-        ``start``: the frame of its positions[0]."""
+        """
+        Say what is wrong with an action, its positions parsed (N, 3), for this world ('' when nothing is).
+
+        ``start``: the frame of its positions[0].
+        """
         expected = CONTROLLED[self.task.controlled]
         if action.controlled_object != expected:
             return f"controlled_object is {action.controlled_object}, task {self.task.index} moves {expected}"

@@ -126,7 +126,7 @@ class PlannerNode(Node):
         self.maybe_plan()
 
     def _steps_to(self, cloud: PointCloud2) -> int:
-        """The current action's time steps from its start to ``cloud``'s frame."""
+        """Return the current action's time steps from its start to ``cloud``'s frame."""
         return round((_nanoseconds(cloud.header.stamp) - self.started) / STEP_NS)
 
     def on_spheres(self, cloud: PointCloud2) -> None:
