@@ -34,6 +34,7 @@ from __future__ import annotations
 import numpy as np
 from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import ResetWorld
+from bag_dynamics_training.bags.read import stamp_ns
 from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.sim.bag_mesh import BagShape
 from bag_dynamics_training.sim.episode import PhysicsError, SimSettings
@@ -64,9 +65,9 @@ def stamp(ticks: int) -> Time:
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
-def frame_of(time: Time) -> int:
-    """Return the frame (``ticks``) nearest to ``time`` on the world's clock."""
-    return round((time.sec * 1_000_000_000 + time.nanosec) / STEP_NS)
+def seconds(ticks: int) -> str:
+    """Return frame ``ticks``'s time on the world's clock, for messages."""
+    return f"{ticks * STEP_NS / 1e9:.1f} s"
 
 
 class BagWorldNode(Node):
@@ -137,16 +138,13 @@ class BagWorldNode(Node):
             return None
         start, positions = self.plan
         k = ticks - start
-        if k >= len(positions):
-            self.plan = None
-            return None
-        return positions[k] if k >= 0 else None
+        return positions[k] if 0 <= k < len(positions) else None
 
     def on_action(self, action: Action) -> None:
         """Check an action against the task and the time step; follow it from where its timeline is now."""
         positions = np.array([[p.x, p.y, p.z] for p in action.positions], np.float64).reshape(-1, 3)
-        unstamped = action.header.stamp.sec == 0 and action.header.stamp.nanosec == 0
-        start = self.ticks if unstamped else frame_of(action.header.stamp)
+        at = stamp_ns(action)
+        start = round(at / STEP_NS) if at else self.ticks  # the frame of positions[0]; unstamped: this one
         problem = self.check(action, positions, start)
         if problem:
             self.get_logger().warning(f"action refused: {problem}")
@@ -179,19 +177,16 @@ class BagWorldNode(Node):
         if not np.isfinite(positions).all() or np.abs(positions).max() > 3.0:
             return "positions must be finite and within 3 m of the world's origin"
         if start > self.ticks + 1:
-            at, now = stamp(start), stamp(self.ticks)
             return (
-                f"header.stamp is {at.sec}.{at.nanosec:09d} s, after the world's next frame (it is at "
-                f"{now.sec}.{now.nanosec:09d} s): stamp an action on the world's clock (sim time) with the clouds "
-                "it was planned from, or leave it 0 to start now"
+                f"header.stamp is {seconds(start)}, after the world's next frame (it is at {seconds(self.ticks)}): "
+                "stamp an action on the world's clock (sim time) with the clouds it was planned from, or leave it "
+                "0 to start now"
             )
         if start + len(positions) - 1 <= self.ticks:
-            end = stamp(start + len(positions) - 1)
-            now = stamp(self.ticks)
             return (
-                f"its last position is for {end.sec}.{end.nanosec:09d} s (header.stamp plus "
-                f"{len(positions) - 1} time steps), the world is at {now.sec}.{now.nanosec:09d} s: "
-                "nothing of it is left to execute"
+                f"its last position is for {seconds(start + len(positions) - 1)} (header.stamp plus "
+                f"{len(positions) - 1} time steps), the world is at {seconds(self.ticks)}: nothing of it is left "
+                "to execute"
             )
         return ""
 

@@ -35,6 +35,7 @@ import time
 import numpy as np
 from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollouts
+from bag_dynamics_training.bags.read import stamp_ns
 from bag_dynamics_training.planning.cem import CemConfig, CemSearch
 from bag_dynamics_training.tasks import TASKS, TIME_STEP
 from geometry_msgs.msg import PointStamped, PoseArray
@@ -96,7 +97,6 @@ class PlannerNode(Node):
         self.current: object | None = None  # the action being executed (a Push or an Opening)
         self.like: object | None = None  # the decision's first candidate, which CEM's samples are made like
         self.started = 0  # ns: the stamp of the clouds the current action was planned from (its positions[0])
-        self.since = 0  # the current action's time steps up to the latest frame, by the stamps
         self.pending: Future | None = None
         self.asked = 0.0  # time.monotonic() of the pending call
         self.unanswered = 0
@@ -120,14 +120,13 @@ class PlannerNode(Node):
         del history[:-2]
 
     def on_keypoints(self, cloud: PointCloud2) -> None:
-        """Count the frame; plan if its spheres are in (:meth:`maybe_plan`)."""
+        """Keep the frame; plan if its spheres are in (:meth:`maybe_plan`)."""
         self._keep(self.keypoints, cloud)
-        self.since = self._steps_to(cloud)
         self.maybe_plan()
 
-    def _steps_to(self, cloud: PointCloud2) -> int:
-        """Return the current action's time steps from its start to ``cloud``'s frame."""
-        return round((_nanoseconds(cloud.header.stamp) - self.started) / STEP_NS)
+    def _since(self) -> int:
+        """Return the current action's time steps from its start to the latest frame, by the stamps."""
+        return round((stamp_ns(self.keypoints[-1]) - self.started) / STEP_NS)
 
     def on_spheres(self, cloud: PointCloud2) -> None:
         self._keep(self.spheres, cloud)
@@ -145,7 +144,7 @@ class PlannerNode(Node):
             self.controlled is None or self.controlled.header.stamp != self.keypoints[-1].header.stamp
         ):
             return
-        due = self.current is None or self.since >= self.replan_every
+        due = self.current is None or self._since() >= self.replan_every
         if self.pending is not None and time.monotonic() - self.asked > self.call_timeout:
             self.client.remove_pending_request(self.pending)
             self.pending, self.unanswered = None, self.unanswered + 1
@@ -166,7 +165,7 @@ class PlannerNode(Node):
                 actions, project = self.choices.first(self.rng, seen, self.candidates, self.horizon)
             else:
                 # Past its last position the action holds it: the world (or robot) stops there.
-                done = min(self.since, self.horizon)
+                done = min(self._since(), self.horizon)
                 actions, project = self.choices.continued(self.rng, self.current, done, seen, self.candidates,
                                                           self.horizon)  # fmt: skip
         except ValueError as error:  # a frame it cannot plan from (an opening without both handles seen)
@@ -232,8 +231,7 @@ class PlannerNode(Node):
             result = self.search.result
             best, cost, calls = self.choices.of(result.best, self.like), result.cost, result.calls
         header = self.clouds[0].header
-        self.current, self.started = best, _nanoseconds(header.stamp)
-        self.since = self._steps_to(self.keypoints[-1])
+        self.current, self.started = best, stamp_ns(self.clouds[0])
         self.actions.publish(self.action(best, self.clouds[0]))
         if self.best_seen[1] is not None:
             self.planned_pub.publish(pose_array(self.best_seen[1], header))
@@ -243,10 +241,6 @@ class PlannerNode(Node):
         self.get_logger().info(f"decision {self.decisions} (clouds of {at} s): the best of {calls} candidates "
                                f"({self.cem_iterations} iteration(s)), predicted cost {cost * 1000:.1f} mm (median "
                                f"of the last {len(costs)} {np.median(costs) * 1000:.1f} mm)")  # fmt: skip
-
-
-def _nanoseconds(stamp: object) -> int:
-    return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
 def main(args: list[str] | None = None) -> None:
