@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>bag_dynamics_msgs</name>
-  <version>0.1.0</version>
+  <version>0.2.0</version>
   <description>
     Messages and services of bag_dynamics: planned actions on a controlled object,
     predicted rollouts of a deformable bag and rigid spheres, the rollout service,

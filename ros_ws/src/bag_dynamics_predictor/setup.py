@@ -15,7 +15,7 @@ bundle_files = [(f"share/{PACKAGE}/{d}", sorted(f for f in glob.glob(f"{d}/*") i
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    version="0.2.0",
     packages=find_packages(exclude=["test"]),
     data_files=[
         ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),

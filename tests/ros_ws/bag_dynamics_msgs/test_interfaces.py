@@ -43,7 +43,7 @@ def test_every_generated_type_imports():
     }
     assert srv.PredictRollouts.Request.get_fields_and_field_types()["actions"] == "sequence<bag_dynamics_msgs/Action>"
     for request in (srv.PredictRollout.Request, srv.PredictRollouts.Request):
-        assert request.get_fields_and_field_types()["arrays_only"] == "boolean" and not request().arrays_only
+        assert request.get_fields_and_field_types()["include_poses"] == "boolean" and not request().include_poses
     fields = msg.Rollout.get_fields_and_field_types()
     assert {name: fields[name] for name in ("steps", "num_keypoints", "num_spheres", "keypoint_positions",
                                             "sphere_positions")} == {

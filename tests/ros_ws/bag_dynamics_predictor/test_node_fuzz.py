@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import struct
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -167,11 +168,13 @@ def counts():
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_fuzzed_requests_are_answered_and_bad_ones_refused(client, node, counts):
+    from bag_dynamics_predictor.rollout_adapter import rollout_arrays
 
     @settings(max_examples=REQUESTS, **SETTINGS)
     @given(st.data())
     def one_request(data: st.DataObject) -> None:
-        r = request(steps=data.draw(st.integers(1, 12)), mode=data.draw(st.integers(0, 3)), points=13)
+        r = request(steps=data.draw(st.integers(1, 12)), mode=data.draw(st.integers(0, 3)), points=13,
+                    include_poses=data.draw(st.booleans()))  # fmt: skip
         bad = "cloud" if mutate_request(data, r) else surely_bad(r)
         counts["requests"] += 1
         future = client.client.call_async(r)
@@ -181,7 +184,10 @@ def test_fuzzed_requests_are_answered_and_bad_ones_refused(client, node, counts)
         if response.success:
             counts["succeeded"] += 1
             assert not bad, f"a request that breaks {bad} was predicted: {response.message}\n{describe(r)}"
-            assert len(response.rollout.keypoints) == r.steps == len(response.rollout.spheres)
+            kp, _ = rollout_arrays(response.rollout)
+            assert kp.shape == (r.steps, K, 3) and np.isfinite(kp).all()
+            poses = r.steps if r.include_poses else 0
+            assert len(response.rollout.keypoints) == poses == len(response.rollout.spheres)
             assert all(len(p.poses) == K for p in response.rollout.keypoints)
             assert all(math.isfinite(q.position.x + q.position.y + q.position.z)
                        for p in response.rollout.keypoints for q in p.poses)  # fmt: skip

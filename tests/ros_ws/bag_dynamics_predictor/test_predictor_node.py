@@ -52,7 +52,7 @@ def action(points=11, frame="world", controlled=0, radius=0.03):
 def request(steps=10, mode=3, **kw):
     from bag_dynamics_msgs.srv import PredictRollout
 
-    r = PredictRollout.Request(steps=steps, mode=mode)
+    r = PredictRollout.Request(steps=steps, mode=mode, include_poses=kw.get("include_poses", False))
     r.keypoints, r.spheres = clouds(**{k: v for k, v in kw.items() if k in ("frame", "keypoints", "nan", "shift")})
     if "sphere_frame" in kw:  # a header of its own: the two clouds share one
         from std_msgs.msg import Header
@@ -73,7 +73,7 @@ def request(steps=10, mode=3, **kw):
 @pytest.mark.parametrize(("mode", "name"), [(1, "one-stage"), (2, "two-stage"), (3, "mixed-horizon"),
                                             (0, "mixed-horizon")])  # fmt: skip
 def test_service_predicts_in_each_mode(service_client, mode, name):
-    response = service_client.call(request(steps=10, mode=mode))
+    response = service_client.call(request(steps=10, mode=mode, include_poses=True))
     assert response.success, response.message
     assert response.message == f"predicted 10 steps ({name})"
     rollout = response.rollout
@@ -92,6 +92,7 @@ def test_each_mode_is_the_bundles_own_rollout(service_client, bundle):
     the same scene, and the three modes differ (the fixture's APM splits the nodes)."""
     import torch
     from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
+    from bag_dynamics_predictor.rollout_adapter import rollout_arrays
     from bag_dynamics_training.model.bundle import load_bundle
 
     predictor = load_bundle(bundle).predictor
@@ -104,7 +105,7 @@ def test_each_mode_is_the_bundles_own_rollout(service_client, bundle):
     finals = {}
     for mode in (1, 2, 3):
         response = service_client.call(request(steps=10, mode=mode))
-        got = np.array([[p.position.x, p.position.y, p.position.z] for p in response.rollout.keypoints[-1].poses])
+        got = rollout_arrays(response.rollout)[0][-1]
         with torch.inference_mode():
             expected, _ = predictor.rollout(mode, 10, *scene, trajectory, torch.tensor([0.03]), scene[0], scene[3])
         np.testing.assert_allclose(got, expected[0, -1].numpy(), atol=1e-5, err_msg=f"mode {mode}")
@@ -183,19 +184,22 @@ def candidates(n=5, points=11):
 @pytest.mark.dds
 def test_batched_rollouts_equal_one_by_one(service_client):
     """Each of N candidates' rollouts, predicted as one batch, is the rollout the
-    single service gives for that action, in every mode; the candidates' one-stage rollouts differ."""
+    single service gives for that action, in every mode, PoseArrays (asked for) included; the candidates'
+    one-stage rollouts differ."""
     from bag_dynamics_predictor.rollout_adapter import pose_array_points
     from geometry_msgs.msg import Point
 
     trajectories = candidates(5)  # more than one chunk of the predictor (4 scenes)
     for mode, name in ((1, "one-stage"), (2, "two-stage"), (3, "mixed-horizon")):
-        response = service_client.call(batch(trajectories, mode=mode))
+        asked = batch(trajectories, mode=mode)
+        asked.include_poses = True
+        response = service_client.call(asked)
         assert response.success, response.message
         assert response.message == f"predicted 5 candidates x 10 steps ({name})"
         assert len(response.rollouts) == 5
         finals = []
         for points, rollout in zip(trajectories, response.rollouts, strict=True):
-            single = request(mode=mode)
+            single = request(mode=mode, include_poses=True)
             single.action.positions = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points]
             expected = service_client.call(single)
             assert expected.success, expected.message
@@ -212,31 +216,30 @@ def test_batched_rollouts_equal_one_by_one(service_client):
 
 
 @pytest.mark.dds
-def test_arrays_only_answers_hold_the_same_rollouts_without_poses(service_client):
-    """arrays_only: both services answer the rollouts' flat arrays alone, equal to the
-    PoseArrays of a full answer; a full answer holds both."""
+def test_answers_hold_flat_arrays_alone_unless_poses_are_asked_for(service_client):
+    """Both services answer the rollouts' flat arrays alone by default; with include_poses
+    the PoseArrays too, holding the same positions as the arrays of either answer."""
     from bag_dynamics_predictor.rollout_adapter import pose_array_points, rollout_arrays
 
-    full = service_client.call(request(steps=10, mode=2))
-    single = request(steps=10, mode=2)
-    single.arrays_only = True
-    light = service_client.call(single)
+    light = service_client.call(request(steps=10, mode=2))
+    full = service_client.call(request(steps=10, mode=2, include_poses=True))
     assert full.success and light.success, (full.message, light.message)
+    assert light.rollout.keypoints == [] and light.rollout.spheres == []
+    assert len(full.rollout.keypoints) == len(full.rollout.spheres) == 10
     want = np.array([pose_array_points(p) for p in full.rollout.keypoints])
     for rollout in (full.rollout, light.rollout):
         kp, sp = rollout_arrays(rollout)
         assert kp.shape == (10, K, 3) and sp.shape == (10, 1, 3)
         np.testing.assert_array_equal(kp, want)
-    assert light.rollout.keypoints == [] and light.rollout.spheres == []
     assert light.rollout.header == full.rollout.header and light.rollout.mode == 2
     trajectories = candidates(3)
-    full_batch = service_client.call(batch(trajectories, mode=1))
-    light_request = batch(trajectories, mode=1)
-    light_request.arrays_only = True
-    light_batch = service_client.call(light_request)
+    light_batch = service_client.call(batch(trajectories, mode=1))
+    full_request = batch(trajectories, mode=1)
+    full_request.include_poses = True
+    full_batch = service_client.call(full_request)
     assert full_batch.success and light_batch.success, (full_batch.message, light_batch.message)
     for f, g in zip(full_batch.rollouts, light_batch.rollouts, strict=True):
-        assert g.keypoints == [] and g.spheres == []
+        assert g.keypoints == [] and g.spheres == [] and len(f.keypoints) == 10
         np.testing.assert_array_equal(rollout_arrays(g)[0], [pose_array_points(p) for p in f.keypoints])
 
 
@@ -309,7 +312,7 @@ def test_topic_path_and_latest_clouds(client, node):
     assert client.finals[-1].header.stamp == kp.header.stamp == rollout.header.stamp
     assert rollout.keypoints[-1].header.stamp.sec == 100 and rollout.keypoints[-1].header.stamp.nanosec == 700_000_000
     response = client.call(empty)  # the latest clouds now stand in for an empty request
-    assert response.success and len(response.rollout.keypoints) == 5
+    assert response.success and response.rollout.steps == 5
 
 
 @pytest.mark.dds
@@ -394,6 +397,8 @@ def test_the_executable_is_where_ros2_run_looks():
 
 @pytest.mark.dds
 def test_a_history_bundle_needs_the_previous_state(history_client):
+    from bag_dynamics_predictor.rollout_adapter import rollout_arrays
+
     client = history_client
     refused = client.call(request())
     assert not refused.success and "this bundle uses motion history" in refused.message
@@ -404,8 +409,7 @@ def test_a_history_bundle_needs_the_previous_state(history_client):
     still.previous_keypoints, still.previous_spheres = still.keypoints, still.spheres
     a, b = client.call(moving), client.call(still)
     assert a.success and b.success, (a.message, b.message)
-    first = [p.position.x for p in a.rollout.keypoints[0].poses]
-    assert first != [p.position.x for p in b.rollout.keypoints[0].poses]  # the history is read
+    assert not np.array_equal(rollout_arrays(a.rollout)[0][0], rollout_arrays(b.rollout)[0][0])  # history read
     other = request()
     other.previous_keypoints, other.previous_spheres = clouds(spheres=2)
     response = client.call(other)
@@ -472,6 +476,8 @@ def test_clouds_of_one_instant_and_stamps_that_fit_the_output(service_client):
 
 @pytest.mark.dds
 def test_a_history_bundle_takes_the_previous_clouds_by_stamp(history_client, history_node):
+    from bag_dynamics_predictor.rollout_adapter import pose_array_points, rollout_arrays
+
     client = history_client
     assert "only one keypoints cloud received yet" in refused_action(client, history_node, *clouds(nanosec=100_000_000))
 
@@ -493,8 +499,8 @@ def test_a_history_bundle_takes_the_previous_clouds_by_stamp(history_client, his
     response = client.call(asked)
     assert response.success, response.message
     topic = client.rollouts[-1]
-    for got, expected in zip(topic.keypoints[-1].poses, response.rollout.keypoints[-1].poses, strict=True):
-        assert got.position.x == pytest.approx(expected.position.x, abs=1e-6)
+    np.testing.assert_allclose(pose_array_points(topic.keypoints[-1]), rollout_arrays(response.rollout)[0][-1],
+                               atol=1e-6)  # fmt: skip
 
 
 @pytest.mark.dds

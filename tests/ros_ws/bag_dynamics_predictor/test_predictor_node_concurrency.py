@@ -11,7 +11,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from bag_dynamics_predictor.rollout_adapter import pose_array_points
+from bag_dynamics_predictor.rollout_adapter import rollout_arrays
 from support import wait_for_line
 
 from .conftest import Client, start_node
@@ -107,7 +107,7 @@ def test_concurrent_clients_are_all_served_each_with_its_own_answer(client, rclp
                 resent += 1
             assert future.done() and future.result().success, "a lone call was never answered"
             alone.append(time.perf_counter() - started)
-            expected.append(pose_array_points(future.result().rollout.keypoints[-1]))
+            expected.append(rollout_arrays(future.result().rollout)[0][-1])
         start = time.perf_counter()
         futures = [caller.call_async(r) for caller, r in zip(callers, requests, strict=True)]
         assert client.spin_until(lambda: all(f.done() for f in futures), timeout=120), "a call was never answered"
@@ -115,8 +115,8 @@ def test_concurrent_clients_are_all_served_each_with_its_own_answer(client, rclp
         for r, future, final in zip(requests, futures, expected, strict=True):
             response = future.result()
             assert response.success, response.message
-            assert len(response.rollout.keypoints) == r.steps, "an answer to another request"
-            np.testing.assert_allclose(pose_array_points(response.rollout.keypoints[-1]), final, atol=1e-6)
+            assert response.rollout.steps == r.steps, "an answer to another request"
+            np.testing.assert_allclose(rollout_arrays(response.rollout)[0][-1], final, atol=1e-6)
     finally:
         for node in nodes:
             client.executor.remove_node(node)

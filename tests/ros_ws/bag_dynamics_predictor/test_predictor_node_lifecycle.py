@@ -89,7 +89,7 @@ def test_lifecycle_transitions_under_a_namespace(processes, ros_domain, bundle, 
 
         assert client.transition(Transition.TRANSITION_ACTIVATE) and client.state() == "active"
         answered = client.call(client.predict, request(steps=3))
-        assert answered.success and len(answered.rollout.keypoints) == 3
+        assert answered.success and answered.rollout.steps == 3
 
         assert client.transition(Transition.TRANSITION_DEACTIVATE) and client.state() == "inactive"
         assert not client.call(client.predict, request()).success

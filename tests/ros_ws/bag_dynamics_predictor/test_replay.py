@@ -60,7 +60,7 @@ def test_replay_through_the_node_equals_offline_evaluation(service_node, bundle,
     long = replayed["long_horizon"]["pushing"]
     assert long["two-stage"]["keypoints_mean"] != pytest.approx(long["mixed-horizon"]["keypoints_mean"])
     assert long["one-stage"]["keypoints_mean"] != pytest.approx(long["two-stage"]["keypoints_mean"])
-    for key in ("latency_60_step_rollout", "latency_60_step_rollout_arrays_only"):  # PoseArrays, then arrays only
+    for key in ("latency_60_step_rollout", "latency_60_step_rollout_with_poses"):  # arrays, then with PoseArrays
         latency = replayed[key]
         assert latency["steps"] == 6 and 0 < latency["p50_ms"] <= latency["p99_ms"], key
     assert replayed["latency_topic_to_rollout"]["p50_ms"] > 0

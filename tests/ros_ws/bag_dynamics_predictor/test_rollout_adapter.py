@@ -92,13 +92,13 @@ def test_predictions_equal_the_scripted_predictors(adapters):
     assert not np.allclose(rest_kp, kp, atol=1e-5)
 
 
-def test_a_rollouts_flat_arrays_hold_its_poses_and_arrays_only_sends_them_alone(adapters):
+def test_a_rollouts_flat_arrays_hold_its_poses_and_without_poses_it_holds_them_alone(adapters):
     adapter = adapters[True]
     state = _state()
     clouds = state_clouds(state, _header(), adapter.bundle.time_step)
     action = action_message(_path(), Action.CONTROLLED_SPHERE_EFFECTOR, 0.03, adapter.bundle.time_step, _header())
     (full,), kp, sp, _ = adapter.predict_actions(clouds, [action], STEPS, 3)
-    (light,), light_kp, _, _ = adapter.predict_actions(clouds, [action], STEPS, 3, arrays_only=True)
+    (light,), light_kp, _, _ = adapter.predict_actions(clouds, [action], STEPS, 3, poses=False)
     assert (full.steps, full.num_keypoints, full.num_spheres) == (STEPS, K, 2)
     for rollout in (full, light):
         got_kp, got_sp = rollout_arrays(rollout)
@@ -114,7 +114,7 @@ def test_rollout_arrays_refuses_arrays_of_another_size(adapters):
     adapter = adapters[True]
     clouds = state_clouds(_state(), _header(), adapter.bundle.time_step)
     action = action_message(_path(), Action.CONTROLLED_SPHERE_EFFECTOR, 0.03, adapter.bundle.time_step, _header())
-    (rollout,), _, _, _ = adapter.predict_actions(clouds, [action], STEPS, 3, arrays_only=True)
+    (rollout,), _, _, _ = adapter.predict_actions(clouds, [action], STEPS, 3, poses=False)
     rollout.sphere_positions = rollout.sphere_positions[:-1]
     with pytest.raises(RequestError, match=rf"Rollout.sphere_positions holds {STEPS * 2 * 3 - 1} values, steps x "
                                            rf"num_spheres x 3 = {STEPS} x 2 x 3 needs {STEPS * 6}"):  # fmt: skip

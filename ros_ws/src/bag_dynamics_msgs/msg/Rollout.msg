@@ -21,18 +21,21 @@ float64 time_step
 
 # keypoints[k - 1]: the bag keypoints k steps ahead, one pose per keypoint, in
 # the order of the input keypoint cloud. Each PoseArray's header repeats the
-# frame and carries the predicted step's stamp.
+# frame and carries the predicted step's stamp. Filled on the node's rollout
+# topic and in a service answer whose request set include_poses; empty
+# otherwise (the flat arrays below hold the same positions).
 geometry_msgs/PoseArray[] keypoints
 
 # spheres[k - 1]: the free spheres k steps ahead, in the order of the input
-# sphere cloud (empty PoseArrays when the scene has no spheres).
+# sphere cloud (empty PoseArrays when the scene has no spheres); filled when
+# keypoints is.
 geometry_msgs/PoseArray[] spheres
 
 # The same positions as flat float32 arrays, row-major (steps, num_keypoints, 3)
 # and (steps, num_spheres, 3): coordinate j of keypoint i, k steps ahead, is
-# keypoint_positions[((k - 1) * num_keypoints + i) * 3 + j]. Always filled; with
-# a request's arrays_only, they are all the response holds (the PoseArrays above
-# are left empty), which a planner or controller reading numpy arrays wants:
+# keypoint_positions[((k - 1) * num_keypoints + i) * 3 + j]. Always filled,
+# and by default all a service answer holds: what a planner or controller
+# reading numpy arrays wants,
 # np.asarray(rollout.keypoint_positions).reshape(rollout.steps, -1, 3).
 uint32 steps
 uint32 num_keypoints

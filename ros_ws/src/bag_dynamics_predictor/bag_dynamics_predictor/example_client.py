@@ -63,7 +63,6 @@ def _ask(node: Node, args: argparse.Namespace) -> int:
     if not client.wait_for_service(timeout_sec=args.timeout):
         raise BagDynamicsError(f"{node.resolve_service_name('predict_rollout')} is not offered")
     request = build_request(episode, steps)
-    request.arrays_only = True  # numpy arrays are what we read: no PoseArrays to send
     future = client.call_async(request)
     rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
     response = future.result()

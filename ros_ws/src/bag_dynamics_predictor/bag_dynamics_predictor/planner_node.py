@@ -188,10 +188,8 @@ class PlannerNode(Node):
     def ask(self, actions: list) -> None:
         """Ask the predictor for every candidate's rollout; :meth:`on_rollouts` scores them."""
         keypoints, spheres, previous_keypoints, previous_spheres = self.clouds
-        # Arrays only: the planner reads numpy arrays, and 16 x 30 steps of PoseArrays would be 17,000 Poses.
-        request = PredictRollouts.Request(
-            steps=self.horizon, mode=PredictRollouts.Request.MODE_NODE_DEFAULT, arrays_only=True
-        )
+        # No include_poses: the planner reads the flat arrays (16 x 30 steps of PoseArrays: some 15,000 Poses).
+        request = PredictRollouts.Request(steps=self.horizon, mode=PredictRollouts.Request.MODE_NODE_DEFAULT)
         request.keypoints, request.spheres = keypoints, spheres
         request.previous_keypoints, request.previous_spheres = previous_keypoints, previous_spheres
         request.actions = [self.action(a, keypoints) for a in actions]

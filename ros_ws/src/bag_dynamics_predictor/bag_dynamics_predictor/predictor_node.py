@@ -244,7 +244,7 @@ class PredictorNode(PredictionServices, LifecycleNode):
 
     def _predict(
         self, clouds: Clouds, actions: list[Action], steps: int, mode: int, batch: bool = False,
-        arrays_only: bool = False,
+        poses: bool = True,
     ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
         adapter = self.adapter
         if adapter is None:
@@ -253,7 +253,7 @@ class PredictorNode(PredictionServices, LifecycleNode):
         out = adapter.predict_actions(clouds, actions, steps, mode, frame_id=self.get_parameter("frame_id").value,
                                       stamp_tolerance=self.get_parameter("stamp_tolerance").value, batch=batch,
                                       check=self.cancellation.check, into=self.frames and self.frames.into,
-                                      arrays_only=arrays_only)  # fmt: skip
+                                      poses=poses)  # fmt: skip
         self.latencies.add(time.perf_counter() - started)
         return out
 

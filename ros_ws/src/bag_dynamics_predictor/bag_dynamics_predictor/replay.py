@@ -58,8 +58,9 @@ class ServicePredictor:
     """
     The scripted predictor's ``step`` / ``rollout``, answered by the node.
 
-    Each scene of a batch becomes one service request; with ``arrays_only``
-    the node answers with the rollout's flat arrays alone (no PoseArrays).
+    Each scene of a batch becomes one service request, answered with the
+    rollout's flat arrays; with ``include_poses`` with its PoseArrays too,
+    which are then what is read.
     """
 
     def __init__(
@@ -70,7 +71,7 @@ class ServicePredictor:
         self.time_step = time_step  # the recording's frame period: every action's time_step
         self.timeout = timeout
         self.rate = rate
-        self.arrays_only = False
+        self.include_poses = False
         self.client = node.create_client(PredictRollout, SERVICE)
         self.name = node.resolve_service_name(SERVICE)
         if not self.client.wait_for_service(timeout_sec=timeout):
@@ -104,13 +105,13 @@ class ServicePredictor:
             request = rollout_request(state, trajectory[i].numpy(), controlled_object=self.controlled,
                                       radius=float(action_radius[i]), time_step=self.time_step,
                                       header=self._header(), steps=steps, mode=mode)  # fmt: skip
-            request.arrays_only = self.arrays_only
+            request.include_poses = self.include_poses
             response = self._call(request)
-            if self.arrays_only:
-                out_kp[i], predicted_spheres = rollout_arrays(response.rollout)
-            else:
+            if self.include_poses:
                 out_kp[i] = [pose_array_points(a) for a in response.rollout.keypoints]
                 predicted_spheres = np.array([pose_array_points(a) for a in response.rollout.spheres])
+            else:
+                out_kp[i], predicted_spheres = rollout_arrays(response.rollout)
             if valid.any():
                 out_sp[i][:, valid] = predicted_spheres
             if mode == 3 and steps > 1:
@@ -201,18 +202,18 @@ TRUTH_COLOUR = (0.6, 0.6, 0.6)
 
 
 def latency(
-    predictor: ServicePredictor, episode: object, repeats: int = 20, arrays_only: bool = False
+    predictor: ServicePredictor, episode: object, repeats: int = 20, include_poses: bool = False
 ) -> dict[str, float]:
-    """Service round trip of a 60-step mixed-horizon rollout (p50, p99 in ms); ``arrays_only``: the light answer."""
+    """Service round trip of a 60-step mixed-horizon rollout (p50, p99 in ms); ``include_poses``: with PoseArrays."""
     steps = min(60, episode.num_frames - 1)
     inputs = _scene_tensors(episode, steps)
     predictor.round_trips.clear()
-    predictor.arrays_only = arrays_only
+    predictor.include_poses = include_poses
     try:
         for _ in range(repeats):
             predictor.rollout(3, steps, *inputs)
     finally:
-        predictor.arrays_only = False
+        predictor.include_poses = False
     times = np.array(predictor.round_trips) * 1000
     return {"steps": steps, "p50_ms": float(np.percentile(times, 50)), "p99_ms": float(np.percentile(times, 99))}
 
@@ -354,19 +355,19 @@ def _replay(node: Node, args: argparse.Namespace) -> int:
     pairs = edges(contents.spec.connectivity())
     write_replay_bag(args.out / "replay", contents.episodes, predictor.recorded, pairs)
     results["latency_60_step_rollout"] = latency(predictor, contents.episodes[0], args.latency_repeats)
-    results["latency_60_step_rollout_arrays_only"] = latency(predictor, contents.episodes[0], args.latency_repeats,
-                                                             arrays_only=True)  # fmt: skip
+    results["latency_60_step_rollout_with_poses"] = latency(predictor, contents.episodes[0], args.latency_repeats,
+                                                            include_poses=True)  # fmt: skip
     results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     manifest = {"task": {"index": task_index,
                          "stem": contents.custom.get(schema.META_TASK, "?")}}  # fmt: skip
     report = markdown(results, manifest)
     lat = results["latency_60_step_rollout"]
-    light = results["latency_60_step_rollout_arrays_only"]
+    heavy = results["latency_60_step_rollout_with_poses"]
     topic = results["latency_topic_to_rollout"]
     report += (f"\n## Latency\n\nService round trip of a {lat['steps']}-step mixed-horizon rollout: "
-               f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms with the PoseArrays; "
-               f"p50 {light['p50_ms']:.1f} ms, p99 {light['p99_ms']:.1f} ms with arrays_only. Action published to "
+               f"p50 {lat['p50_ms']:.1f} ms, p99 {lat['p99_ms']:.1f} ms (the default answer, flat arrays); "
+               f"p50 {heavy['p50_ms']:.1f} ms, p99 {heavy['p99_ms']:.1f} ms with include_poses. Action published to "
                f"rollout received ({topic['steps']} steps, the node's mode): p50 {topic['p50_ms']:.1f} ms, "
                f"p99 {topic['p99_ms']:.1f} ms.\n")  # fmt: skip
     (args.out / "report.md").write_text(report)

@@ -235,7 +235,7 @@ class RolloutAdapter:
         batch: bool = False,
         check: Callable[[], None] | None = None,
         into: Callable[[Clouds, list[Action], str], tuple[Clouds, list[Action]]] | None = None,
-        arrays_only: bool = False,
+        poses: bool = True,
     ) -> tuple[list[Rollout], np.ndarray, np.ndarray, np.ndarray]:
         """
         Predict one scene, (keypoints, spheres, previous keypoints, previous spheres), under N actions.
@@ -245,8 +245,8 @@ class RolloutAdapter:
         (empty: the bundle's); an action stamped (non-zero) more than ``stamp_tolerance`` s
         from its clouds is refused; with ``batch``, refusals name the
         candidate (``actions[i]: ...``); ``into`` (frames.Tf2Frames.into) moves inputs in other
-        frames into that frame first; ``arrays_only`` leaves the rollouts' PoseArrays empty
-        (their flat position arrays hold the prediction).
+        frames into that frame first; ``poses`` false leaves the rollouts' PoseArrays empty
+        (their flat position arrays hold the prediction: a service answer without ``include_poses``).
         """
         expected = frame_id or self.bundle.frame
         if into is not None:
@@ -276,8 +276,7 @@ class RolloutAdapter:
         radii = np.array([a.radius for a in actions], dtype=np.float32)
         kp, sp = self.predict(scene, np.stack(trajectories), radii, steps, mode, check=check)
         rollouts = [
-            self.rollout_message(scene, kp[i], sp[i], mode, a.time_step, poses=not arrays_only)
-            for i, a in enumerate(actions)
+            self.rollout_message(scene, kp[i], sp[i], mode, a.time_step, poses=poses) for i, a in enumerate(actions)
         ]
         return rollouts, kp, sp, scene.state.sphere_radii
 
@@ -289,7 +288,7 @@ class RolloutAdapter:
         Return the ``Rollout`` of keypoints (T, K, 3) and spheres (T, M, 3).
 
         Its flat arrays are always filled; ``poses`` false leaves the
-        PoseArrays empty (the light response of ``arrays_only``).
+        PoseArrays empty (a service answer without ``include_poses``).
         """
         steps, num_keypoints, num_spheres = keypoints.shape[0], keypoints.shape[1], spheres.shape[1]
         start = stamp_ns(scene)

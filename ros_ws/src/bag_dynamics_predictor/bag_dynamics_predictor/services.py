@@ -37,7 +37,7 @@ class PredictionServices:
             self.limits.action_sizes([len(request.action.positions)])
             mode, clouds = self._request_state(request, request.action.time_step)
             rollouts, kp, sp, radii = self._predict(
-                clouds, [request.action], request.steps, mode, arrays_only=request.arrays_only
+                clouds, [request.action], request.steps, mode, poses=request.include_poses
             )
             response.rollout = rollouts[0]
             if self.get_parameter("service_markers").value:
@@ -57,7 +57,7 @@ class PredictionServices:
                 raise RequestError(f"candidate actions must share one time_step, got {sorted(time_steps)}")
             mode, clouds = self._request_state(request, request.actions[0].time_step)
             response.rollouts, _, _, _ = self._predict(
-                clouds, request.actions, request.steps, mode, batch=True, arrays_only=request.arrays_only
+                clouds, request.actions, request.steps, mode, batch=True, poses=request.include_poses
             )
             self.counters.add("candidate_rollouts", len(response.rollouts))
             return (
