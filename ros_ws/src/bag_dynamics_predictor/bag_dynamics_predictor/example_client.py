@@ -19,7 +19,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from bag_dynamics_msgs.srv import PredictRollout
 from bag_dynamics_training.bags import schema
 from bag_dynamics_training.dataset.cache import load_episodes
@@ -30,7 +29,7 @@ from std_msgs.msg import Header
 
 from bag_dynamics_predictor.requests import rollout_request
 from bag_dynamics_predictor.rollout_adapter import rollout_arrays
-from bag_dynamics_predictor.tool import run_tool
+from bag_dynamics_predictor.tool import call, run_tool
 
 PROG = "example_client"
 
@@ -49,7 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episode", type=int, default=0, help="which episode of the bag (default 0)")
     parser.add_argument("--steps", type=int, default=30, help="rollout length in the bag's steps (default 30)")
     parser.add_argument("--namespace", default="/bag_dynamics", help="the node's namespace (default /bag_dynamics)")
-    parser.add_argument("--timeout", type=float, default=30.0, help="seconds to wait for the service (default 30)")
+    parser.add_argument("--timeout", type=float, default=30.0,
+                        help="seconds to wait for the service, and for its answer (default 30)")  # fmt: skip
     return run_tool(PROG, parser, argv, "bag_dynamics_example_client", _ask)
 
 
@@ -63,11 +63,7 @@ def _ask(node: Node, args: argparse.Namespace) -> int:
     if not client.wait_for_service(timeout_sec=args.timeout):
         raise BagDynamicsError(f"{node.resolve_service_name('predict_rollout')} is not offered")
     request = build_request(episode, steps)
-    future = client.call_async(request)
-    rclpy.spin_until_future_complete(node, future, timeout_sec=args.timeout)
-    response = future.result()
-    if response is None:
-        raise BagDynamicsError(f"no answer within {args.timeout} s")
+    response, _ = call(node, client, request, args.timeout)
     if not response.success:
         raise BagDynamicsError(f"the node refused: {response.message}")
     final = rollout_arrays(response.rollout)[0][-1]  # (steps, K, 3): the last step's keypoints

@@ -43,7 +43,7 @@ from bag_dynamics_predictor.markers import edges
 from bag_dynamics_predictor.point_cloud import keypoints_to_cloud, spheres_to_cloud
 from bag_dynamics_predictor.requests import action_message, rollout_request
 from bag_dynamics_predictor.rollout_adapter import pose_array, pose_array_points, rollout_arrays
-from bag_dynamics_predictor.tool import run_tool
+from bag_dynamics_predictor.tool import call, run_tool
 
 PROG = "replay"
 SERVICE = "predict_rollout"  # relative, like every name here: -r __ns:=... moves them all
@@ -77,6 +77,7 @@ class ServicePredictor:
         if not self.client.wait_for_service(timeout_sec=timeout):
             raise ReplayError(f"{self.name} is not offered: is predictor_node running on this ROS_DOMAIN_ID?")
         self.round_trips: list[float] = []
+        self.resent = 0  # calls sent again after a lost answer (tool.call)
         self.recorded: list[tuple[np.ndarray, np.ndarray]] = []  # mixed-horizon rollouts, for the bag
 
     def step(self, mode: int, horizon: int, keypoints: Tensor, grasped: Tensor, connectivity: Tensor,
@@ -126,13 +127,11 @@ class ServicePredictor:
 
     def _call(self, request: PredictRollout.Request) -> PredictRollout.Response:
         start = time.perf_counter()
-        future = self.client.call_async(request)
-        rclpy.spin_until_future_complete(self.node, future, timeout_sec=self.timeout)
-        if not future.done():
-            raise ReplayError(f"{self.name} did not answer within {self.timeout} s")
-        response = future.result()
+        response, resent = call(self.node, self.client, request, self.timeout)
         elapsed = time.perf_counter() - start
-        self.round_trips.append(elapsed)
+        self.resent += resent
+        if not resent:  # a resent call's time holds the silence before it: not a round trip
+            self.round_trips.append(elapsed)
         if not response.success:
             raise ReplayError(f"the node refused a request: {response.message}")
         if self.rate == "recorded":  # one request per recorded frame, as a live robot would send
@@ -358,6 +357,7 @@ def _replay(node: Node, args: argparse.Namespace) -> int:
     results["latency_60_step_rollout_with_poses"] = latency(predictor, contents.episodes[0], args.latency_repeats,
                                                             include_poses=True)  # fmt: skip
     results["latency_topic_to_rollout"] = topic_latency(node, contents.episodes[0], args.latency_repeats)
+    results["service_calls_resent"] = predictor.resent  # after a lost answer (tool.call); not in the latencies
     (args.out / "results.json").write_text(json.dumps(results, indent=1))
     manifest = {"task": {"index": task_index,
                          "stem": contents.custom.get(schema.META_TASK, "?")}}  # fmt: skip
