@@ -19,6 +19,7 @@ from bag_dynamics_training.errors import DatasetError
 SPLITS = ("train", "valid", "test")
 FRAMES_PER_TRAJECTORY = 61
 TIME_STEP = 0.1  # seconds between recorded frames (10 Hz)
+TIME_STEP_NS = round(TIME_STEP * 1e9)  # the same in nanoseconds, the unit of message stamps
 
 
 class Action(enum.IntEnum):

@@ -39,7 +39,7 @@ from bag_dynamics_training.errors import BagDynamicsError
 from bag_dynamics_training.sim.bag_mesh import BagShape
 from bag_dynamics_training.sim.episode import PhysicsError, SimSettings
 from bag_dynamics_training.sim.live import LiveWorld
-from bag_dynamics_training.tasks import TASKS, TIME_STEP, Controlled
+from bag_dynamics_training.tasks import TASKS, TIME_STEP, TIME_STEP_NS, Controlled
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Point, PointStamped
 from rclpy.exceptions import ParameterException
@@ -56,18 +56,17 @@ CONTROLLED = {Controlled.SPHERE_EFFECTOR: Action.CONTROLLED_SPHERE_EFFECTOR,
 # m: an action whose position now is further from the effector places it there first; a replan that continues
 # the push is, on its timeline, where the effector is.
 PLACE_DISTANCE = 0.02
-STEP_NS = round(TIME_STEP * 1e9)
 
 
 def stamp(ticks: int) -> Time:
     """Return the simulated time of frame ``ticks`` since the node started."""
-    nanoseconds = ticks * STEP_NS
+    nanoseconds = ticks * TIME_STEP_NS
     return Time(sec=nanoseconds // 1_000_000_000, nanosec=nanoseconds % 1_000_000_000)
 
 
 def seconds(ticks: int) -> str:
     """Return frame ``ticks``'s time on the world's clock, for messages."""
-    return f"{ticks * STEP_NS / 1e9:.1f} s"
+    return f"{ticks * TIME_STEP_NS / 1e9:.1f} s"
 
 
 class BagWorldNode(Node):
@@ -144,7 +143,7 @@ class BagWorldNode(Node):
         """Check an action against the task and the time step; follow it from where its timeline is now."""
         positions = np.array([[p.x, p.y, p.z] for p in action.positions], np.float64).reshape(-1, 3)
         at = stamp_ns(action)
-        start = round(at / STEP_NS) if at else self.ticks  # the frame of positions[0]; unstamped: this one
+        start = round(at / TIME_STEP_NS) if at else self.ticks  # the frame of positions[0]; unstamped: this one
         problem = self.check(action, positions, start)
         if problem:
             self.get_logger().warning(f"action refused: {problem}")

@@ -37,7 +37,7 @@ from bag_dynamics_msgs.msg import Action
 from bag_dynamics_msgs.srv import PredictRollouts
 from bag_dynamics_training.bags.read import stamp_ns
 from bag_dynamics_training.planning.cem import CemConfig, CemSearch
-from bag_dynamics_training.tasks import TASKS, TIME_STEP
+from bag_dynamics_training.tasks import TASKS, TIME_STEP, TIME_STEP_NS
 from geometry_msgs.msg import PointStamped, PoseArray
 from rclpy.exceptions import ParameterException
 from rclpy.node import Node
@@ -49,8 +49,6 @@ from bag_dynamics_predictor.planner_actions import Seen, choices_for
 from bag_dynamics_predictor.point_cloud import cloud_to_keypoints, cloud_to_spheres
 from bag_dynamics_predictor.requests import action_message
 from bag_dynamics_predictor.rollout_adapter import RequestError, pose_array, rollout_arrays
-
-STEP_NS = round(TIME_STEP * 1e9)
 
 
 class PlannerNode(Node):
@@ -126,7 +124,7 @@ class PlannerNode(Node):
 
     def _since(self) -> int:
         """Return the current action's time steps from its start to the latest frame, by the stamps."""
-        return round((stamp_ns(self.keypoints[-1]) - self.started) / STEP_NS)
+        return round((stamp_ns(self.keypoints[-1]) - self.started) / TIME_STEP_NS)
 
     def on_spheres(self, cloud: PointCloud2) -> None:
         self._keep(self.spheres, cloud)
